@@ -1,0 +1,226 @@
+"""The cable-driven plant: equilibrium, energy, integrator accuracy and order, stiffness,
+the rigid limit, divergence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from cdm_arm import Arm, FlexiblePlant, PlantState, SimulationDiverged
+from cdm_arm.reference import integrate_reference, sub_stepped_rk4
+
+DT = 1e-3
+
+
+def open_loop_torques(arm: Arm, q0: np.ndarray, amp: np.ndarray, duration: float) -> np.ndarray:
+    """Smooth open-loop torques about the holding torque, sampled for ZOH at DT."""
+    t = np.arange(round(duration / DT)) * DT
+    return arm.gravity(q0) + amp * np.sin(2 * np.pi * 0.4 * t)[:, None]
+
+
+def run(plant: FlexiblePlant, s: PlantState, taus: np.ndarray, dt: float = DT) -> np.ndarray:
+    xs = [s.x]
+    for tau in taus:
+        s = plant.step(s, tau, dt)
+        xs.append(s.x)
+    return np.array(xs)
+
+
+def passive(arm: Arm) -> Arm:
+    """The arm with every damping and friction set to zero."""
+    z = np.zeros(arm.n_joints)
+    return arm.with_transmission(arm.transmission.replace(
+        motor_damping=z, cable_damping=z, viscous_friction=z, coulomb_friction=z))
+
+
+# ---------------------------------------------------------------------- equilibrium
+@pytest.mark.parametrize("q0", [[0.0, 0.0], [0.4, -0.8]])
+def test_equilibrium_holds_still(arm2: Arm, q0: list[float]) -> None:
+    plant = FlexiblePlant(arm2)
+    s = plant.equilibrium_state(q0)
+    np.testing.assert_allclose(plant.cable_torque(s), arm2.gravity(q0), atol=1e-12)
+    tau = plant.holding_torque(q0)
+    for _ in range(500):
+        s = plant.step(s, tau, DT)
+    np.testing.assert_allclose(s.q, q0, atol=1e-9)
+    np.testing.assert_allclose(s.dq, 0.0, atol=1e-9)
+    assert s.t == pytest.approx(0.5)
+
+
+# ---------------------------------------------------------------------- energy
+@pytest.mark.parametrize(("stiffness", "tol_joule"), [(None, 5e-5), (1e3, 1e-6)])
+def test_energy_conserved_without_damping(arm2: Arm, stiffness: float | None,
+                                          tol_joule: float) -> None:
+    """No damping, no friction, no torque: total energy (links kinetic + potential, motor
+    kinetic, cable potential) is constant over 10 s. Tolerance: 5e-5 J with the paper's stiff
+    cable (the L-stable integrator slightly damps the unresolved ~200 Hz cable mode), 1e-6 J
+    with a soft cable whose mode is resolved; links and motors swing with over 1 J of
+    kinetic energy."""
+    arm = passive(arm2)
+    if stiffness is not None:
+        arm = arm.with_transmission(arm.transmission.replace(cable_stiffness=[stiffness] * 2))
+    plant = FlexiblePlant(arm)
+    q0 = np.array([0.3, -0.5])
+    s = PlantState.from_parts(0.0, q0, q0.copy(), np.zeros(2), np.zeros(2))
+    e0 = plant.energy(s)
+    drift, kinetic_max = 0.0, 0.0
+    for _ in range(10_000):
+        s = plant.step(s, np.zeros(2), DT)
+        drift = max(drift, abs(plant.energy(s) - e0))
+        kinetic_max = max(kinetic_max, arm.kinetic_energy(s.q, s.dq)
+                          + 0.5 * float(np.sum(arm.transmission.motor_inertia * s.dtheta**2)))
+    assert kinetic_max > 1.0  # the test is not trivially at rest
+    assert drift < tol_joule
+
+
+def test_energy_never_increases_with_damping(arm2: Arm) -> None:
+    plant = FlexiblePlant(arm2)
+    q0 = np.array([0.3, -0.5])
+    s = PlantState.from_parts(0.0, q0, q0.copy(), np.zeros(2), np.zeros(2))
+    e_prev = plant.energy(s)
+    e_start = e_prev
+    for _ in range(5000):
+        s = plant.step(s, np.zeros(2), DT)
+        e = plant.energy(s)
+        assert e <= e_prev + 1e-9
+        e_prev = e
+    assert e_prev < e_start - 0.1  # and it does dissipate
+
+
+def test_energy_balance_with_torque(arm2: Arm) -> None:
+    """With torque and damping: E(T) − E(0) = ∫ (power in − dissipated power) dt."""
+    plant = FlexiblePlant(arm2)
+    tr = arm2.transmission
+    q0 = np.array([-np.pi / 2, 0.0])
+    taus = open_loop_torques(arm2, q0, np.array([1.0, 0.2]), 2.0)
+    s = plant.equilibrium_state(q0)
+    e0 = plant.energy(s)
+    xs = run(plant, s, taus)
+    n = 2
+    dq, dth = xs[:, 2 * n : 3 * n], xs[:, 3 * n :]
+    p_in = np.sum(taus * 0.5 * (dth[1:] + dth[:-1]), axis=1)
+    rel = dth - dq
+    p_diss = (np.sum(tr.motor_damping * dth**2 + tr.cable_damping * rel**2, axis=1)
+              + np.sum(dq * plant.friction(dq), axis=1))
+    p_diss_mid = 0.5 * (p_diss[1:] + p_diss[:-1])
+    e_end = plant.energy(PlantState(2.0, xs[-1]))
+    budget = np.sum(p_in - p_diss_mid) * DT
+    assert abs(e_end - e0) > 0.05
+    assert (e_end - e0) == pytest.approx(budget, abs=2e-3 * abs(e_end - e0) + 1e-4)
+
+
+# ---------------------------------------------------------------------- accuracy
+def test_accuracy_2dof_against_dop853(arm2: Arm) -> None:
+    """Paper transmission, 5 s open loop, both joints move tens of degrees: max |q − q_ref|
+    <= 1e-6 rad against DOP853 at rtol 1e-12 with the same ZOH torques."""
+    plant = FlexiblePlant(arm2)
+    q0 = np.array([-np.pi / 2, 0.0])
+    taus = open_loop_torques(arm2, q0, np.array([1.0, 0.2]), 5.0)
+    s = plant.equilibrium_state(q0)
+    xs = run(plant, s, taus)
+    ref = integrate_reference(arm2.model, arm2.transmission, s.x, taus, DT)
+    motion = np.degrees(ref[:, :2].max(axis=0) - ref[:, :2].min(axis=0))
+    assert np.all(motion > 20.0)
+    err = np.abs(xs[:, :2] - ref[:, :2]).max()
+    assert err <= 1e-6
+
+
+def test_accuracy_ur5_default_transmission(ur5: Arm) -> None:
+    plant = FlexiblePlant(ur5)
+    q0 = np.array([0.0, -1.2, 1.0, -1.0, 0.5, 0.3])
+    amp = 0.3 * np.diag(ur5.mass_matrix(q0))
+    taus = open_loop_torques(ur5, q0, amp, 5.0)
+    s = plant.equilibrium_state(q0)
+    xs = run(plant, s, taus)
+    ref = integrate_reference(ur5.model, ur5.transmission, s.x, taus, DT)
+    motion = np.degrees(ref[:, :6].max(axis=0) - ref[:, :6].min(axis=0))
+    assert np.all(motion > 10.0)
+    assert np.abs(xs[:, :6] - ref[:, :6]).max() <= 1e-6
+
+
+@pytest.mark.parametrize("method", ["rodas4", "ros4"])
+def test_observed_order_of_convergence(arm2: Arm, method: str) -> None:
+    """Constant torque over 0.2 s (a smooth problem): halving dt divides the error by ~2^p,
+    p >= 3 for these order-4 methods (stiff order reduction allowed)."""
+    q0 = np.array([-np.pi / 2, 0.0])
+    tau = arm2.gravity(q0) + np.array([1.0, 0.3])
+    s0 = FlexiblePlant(arm2).equilibrium_state(q0)
+    ref = integrate_reference(arm2.model, arm2.transmission, s0.x, tau[None, :], 0.2)[-1]
+    errs = []
+    for dt in (4e-3, 2e-3, 1e-3):
+        plant = FlexiblePlant(arm2, method=method)
+        s = s0
+        for _ in range(round(0.2 / dt)):
+            s = plant.step(s, tau, dt)
+        errs.append(np.abs(s.x[:4] - ref[:4]).max())
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders >= 3.0), (errs, orders)
+
+
+# ---------------------------------------------------------------------- stiffness
+def test_explicit_rk4_at_control_period_diverges(arm2: Arm) -> None:
+    """Why the implicit method: classical RK4 with one step per 1 ms sample blows up."""
+    q0 = np.array([-np.pi / 2, 0.0])
+    taus = open_loop_torques(arm2, q0, np.array([1.0, 0.2]), 0.2)
+    s = FlexiblePlant(arm2).equilibrium_state(q0)
+    with np.errstate(all="ignore"):
+        xs = sub_stepped_rk4(arm2.model, arm2.transmission, s.x, taus, DT, substeps=1)
+    assert not np.all(np.isfinite(xs)) or np.abs(xs).max() > 1e6
+
+
+@pytest.mark.parametrize("stiffness", [1e5, 1e6])
+def test_stiff_cable_stable_and_accurate(arm2: Arm, stiffness: float) -> None:
+    arm = arm2.with_transmission(arm2.transmission.replace(cable_stiffness=[stiffness] * 2))
+    plant = FlexiblePlant(arm)
+    q0 = np.array([-np.pi / 2, 0.0])
+    taus = open_loop_torques(arm, q0, np.array([1.0, 0.2]), 0.5)
+    s = plant.equilibrium_state(q0)
+    xs = run(plant, s, taus)
+    ref = integrate_reference(arm.model, arm.transmission, s.x, taus, DT, method="Radau",
+                              rtol=1e-10, atol=1e-12)
+    assert np.abs(xs[:, :2] - ref[:, :2]).max() <= 1e-6
+
+
+# ---------------------------------------------------------------------- rigid limit
+def test_rigid_limit(arm2: Arm) -> None:
+    """As the cable stiffens, the links follow the rigid arm (M + J) q̈ + C q̇ + g + f_r +
+    d_m q̇ = τ_m driven by the same torque."""
+    tr = arm2.transmission
+    q0 = np.array([-np.pi / 2, 0.0])
+    taus = open_loop_torques(arm2, q0, np.array([1.0, 0.2]), 1.0)
+
+    def rigid(_t: float, y: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        q, dq = y[:2], y[2:]
+        M = arm2.mass_matrix(q) + np.diag(tr.motor_inertia)
+        f = (arm2.nonlinear_effects(q, dq) + tr.viscous_friction * dq
+             + tr.coulomb_friction * np.tanh(dq / tr.coulomb_velocity) + tr.motor_damping * dq)
+        return np.concatenate([dq, np.linalg.solve(M, tau - f)])
+
+    y = np.concatenate([q0, np.zeros(2)])
+    q_rigid = [q0]
+    for tau in taus:
+        y = solve_ivp(rigid, (0, DT), y, args=(tau,), rtol=1e-11, atol=1e-12,
+                      method="DOP853").y[:, -1]
+        q_rigid.append(y[:2])
+    q_rigid = np.array(q_rigid)
+    errors = []
+    for k in (1e4, 1e5, 1e6):
+        arm = arm2.with_transmission(tr.replace(cable_stiffness=[k, k]))
+        plant = FlexiblePlant(arm)
+        xs = run(plant, plant.equilibrium_state(q0), taus)
+        errors.append(np.abs(xs[:, :2] - q_rigid).max())
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 1e-3 * np.abs(q_rigid - q0).max()
+
+
+# ---------------------------------------------------------------------- divergence
+def test_divergence_names_joint_and_time(arm2: Arm) -> None:
+    plant = FlexiblePlant(arm2)
+    s = plant.equilibrium_state([0.0, 0.0])
+    with pytest.raises(SimulationDiverged) as info:
+        for _ in range(100):
+            s = plant.step(s, np.array([0.0, 1e12]), DT)
+    err = info.value
+    assert err.joint in arm2.joint_names and err.t > 0
+    assert "t = " in str(err) and err.joint in str(err)

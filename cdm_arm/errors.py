@@ -52,6 +52,7 @@ class ScenarioError(CdmArmError, ValueError):
         source: Scenario file path, or ``None`` for programmatic input.
         key: Dotted key path of the offending entry (e.g. ``"envelope.low.a"``), or ``None``.
         value: The offending value, or ``None``.
+        reason: The message without the source and key prefix.
     """
 
     def __init__(
@@ -64,6 +65,7 @@ class ScenarioError(CdmArmError, ValueError):
             parts.append(f"key '{key}'")
         prefix = ": ".join(parts)
         super().__init__(f"{prefix}: {message}" if prefix else message)
+        self.reason = message
         self.source = source
         self.key = key
         self.value = value

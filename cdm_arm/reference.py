@@ -1,94 +1,87 @@
-"""A slow, plain reference solution of the plant, to check :class:`FlexiblePlant` against.
-
-It writes SPEC section 1 out again, directly from the Pinocchio model and the transmission
-arrays (no code shared with :mod:`cdm_arm.plant`), and integrates each zero-order-hold interval
-with SciPy's ``solve_ivp`` (DOP853 or Radau) at a tight tolerance, restarting at every sample
-so that the piecewise-constant torques are honoured exactly.
-"""
+"""Joint reference trajectories: a quintic per joint (SPEC section 2, paper Section IV)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
-from scipy.integrate import solve_ivp
 
-from .transmission import Transmission
+from .errors import ScenarioError
 
-__all__ = ["reference_rhs", "integrate_reference", "sub_stepped_rk4"]
+__all__ = ["Quintic", "ReferenceSample"]
 
 
-def reference_rhs(
-    model: pin.Model, tr: Transmission
-) -> Callable[[float, np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """f(t, x, tau_m, tau_d) for x = [q, θ, q̇, θ̇]."""
-    data = model.createData()
-    n = model.nv
+@dataclass(frozen=True)
+class ReferenceSample:
+    """q_d [rad], q̇_d [rad/s], q̈_d [rad/s²] at one time, each of shape ``(n,)``."""
 
-    def rhs(_t: float, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
-        q, th, dq, dth = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
-        tau_s = tr.cable_damping * (dth - dq) + tr.cable_stiffness * (th - q)
-        friction = tr.viscous_friction * dq + tr.coulomb_friction * np.tanh(
-            dq / tr.coulomb_velocity
-        )
-        ddq = pin.aba(model, data, q, dq, tau_s - friction - tau_d)
-        ddth = (tau_m - tau_s - tr.motor_damping * dth) / tr.motor_inertia
-        return np.concatenate([dq, dth, ddq, ddth])
-
-    return rhs
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
 
 
-def integrate_reference(
-    model: pin.Model,
-    tr: Transmission,
-    x0: np.ndarray,
-    tau_m: np.ndarray,
-    dt: float,
-    tau_d: np.ndarray | None = None,
-    method: str = "DOP853",
-    rtol: float = 1e-12,
-    atol: float = 1e-12,
-) -> np.ndarray:
-    """States at every sample, shape ``(K + 1, 4n)``, for ZOH torques ``tau_m`` of shape
-    ``(K, n)`` (and ``tau_d`` likewise, default zero) applied over intervals of ``dt`` [s]."""
-    rhs = reference_rhs(model, tr)
-    tau_d = np.zeros_like(tau_m) if tau_d is None else tau_d
-    out = np.empty((len(tau_m) + 1, x0.size))
-    out[0] = x = np.array(x0, dtype=float)
-    for k in range(len(tau_m)):
-        sol = solve_ivp(
-            rhs, (0.0, dt), x, method=method, rtol=rtol, atol=atol, args=(tau_m[k], tau_d[k])
-        )
-        if not sol.success:
-            raise RuntimeError(f"reference integration failed at sample {k}: {sol.message}")
-        out[k + 1] = x = sol.y[:, -1]
-    return out
+def _per_joint(value: object, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ScenarioError(f"expected a scalar or {n} values, got shape {arr.shape}",
+                            key=name, value=value)
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"values must be finite, got {arr.tolist()}", key=name, value=value)
+    return arr
 
 
-def sub_stepped_rk4(
-    model: pin.Model,
-    tr: Transmission,
-    x0: np.ndarray,
-    tau_m: np.ndarray,
-    dt: float,
-    substeps: int,
-    tau_d: np.ndarray | None = None,
-) -> np.ndarray:
-    """The same ZOH problem with classical RK4, ``substeps`` steps per sample: the plain
-    explicit baseline the benchmarks compare against."""
-    rhs = reference_rhs(model, tr)
-    tau_d = np.zeros_like(tau_m) if tau_d is None else tau_d
-    h = dt / substeps
-    out = np.empty((len(tau_m) + 1, x0.size))
-    out[0] = x = np.array(x0, dtype=float)
-    for k in range(len(tau_m)):
-        u, d = tau_m[k], tau_d[k]
-        for _ in range(substeps):
-            k1 = rhs(0.0, x, u, d)
-            k2 = rhs(0.0, x + 0.5 * h * k1, u, d)
-            k3 = rhs(0.0, x + 0.5 * h * k2, u, d)
-            k4 = rhs(0.0, x + h * k3, u, d)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        out[k + 1] = x
-    return out
+class Quintic:
+    """Quintic polynomial per joint from (q0, v0, a0) at t0 to (q1, v1, a1) at t1.
+
+    Coefficients as printed in the paper's Section IV (k0..k5), with T = t1 − t0 and
+    h = q1 − q0. Before t0 the reference is held at its t0 value; after t1 it is held at q1
+    with zero velocity and acceleration (so v1 and a1 must be zero for a continuous hold).
+
+    Args:
+        q0, q1: Start and end positions [rad], scalars or shape ``(n,)``.
+        t0, t1: Start and end times [s], t1 > t0.
+        v0, v1: Start and end velocities [rad/s] (default 0).
+        a0, a1: Start and end accelerations [rad/s²] (default 0).
+        n: Number of joints (needed when every argument is a scalar).
+    """
+
+    def __init__(
+        self, q0: object, q1: object, t0: float, t1: float, v0: object = 0.0, v1: object = 0.0,
+        a0: object = 0.0, a1: object = 0.0, n: int | None = None,
+    ) -> None:
+        if n is None:
+            n = max(np.size(x) for x in (q0, q1, v0, v1, a0, a1))
+        if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+            raise ScenarioError(f"need finite t0 < t1, got t0 = {t0}, t1 = {t1}", key="t1",
+                                value=t1)
+        q0, q1 = _per_joint(q0, n, "q0"), _per_joint(q1, n, "q1")
+        v0, v1 = _per_joint(v0, n, "v0"), _per_joint(v1, n, "v1")
+        a0, a1 = _per_joint(a0, n, "a0"), _per_joint(a1, n, "a1")
+        if np.any(v1 != 0.0) or np.any(a1 != 0.0):
+            raise ScenarioError("the reference is held after t1: v1 and a1 must be zero",
+                                key="v1", value=v1.tolist())
+        T, h = float(t1 - t0), q1 - q0
+        self.n, self.t0, self.t1 = n, float(t0), float(t1)
+        self.q0, self.q1 = q0, q1
+        k = np.zeros((6, n))
+        k[0], k[1], k[2] = q0, v0, a0 / 2
+        k[3] = (20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+        k[4] = (-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+        k[5] = (12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
+        self.coefficients = k
+        self._zeros = np.zeros(n)
+
+    def __call__(self, t: float) -> ReferenceSample:
+        """q_d, q̇_d, q̈_d at time ``t`` [s]."""
+        if t >= self.t1:
+            return ReferenceSample(self.q1, self._zeros, self._zeros)
+        s = max(t, self.t0) - self.t0
+        k = self.coefficients
+        q = k[0] + s * (k[1] + s * (k[2] + s * (k[3] + s * (k[4] + s * k[5]))))
+        dq = k[1] + s * (2 * k[2] + s * (3 * k[3] + s * (4 * k[4] + s * 5 * k[5])))
+        ddq = 2 * k[2] + s * (6 * k[3] + s * (12 * k[4] + s * 20 * k[5]))
+        if t < self.t0:
+            return ReferenceSample(q, self._zeros, self._zeros)
+        return ReferenceSample(q, dq, ddq)

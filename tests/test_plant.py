@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cdm_arm import Arm, FlexiblePlant, PlantState, SimulationDiverged
-from cdm_arm.reference import integrate_reference, sub_stepped_rk4
+from cdm_arm.plant_reference import integrate_reference, sub_stepped_rk4
 
 DT = 1e-3
 

@@ -1,0 +1,51 @@
+"""Plant speed: µs per `FlexiblePlant.step` on the 2-DOF cable arm, UR5 and Panda.
+
+Prints a table. Run: `.venv/bin/python benchmarks/plant_speed.py`. Timings on a shared
+machine are noisy; compare the rows of one run rather than numbers across runs.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from cdm_arm import DefaultTransmissionWarning, FlexiblePlant, load_arm
+
+ROOT = Path(__file__).resolve().parent.parent
+ARMS = {"cable_arm_2dof": ROOT / "urdf" / "cable_arm_2dof.urdf", "ur5": "ur5", "panda": "panda"}
+
+
+def time_steps(plant: FlexiblePlant, steps: int = 2000) -> float:
+    """Median over 5 repeats of the mean µs per step, holding torque plus a small offset."""
+    arm = plant.arm
+    q0 = 0.5 * (np.maximum(arm.lower_limits, -1.0) + np.minimum(arm.upper_limits, 1.0))
+    tau = plant.holding_torque(q0) + 0.01
+    samples = []
+    for _ in range(5):
+        s = plant.equilibrium_state(q0)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            s = plant.step(s, tau, 1e-3)
+        samples.append((time.perf_counter() - t0) / steps * 1e6)
+    return float(np.median(samples))
+
+
+def main() -> None:
+    print(f"# plant_speed  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}"
+          f"  python {platform.python_version()}")
+    print(f"{'arm':16s} {'joints':>6s} {'method':>7s} {'µs/step':>9s} {'steps/s':>9s}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DefaultTransmissionWarning)
+        for name, src in ARMS.items():
+            arm = load_arm(src)
+            for method in ("rodas4", "ros4"):
+                us = time_steps(FlexiblePlant(arm, method=method))
+                print(f"{name:16s} {arm.n_joints:6d} {method:>7s} {us:9.1f} {1e6 / us:9.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,146 @@
+"""The controller interface: a measurement in, a motor torque out, state owned and resettable.
+
+Controllers see only what a real controller sees (:class:`Observation`): sampled q, q̇ at the
+control period, the reference and the envelope. Never the plant's state or parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..envelope import EnvelopeSample
+from ..errors import ScenarioError
+from ..reference import ReferenceSample
+
+__all__ = ["Observation", "Controller", "Gains"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the controller gets at each control sample.
+
+    Attributes:
+        t: Sample time [s].
+        q: Measured link positions [rad], shape ``(n,)``.
+        dq: Measured link velocities [rad/s], shape ``(n,)``.
+        ref: Reference q_d, q̇_d, q̈_d at ``t``.
+        env: Envelope Ω_L, Ω_H and derivatives at ``t``.
+    """
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    ref: ReferenceSample
+    env: EnvelopeSample
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Base of the controllers' gain dataclasses: every field is a finite number (or a list of
+    one number per joint); fields named in ``_positive`` must be > 0, in ``_nonnegative``
+    >= 0. Validated in ``__post_init__``; unknown names are refused by :meth:`from_mapping`."""
+
+    _positive: ClassVar[tuple[str, ...]] = ()
+    _nonnegative: ClassVar[tuple[str, ...]] = ()
+    _optional: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool):
+                continue
+            if value is None and f.name in self._optional:
+                continue
+            arr = np.asarray(value, dtype=float) if _is_number_or_list(value) else None
+            if arr is None or arr.ndim > 1:
+                raise ScenarioError(
+                    f"gain must be a number or a list of numbers, got {value!r}",
+                    key=f.name, value=value,
+                )
+            if not np.all(np.isfinite(arr)):
+                raise ScenarioError(f"gain is not finite: {value!r}", key=f.name, value=value)
+            if f.name in self._positive and np.any(arr <= 0):
+                raise ScenarioError(f"gain must be > 0, got {value!r}", key=f.name, value=value)
+            if f.name in self._nonnegative and np.any(arr < 0):
+                raise ScenarioError(f"gain must be >= 0, got {value!r}", key=f.name, value=value)
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any], key: str = "gains") -> Gains:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(mapping) - names)
+        if unknown:
+            raise ScenarioError(
+                f"unknown gain name(s) {unknown}; {cls.__name__} has {sorted(names)}",
+                key=f"{key}.{unknown[0]}", value=unknown[0],
+            )
+        try:
+            return cls(**mapping)
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason, key=f"{key}.{exc.key}",
+                                value=exc.value) from None
+
+    def as_dict(self) -> dict[str, Any]:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = np.asarray(v).tolist() if not isinstance(v, bool | None) else v
+        return out
+
+
+def _is_number_or_list(value: object) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int | float):
+        return True
+    if isinstance(value, list | tuple | np.ndarray):
+        return all(isinstance(v, int | float | np.floating) and not isinstance(v, bool)
+                   for v in np.asarray(value, dtype=object).ravel())
+    return False
+
+
+def per_joint(value: object, n: int, name: str) -> np.ndarray:
+    """A gain as an array of shape ``(n,)``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ScenarioError(f"gain has {arr.size} values, the arm {n} joints", key=name,
+                            value=arr.tolist())
+    return arr.copy()
+
+
+class Controller(ABC):
+    """A feedback law with explicit state.
+
+    Args:
+        n: Number of joints.
+        dt: Control period [s].
+    """
+
+    name: ClassVar[str]
+
+    def __init__(self, n: int, dt: float) -> None:
+        if not (isinstance(n, int) and n >= 1):
+            raise ScenarioError(f"n must be an integer >= 1, got {n!r}", key="n", value=n)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ScenarioError(f"control period must be > 0 [s], got {dt!r}",
+                                key="control_period", value=dt)
+        self.n, self.dt = n, float(dt)
+
+    @abstractmethod
+    def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:
+        """Forget all state; start at rest at ``q0`` with the held command ``tau0`` [N·m]."""
+
+    @abstractmethod
+    def compute(self, obs: Observation) -> np.ndarray:
+        """Motor torque τ_m [N·m] for this sample; advances the controller's own state."""
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """Internal signals of the last :meth:`compute` (e.g. ``S``, ``k1``), each ``(n,)``."""
+        return {}

@@ -1,0 +1,206 @@
+"""Error envelopes −Ω_L(t) < e(t) < Ω_H(t) and the barrier transform (SPEC sections 2-3).
+
+A bound is one side of the envelope for every joint: :class:`ExponentialBound`
+(Ω = a e^(−b t) + c, the paper's form), :class:`ConstantBound`, or :class:`CallableBound`
+(any user function returning the values and their time derivatives). An unconstrained joint
+has both bounds infinite (SPEC eq. 11): its barrier is η = e.
+
+The barrier functions are vectorised over joints; they must only be fed errors strictly inside
+the envelope (:meth:`Envelope.inside`), where they are defined.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScenarioError
+
+__all__ = [
+    "Bound", "ExponentialBound", "ConstantBound", "CallableBound", "Envelope", "EnvelopeSample",
+    "barrier", "barrier_partials",
+]
+
+
+def _per_joint(value: object, n: int, key: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ScenarioError(f"expected a scalar or {n} values, got shape {arr.shape}", key=key,
+                            value=value)
+    if np.any(np.isnan(arr)):
+        raise ScenarioError(f"NaN in {arr.tolist()}", key=key, value=value)
+    return arr
+
+
+class Bound:
+    """One side of the envelope: ``values(t) -> (Ω(t), Ω̇(t))``, each of shape ``(n,)``,
+    with Ω > 0 (``inf`` for an unconstrained joint)."""
+
+    n: int
+
+    def values(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": type(self).__name__}
+
+
+class ExponentialBound(Bound):
+    """Ω(t) = a e^(−b t) + c per joint (the paper's form, Section IV) [rad].
+
+    Args:
+        a: Amplitude [rad], >= 0. b: Decay rate [1/s], >= 0. c: Floor [rad], > 0 (``inf``
+        marks the joint unconstrained). Each a scalar or one value per joint.
+        n: Number of joints.
+        key: Key path used in error messages.
+    """
+
+    def __init__(self, a: object, b: object, c: object, n: int, key: str = "bound") -> None:
+        self.n = n
+        self.a = _per_joint(a, n, f"{key}.a")
+        self.b = _per_joint(b, n, f"{key}.b")
+        self.c = _per_joint(c, n, f"{key}.c")
+        for name, arr, strict in (("a", self.a, False), ("b", self.b, False), ("c", self.c, True)):
+            bad = arr <= 0 if strict else arr < 0
+            if np.any(bad):
+                raise ScenarioError(
+                    f"must be {'> 0' if strict else '>= 0'} for every joint, got {arr.tolist()}",
+                    key=f"{key}.{name}", value=arr.tolist(),
+                )
+        self._finite = np.isfinite(self.c)
+        self.a = np.where(self._finite, self.a, 0.0)
+
+    def values(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        decay = self.a * np.exp(-self.b * t)
+        return decay + self.c, -self.b * decay
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "exponential", "a": self.a.tolist(), "b": self.b.tolist(),
+                "c": self.c.tolist()}
+
+
+class ConstantBound(ExponentialBound):
+    """Ω(t) = c per joint [rad] (``inf``: unconstrained)."""
+
+    def __init__(self, value: object, n: int, key: str = "bound") -> None:
+        super().__init__(0.0, 0.0, value, n, key)
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "constant", "value": self.c.tolist()}
+
+
+class CallableBound(Bound):
+    """A user bound: ``fn(t) -> (Ω, Ω̇)``, each a scalar or one value per joint.
+
+    The caller guarantees Ω is twice differentiable and Ω̇ its derivative; the values are
+    checked (shape, Ω > 0) each time they are asked for.
+    """
+
+    def __init__(self, fn: Callable[[float], tuple[object, object]], n: int,
+                 key: str = "bound") -> None:
+        self.fn, self.n, self.key = fn, n, key
+
+    def values(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        omega, domega = self.fn(t)
+        omega = _per_joint(omega, self.n, self.key)
+        domega = _per_joint(domega, self.n, self.key + " (derivative)")
+        if np.any(omega <= 0):
+            raise ScenarioError(f"bound must be > 0, got {omega.tolist()} at t = {t}",
+                                key=self.key, value=omega.tolist())
+        return omega, domega
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "callable", "fn": getattr(self.fn, "__name__", repr(self.fn))}
+
+
+@dataclass(frozen=True)
+class EnvelopeSample:
+    """Envelope at one time: Ω_L, Ω_H [rad] and their derivatives [rad/s], shape ``(n,)``."""
+
+    low: np.ndarray
+    high: np.ndarray
+    dlow: np.ndarray
+    dhigh: np.ndarray
+
+
+class Envelope:
+    """The envelope −Ω_L(t) < e(t) < Ω_H(t), per joint (SPEC eq. 7).
+
+    A joint is either constrained on both sides (both bounds finite) or unconstrained (both
+    infinite); a one-sided joint is refused.
+    """
+
+    def __init__(self, low: Bound, high: Bound) -> None:
+        if low.n != high.n:
+            raise ScenarioError(f"low bound has {low.n} joints, high bound {high.n}",
+                                key="envelope")
+        self.low, self.high, self.n = low, high, low.n
+        lo0, _ = low.values(0.0)
+        hi0, _ = high.values(0.0)
+        one_sided = np.isfinite(lo0) != np.isfinite(hi0)
+        if np.any(one_sided):
+            j = int(np.flatnonzero(one_sided)[0])
+            raise ScenarioError(
+                f"joint {j} is constrained on one side only; make both bounds finite, or both "
+                "infinite for an unconstrained joint", key="envelope", value=j,
+            )
+        self.constrained = np.isfinite(lo0)
+
+    @classmethod
+    def unconstrained(cls, n: int) -> Envelope:
+        return cls(ConstantBound(np.inf, n), ConstantBound(np.inf, n))
+
+    def __call__(self, t: float) -> EnvelopeSample:
+        lo, dlo = self.low.values(t)
+        hi, dhi = self.high.values(t)
+        return EnvelopeSample(lo, hi, dlo, dhi)
+
+    @staticmethod
+    def inside(e: np.ndarray, env: EnvelopeSample) -> np.ndarray:
+        """Boolean per joint: −Ω_L < e < Ω_H (strictly)."""
+        return (e > -env.low) & (e < env.high)
+
+    @staticmethod
+    def margin(e: np.ndarray, env: EnvelopeSample) -> np.ndarray:
+        """Distance to the nearer bound [rad], min(Ω_H − e, e + Ω_L); negative outside."""
+        return np.minimum(env.high - e, e + env.low)
+
+    def describe(self) -> dict[str, object]:
+        return {"low": self.low.describe(), "high": self.high.describe()}
+
+
+def barrier(e: np.ndarray, high: np.ndarray, low: np.ndarray) -> np.ndarray:
+    """η = Ω_H Ω_L e / ((Ω_H − e)(Ω_L + e)) (SPEC eq. 9/12); η = e where unconstrained."""
+    finite = np.isfinite(high)
+    h = np.where(finite, high, 1.0)
+    lo = np.where(finite, low, 1.0)
+    eta = h * lo * e / ((h - e) * (lo + e))
+    return np.where(finite, eta, e)
+
+
+def barrier_partials(
+    e: np.ndarray, high: np.ndarray, low: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(η, ∂η/∂Ω_H, ∂η/∂Ω_L, γ = ∂η/∂e) per joint (SPEC section 3, eqs. 19-20).
+
+    Unconstrained joints (infinite bounds) get the limit values (e, 0, 0, 1).
+    """
+    finite = np.isfinite(high)
+    h = np.where(finite, high, 1.0)
+    lo = np.where(finite, low, 1.0)
+    dh, dl = h - e, lo + e
+    eta = h * lo * e / (dh * dl)
+    deta_dh = -lo * e * e / (dh * dh * dl)
+    deta_dl = h * e * e / (dh * dl * dl)
+    gamma = h * lo * (e * e + h * lo) / (dh * dh * dl * dl)
+    zero = np.zeros_like(e)
+    return (
+        np.where(finite, eta, e),
+        np.where(finite, deta_dh, zero),
+        np.where(finite, deta_dl, zero),
+        np.where(finite, gamma, 1.0),
+    )

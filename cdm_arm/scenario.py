@@ -1,0 +1,355 @@
+"""Scenario files: arm, trajectory, envelope, disturbance, timing and controller gains in TOML.
+
+The schema is validated before anything runs: an unknown key, a wrong type or a missing field
+is a :class:`ScenarioError` naming the file and the key path (``envelope.low.a``). Paths in the
+file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
+
+    name = "paper_2dof"
+    arm = "../urdf/cable_arm_2dof.urdf"     # a URDF path or an example-robot-data name
+    duration = 20.0                          # [s]
+    control_period = 0.001                   # [s]
+    [trajectory]   units = "deg", t0, t1, q0, q1 (scalars or one value per joint)
+    [envelope.low] kind = "exponential", a, b, c     (or kind = "constant", value; "none")
+    [envelope.high] ...
+    [disturbance]  kind = "cosine", amplitude, omega [rad/s], phase, offset   (or "none")
+    [controllers.astmftsm]  gain = value ...         (overrides of the defaults)
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .arm import Arm, load_arm
+from .control import CONTROLLERS, Controller, make_controller
+from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
+from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
+from .errors import CdmArmError, ModelError, ScenarioError
+from .reference import Quintic
+from .simulate import DEFAULT_CONVERGENCE_THRESHOLD, SimulationResult, simulate
+
+__all__ = ["Scenario", "load_scenario", "run_scenario"]
+
+NUMBER = "number"
+NUMBERS = "number or list of numbers"
+STRING = "string"
+TABLE = "table"
+
+
+def _type_ok(value: object, kind: str) -> bool:
+    is_num = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind == NUMBER:
+        return is_num
+    if kind == NUMBERS:
+        return is_num or (isinstance(value, list) and len(value) > 0 and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value))
+    if kind == STRING:
+        return isinstance(value, str)
+    if kind == TABLE:
+        return isinstance(value, dict)
+    raise AssertionError(kind)
+
+
+def _check_table(table: Mapping[str, Any], schema: dict[str, tuple[str, bool]], path: str,
+                 source: object) -> None:
+    """Every key known, every required key present, every value of its type; numbers finite."""
+    for key in table:
+        if key not in schema:
+            raise ScenarioError(f"unknown key; allowed here: {sorted(schema)}", source=source,
+                                key=f"{path}{key}", value=key)
+    for key, (kind, required) in schema.items():
+        if key not in table:
+            if required:
+                raise ScenarioError("missing required field", source=source, key=f"{path}{key}")
+            continue
+        value = table[key]
+        if not _type_ok(value, kind):
+            raise ScenarioError(f"expected a {kind}, got {type(value).__name__} {value!r}",
+                                source=source, key=f"{path}{key}", value=value)
+        if kind in (NUMBER, NUMBERS):
+            vals = value if isinstance(value, list) else [value]
+            if any(isinstance(v, float) and math.isnan(v) for v in vals):
+                raise ScenarioError(f"NaN is not a valid value: {value!r}", source=source,
+                                    key=f"{path}{key}", value=value)
+
+
+_TOP = {
+    "name": (STRING, True), "description": (STRING, False), "arm": (STRING, True),
+    "transmission": (STRING, False), "duration": (NUMBER, True),
+    "control_period": (NUMBER, False), "convergence_threshold": (NUMBER, False),
+    "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
+    "disturbance": (TABLE, False), "controllers": (TABLE, False),
+}
+_TRAJ = {"units": (STRING, False), "t0": (NUMBER, False), "t1": (NUMBER, True),
+         "q0": (NUMBERS, True), "q1": (NUMBERS, True), "v0": (NUMBERS, False),
+         "a0": (NUMBERS, False)}
+_ENV = {"units": (STRING, False), "low": (TABLE, True), "high": (TABLE, True)}
+_BOUND = {
+    "exponential": {"kind": (STRING, True), "a": (NUMBERS, True), "b": (NUMBERS, True),
+                    "c": (NUMBERS, True)},
+    "constant": {"kind": (STRING, True), "value": (NUMBERS, True)},
+    "none": {"kind": (STRING, True)},
+}
+_DIST = {
+    "cosine": {"kind": (STRING, True), "amplitude": (NUMBERS, True), "omega": (NUMBERS, True),
+               "phase": (NUMBERS, False), "offset": (NUMBERS, False)},
+    "none": {"kind": (STRING, True)},
+}
+_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+
+
+def _units(table: Mapping[str, Any], path: str, source: object) -> float:
+    units = table.get("units", "rad")
+    if units not in _UNITS:
+        raise ScenarioError(f"units must be one of {sorted(_UNITS)}, got {units!r}",
+                            source=source, key=f"{path}units", value=units)
+    return _UNITS[units]
+
+
+def _kind(table: Mapping[str, Any], kinds: Mapping[str, Any], path: str, source: object) -> str:
+    kind = table.get("kind")
+    if kind not in kinds:
+        raise ScenarioError(f"kind must be one of {sorted(kinds)}, got {kind!r}", source=source,
+                            key=f"{path}kind", value=kind)
+    _check_table(table, kinds[kind], path, source)
+    return kind
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build its pieces with the ``build_*`` methods.
+
+    Attributes:
+        name: Scenario name. source: The file it came from (or ``None``).
+        arm: URDF path (resolved against the file) or robot name.
+        transmission: Transmission file path, or ``None`` (sidecar or default).
+        duration: Simulated time [s]. control_period: Δt [s].
+        convergence_threshold: |e| threshold of the convergence-time metric [rad].
+        data: The raw, validated TOML tables.
+    """
+
+    name: str
+    arm: str
+    duration: float
+    control_period: float
+    convergence_threshold: float
+    data: dict[str, Any]
+    transmission: str | None = None
+    source: Path | None = None
+    description: str = ""
+    _arm_cache: list[Arm] = field(default_factory=list, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ pieces
+    def build_arm(self) -> Arm:
+        """Load the arm (cached: every controller of a compare shares it)."""
+        if not self._arm_cache:
+            try:
+                self._arm_cache.append(load_arm(self.arm, self.transmission))
+            except ModelError as exc:
+                raise ScenarioError(str(exc), source=self.source, key="arm") from exc
+        return self._arm_cache[0]
+
+    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
+        arr = np.asarray(value, dtype=float) * scale
+        if arr.ndim == 0:
+            return np.full(n, float(arr))
+        if arr.shape != (n,):
+            raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
+                                source=self.source, key=key, value=value)
+        return arr
+
+    def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
+        key = exc.key if exc.key and exc.key.startswith(prefix) else (
+            f"{prefix}.{exc.key}" if exc.key else prefix)
+        msg = exc.reason
+        return ScenarioError(msg, source=self.source, key=key, value=exc.value)
+
+    def build_reference(self, n: int) -> Quintic:
+        tr = self.data["trajectory"]
+        s = _units(tr, "trajectory.", self.source)
+        try:
+            return Quintic(
+                self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
+                                                                      "trajectory.q1", s),
+                float(tr.get("t0", 0.0)), float(tr["t1"]),
+                v0=self._vec(tr.get("v0", 0.0), n, "trajectory.v0", s),
+                a0=self._vec(tr.get("a0", 0.0), n, "trajectory.a0", s), n=n,
+            )
+        except ScenarioError as exc:
+            raise self._wrap(exc, "trajectory") from None
+
+    def build_envelope(self, n: int) -> Envelope:
+        env = self.data.get("envelope")
+        if env is None:
+            return Envelope.unconstrained(n)
+        s = _units(env, "envelope.", self.source)
+        bounds: list[Bound] = []
+        for side in ("low", "high"):
+            tab = env[side]
+            key = f"envelope.{side}"
+            kind = tab["kind"]
+            try:
+                if kind == "exponential":
+                    bounds.append(ExponentialBound(
+                        self._vec(tab["a"], n, f"{key}.a", s), self._vec(tab["b"], n, f"{key}.b"),
+                        self._vec(tab["c"], n, f"{key}.c", s), n, key))
+                elif kind == "constant":
+                    bounds.append(ConstantBound(self._vec(tab["value"], n, f"{key}.value", s), n,
+                                                key))
+                else:
+                    bounds.append(ConstantBound(np.inf, n, key))
+            except ScenarioError as exc:
+                raise self._wrap(exc, key) from None
+        try:
+            return Envelope(bounds[0], bounds[1])
+        except ScenarioError as exc:
+            raise self._wrap(exc, "envelope") from None
+
+    def build_disturbance(self, n: int) -> Disturbance:
+        d = self.data.get("disturbance")
+        if d is None or d["kind"] == "none":
+            return NoDisturbance(n)
+        try:
+            return CosineDisturbance(
+                self._vec(d["amplitude"], n, "disturbance.amplitude"),
+                self._vec(d["omega"], n, "disturbance.omega"), n,
+                phase=self._vec(d.get("phase", 0.0), n, "disturbance.phase"),
+                offset=self._vec(d.get("offset", 0.0), n, "disturbance.offset"),
+            )
+        except ScenarioError as exc:
+            raise self._wrap(exc, "disturbance") from None
+
+    def controller_names(self) -> list[str]:
+        """Controllers of a ``compare``: those with a table in the file, else all known."""
+        named = list(self.data.get("controllers", {}))
+        return named or list(CONTROLLERS)
+
+    def build_controller(self, name: str, n: int) -> Controller:
+        gains = self.data.get("controllers", {}).get(name, {})
+        try:
+            return make_controller(name, n, self.control_period, gains,
+                                   key=f"controllers.{name}" if gains else "controller")
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason,
+                                source=self.source, key=exc.key, value=exc.value) from None
+
+    def initial_position(self, n: int) -> np.ndarray | None:
+        if "q0" not in self.data:
+            return None
+        s = _units(self.data["trajectory"], "trajectory.", self.source)
+        return self._vec(self.data["q0"], n, "q0", s)
+
+    def validate(self) -> None:
+        """Build every piece once (arm, reference, envelope, disturbance, controllers) so that
+        a bad scenario fails before any run."""
+        arm = self.build_arm()
+        n = arm.n_joints
+        self.build_reference(n)
+        self.build_envelope(n)
+        self.build_disturbance(n)
+        for name in self.data.get("controllers", {}):
+            self.build_controller(name, n)
+
+
+def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
+    _check_table(data, _TOP, "", source)
+    _check_table(data["trajectory"], _TRAJ, "trajectory.", source)
+    _units(data["trajectory"], "trajectory.", source)
+    if "envelope" in data:
+        _check_table(data["envelope"], _ENV, "envelope.", source)
+        _units(data["envelope"], "envelope.", source)
+        for side in ("low", "high"):
+            _kind(data["envelope"][side], _BOUND, f"envelope.{side}.", source)
+    if "disturbance" in data:
+        _kind(data["disturbance"], _DIST, "disturbance.", source)
+    for name, gains in data.get("controllers", {}).items():
+        if name not in CONTROLLERS:
+            raise ScenarioError(f"unknown controller; choose from {sorted(CONTROLLERS)}",
+                                source=source, key=f"controllers.{name}", value=name)
+        if not isinstance(gains, dict):
+            raise ScenarioError("expected a table of gains", source=source,
+                                key=f"controllers.{name}", value=gains)
+    duration = float(data["duration"])
+    dt = float(data.get("control_period", 1e-3))
+    if not (math.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"must be > 0 [s], got {duration}", source=source, key="duration",
+                            value=duration)
+    if not (math.isfinite(dt) and 0 < dt <= duration):
+        raise ScenarioError(f"must satisfy 0 < control_period <= duration ({duration} s), "
+                            f"got {dt}", source=source, key="control_period", value=dt)
+    threshold = float(data.get("convergence_threshold", DEFAULT_CONVERGENCE_THRESHOLD))
+    if not threshold > 0:
+        raise ScenarioError(f"must be > 0 [rad], got {threshold}", source=source,
+                            key="convergence_threshold", value=threshold)
+    base = source.parent if source is not None else Path.cwd()
+    arm = data["arm"]
+    if arm.endswith((".urdf", ".xml")) or "/" in arm:
+        arm = str((base / arm).resolve())
+    transmission = data.get("transmission")
+    if transmission is not None:
+        transmission = str((base / transmission).resolve())
+    return Scenario(
+        name=data["name"], arm=arm, duration=duration, control_period=dt,
+        convergence_threshold=threshold, data=data, transmission=transmission, source=source,
+        description=data.get("description", ""),
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (the schema only; :meth:`Scenario.validate` also
+    builds the arm and every piece)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file ({exc.strerror})", source=path) from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"malformed TOML: {exc}", source=path) from exc
+    return _parse(data, path)
+
+
+def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
+    """A scenario from an in-memory mapping (same schema; paths relative to the cwd)."""
+    return _parse(data, None)
+
+
+def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None
+                 ) -> SimulationResult:
+    """Run ``controller`` on the scenario; input errors are raised before the run."""
+    arm = scenario.build_arm()
+    n = arm.n_joints
+    reference = scenario.build_reference(n)
+    envelope = scenario.build_envelope(n)
+    disturbance = scenario.build_disturbance(n)
+    ctrl = scenario.build_controller(controller, n)
+    try:
+        return simulate(
+            arm, ctrl, reference, envelope, duration=scenario.duration,
+            dt=scenario.control_period, disturbance=disturbance,
+            q0=scenario.initial_position(n), progress=progress,
+            meta={"scenario": scenario.name,
+                  "scenario_file": str(scenario.source) if scenario.source else None,
+                  "arm_source": scenario.arm, "gains": ctrl_gains(ctrl),
+                  "envelope": envelope.describe(), "disturbance": disturbance.describe()},
+        )
+    except ScenarioError as exc:
+        if exc.source is None:
+            raise ScenarioError(exc.reason,
+                                source=scenario.source, key=exc.key, value=exc.value) from None
+        raise
+
+
+def ctrl_gains(ctrl: Controller) -> dict[str, Any]:
+    gains = getattr(ctrl, "gains", None)
+    return gains.as_dict() if gains is not None else {}
+
+
+__all__ += ["scenario_from_mapping", "CdmArmError"]

@@ -19,8 +19,14 @@ venv: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# The main job: every controller on the paper's case, the report, then the web viewer on it
+# (HEADLESS=1 stops after the report).
 demo: $(STAMP)
-	$(VENV)/bin/cdm-arm demo --out $(OUT) $(if $(HEADLESS),--headless,)
+	$(VENV)/bin/cdm-arm compare benchmarks/paper_2dof.toml --out $(OUT)
+	@echo "report: $(OUT)/report.md"
+ifndef HEADLESS
+	$(VENV)/bin/cdm-arm view $(OUT) --host $(or $(HOST),127.0.0.1) --port $(or $(PORT),8080)
+endif
 
 bench: $(STAMP)
 	$(PY) benchmarks/plant_speed.py

@@ -91,8 +91,13 @@ class SimulationResult:
     # ------------------------------------------------------------------ checks
     @property
     def completed(self) -> bool:
-        """The run reached its duration without violation or divergence."""
+        """The run reached its duration without divergence and kept its envelope."""
         return self.violation is None and self.diverged is None
+
+    @property
+    def reached_end(self) -> bool:
+        """The run reached its duration (it may have left the envelope on the way)."""
+        return self.diverged is None and len(self.t) == int(round(self.duration / self.dt)) + 1
 
     def inside_envelope(self) -> np.ndarray:
         """Boolean ``(N, n)``: −Ω_L < e < Ω_H at each sample."""
@@ -107,7 +112,7 @@ class SimulationResult:
         """Per joint, the first time after which |e| stays below ``threshold`` [rad] until the
         end of the run; ``nan`` if it never does (or the run stopped early)."""
         out = np.full(self.e.shape[1], np.nan)
-        if not self.completed:
+        if not self.reached_end:
             return out
         above = np.abs(self.e) >= threshold
         for j in range(self.e.shape[1]):
@@ -130,6 +135,7 @@ class SimulationResult:
             "controller": self.controller,
             "joint_names": list(self.joint_names),
             "completed": self.completed,
+            "reached_end": self.reached_end,
             "simulated_time_s": simulated,
             "samples": int(len(self.t)),
             "convergence_threshold": threshold,
@@ -249,8 +255,9 @@ def simulate(
             result is attached as ``partial_result``.
 
     Returns:
-        The :class:`SimulationResult`; if the error left the envelope the run stops at that
-        sample and ``result.violation`` says where.
+        The :class:`SimulationResult`. ``result.violation`` is the first sample where the
+        error left the envelope; a controller that uses the envelope (its barrier is undefined
+        outside) stops there, the others run on and the envelope is only measured.
     """
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
         raise ScenarioError(f"duration must be > 0 [s], got {duration!r}", key="duration",
@@ -299,14 +306,16 @@ def simulate(
             buf["q_ref"][k], buf["dq_ref"][k], buf["e"][k] = ref.q, ref.dq, e
             buf["env_low"][k], buf["env_high"][k] = env.low, env.high
             inside = (e > -env.low) & (e < env.high)
-            if not inside.all():
+            if violation is None and not inside.all():
                 j = int(np.flatnonzero(~inside)[0])
                 bound = float(env.high[j]) if e[j] >= env.high[j] else -float(env.low[j])
                 violation = EnvelopeViolation(arm.joint_names[j], float(t), float(e[j]), bound)
-                buf["tau_m"][k] = buf["tau_m"][k - 1] if k > 0 else tau_hold
-                buf["tau_d"][k] = disturbance(t)
-                last = k
-                break
+                if controller.uses_envelope:
+                    # The barrier is undefined outside the envelope: stop at this sample.
+                    buf["tau_m"][k] = buf["tau_m"][k - 1] if k > 0 else tau_hold
+                    buf["tau_d"][k] = disturbance(t)
+                    last = k
+                    break
             tau = controller.compute(Observation(t, state.q, state.dq, ref, env))
             bad = ~np.isfinite(tau) | (np.abs(tau) > DIVERGENCE_LIMIT)
             if bad.any():

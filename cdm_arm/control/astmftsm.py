@@ -88,6 +88,7 @@ class AstMftsm(Controller):
     """AST-MFTSM (the paper's controller). See the module docstring for the law."""
 
     name: ClassVar[str] = "astmftsm"
+    uses_envelope: ClassVar[bool] = True
 
     def __init__(self, n: int, dt: float, gains: AstMftsmGains | None = None) -> None:
         super().__init__(n, dt)

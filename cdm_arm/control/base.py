@@ -124,6 +124,9 @@ class Controller(ABC):
     """
 
     name: ClassVar[str]
+    #: Whether the law uses the envelope (its barrier is undefined outside it): the simulation
+    #: stops at the first violation for such a controller, and only measures it for others.
+    uses_envelope: ClassVar[bool] = False
 
     def __init__(self, n: int, dt: float) -> None:
         if not (isinstance(n, int) and n >= 1):

@@ -125,6 +125,29 @@ class Arm:
             transmission=transmission,
         )
 
+    def with_payload(self, payload: float = 0.0, mass_scale: float = 1.0) -> Arm:
+        """A new arm whose link masses and inertias are scaled by ``mass_scale`` and with a
+        point ``payload`` [kg] at the end-effector frame. The transmission is kept."""
+        for name, value, ok in (("payload", payload, payload >= 0),
+                                ("mass_scale", mass_scale, mass_scale > 0)):
+            if not (np.isfinite(value) and ok):
+                raise ModelError(f"{name} must be finite and {'>= 0' if name == 'payload' else '> 0'},"
+                                 f" got {value!r}", source=self.source, field=name, value=value)
+        model = pin.Model(self.model)
+        for i in range(1, model.njoints):
+            inertia = model.inertias[i]
+            model.inertias[i] = pin.Inertia(inertia.mass * mass_scale, inertia.lever,
+                                            inertia.inertia * mass_scale)
+        if payload > 0:
+            frame = model.frames[self._ee_frame_id]
+            point = pin.Inertia(payload, frame.placement.translation, np.zeros((3, 3)))
+            model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + point
+        return Arm(
+            model, name=self.name, source=self.source, urdf_path=self.urdf_path,
+            package_dirs=self.package_dirs, locked_joints=self.locked_joints,
+            transmission=self.transmission,
+        )
+
     # ------------------------------------------------------------------ dynamics (Pinocchio)
     def check_q(self, q: object, name: str = "q") -> np.ndarray:
         """``q`` as a finite array of shape ``(n_joints,)``, or a :class:`ModelError`."""

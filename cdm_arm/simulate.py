@@ -27,7 +27,7 @@ from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
 from .plant import DIVERGENCE_LIMIT, FlexiblePlant
 from .reference import Quintic
 
-__all__ = ["simulate", "SimulationResult", "check_feasible", "DEFAULT_CONVERGENCE_THRESHOLD",
+__all__ = ["simulate", "Faults", "SimulationResult", "check_feasible", "DEFAULT_CONVERGENCE_THRESHOLD",
            "TRAJECTORY_ARRAYS"]
 
 #: |e| threshold [rad] of the convergence time metric.
@@ -219,6 +219,82 @@ def check_feasible(arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndar
             )
 
 
+@dataclass(frozen=True)
+class Faults:
+    """Measurement noise and faults injected into a run (all optional, all seeded).
+
+    Attributes:
+        noise_std: Standard deviation of Gaussian encoder noise on the measured q [rad],
+            scalar or per joint (the controller sees q + noise; q̇ is measured clean). The
+            recorded q and e are the true ones.
+        seed: Seed of the noise generator (``numpy.random.default_rng``).
+        torque_limit: Saturation of the applied motor torque [N·m] per joint (``None``: none).
+            The controller's command is clipped before it reaches the plant; ``tau_m`` records
+            the applied torque.
+        payload_change: ``(t, mass)``: from time t [s] on, a point payload of ``mass`` [kg] at
+            the end effector.
+        stiffness_drop: ``(t, factor)``: from time t [s] on, every cable stiffness is
+            multiplied by ``factor`` (e.g. 0.5).
+        dropped_samples: Sample indices at which the command is lost: the drive holds the
+            previous torque (the controller still runs and its state advances).
+        delayed_samples: Sample indices at which the measurement arrives one period late: the
+            controller sees the previous sample's q, q̇.
+    """
+
+    noise_std: Any = 0.0
+    seed: int | None = None
+    torque_limit: Any = None
+    payload_change: tuple[float, float] | None = None
+    stiffness_drop: tuple[float, float] | None = None
+    dropped_samples: tuple[int, ...] = ()
+    delayed_samples: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        std = np.asarray(self.noise_std, dtype=float)
+        if not np.all(np.isfinite(std)) or np.any(std < 0):
+            raise ScenarioError(f"must be finite and >= 0 [rad], got {self.noise_std!r}",
+                                key="faults.noise_std", value=self.noise_std)
+        if self.torque_limit is not None:
+            lim = np.asarray(self.torque_limit, dtype=float)
+            if np.any(np.isnan(lim)) or np.any(lim <= 0):
+                raise ScenarioError(f"must be > 0 [N·m], got {self.torque_limit!r}",
+                                    key="faults.torque_limit", value=self.torque_limit)
+        for name in ("payload_change", "stiffness_drop"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if len(v) != 2 or not all(math.isfinite(float(x)) for x in v) or v[0] < 0:
+                raise ScenarioError(f"expected (time >= 0 [s], value), got {v!r}",
+                                    key=f"faults.{name}", value=v)
+        if self.payload_change is not None and self.payload_change[1] < 0:
+            raise ScenarioError("payload mass must be >= 0 [kg]", key="faults.payload_change",
+                                value=self.payload_change)
+        if self.stiffness_drop is not None and self.stiffness_drop[1] <= 0:
+            raise ScenarioError("stiffness factor must be > 0", key="faults.stiffness_drop",
+                                value=self.stiffness_drop)
+        for name in ("dropped_samples", "delayed_samples"):
+            v = getattr(self, name)
+            if any(isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0 for k in v):
+                raise ScenarioError(f"expected sample indices (integers >= 0), got {v!r}",
+                                    key=f"faults.{name}", value=v)
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(np.asarray(self.noise_std) > 0) or self.torque_limit is not None
+                    or self.payload_change or self.stiffness_drop or self.dropped_samples
+                    or self.delayed_samples)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "noise_std": np.asarray(self.noise_std).tolist(), "seed": self.seed,
+            "torque_limit": None if self.torque_limit is None
+            else np.asarray(self.torque_limit).tolist(),
+            "payload_change": self.payload_change, "stiffness_drop": self.stiffness_drop,
+            "dropped_samples": list(self.dropped_samples),
+            "delayed_samples": list(self.delayed_samples),
+        }
+
+
 def simulate(
     arm: Arm,
     controller: Controller,
@@ -231,6 +307,7 @@ def simulate(
     plant: FlexiblePlant | None = None,
     progress: bool | None = None,
     meta: dict[str, Any] | None = None,
+    faults: Faults | None = None,
 ) -> SimulationResult:
     """Run the closed loop for ``duration`` [s] at control period ``dt`` [s].
 
@@ -245,8 +322,9 @@ def simulate(
         q0: Initial position [rad] (default q_d(0)); the arm starts at rest, held
             (SPEC section 1, Start).
         plant: The plant to use (default ``FlexiblePlant(arm)``).
-        progress: Show a progress bar (default: when the run lasts over a second).
+        progress: Show a progress bar (default: yes, once the run has lasted a second).
         meta: Description stored with the result.
+        faults: Measurement noise and faults (:class:`Faults`, default none).
 
     Raises:
         ScenarioError: bad duration or period, initial error outside the envelope, or an
@@ -274,6 +352,7 @@ def simulate(
     envelope = envelope or Envelope.unconstrained(n)
     disturbance = disturbance or NoDisturbance(n)
     plant = plant or FlexiblePlant(arm)
+    faults = faults or Faults()
     q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
     check_feasible(arm, reference, envelope, q0, duration, dt)
 
@@ -285,9 +364,31 @@ def simulate(
     tau_hold = plant.holding_torque(q0)
     controller.reset(q0, tau_hold)
 
+    # Faults: the plant may switch at given times; noise and sample faults are precomputed.
+    switches: list[tuple[float, FlexiblePlant]] = []
+    if faults.payload_change is not None or faults.stiffness_drop is not None:
+        events = sorted(
+            [(faults.payload_change[0], "payload")] if faults.payload_change else []
+        ) + ([(faults.stiffness_drop[0], "stiffness")] if faults.stiffness_drop else [])
+        current = arm
+        for t_event, kind in sorted(events):
+            if kind == "payload":
+                current = current.with_payload(faults.payload_change[1])  # type: ignore[index]
+            else:
+                tr = current.transmission
+                current = current.with_transmission(tr.replace(
+                    cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1]))  # type: ignore[index]
+            switches.append((t_event, FlexiblePlant(current, plant.tableau.name,
+                                                    plant.substeps)))
+    noise_std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
+    noise = (np.random.default_rng(faults.seed).normal(size=(N, n)) * noise_std
+             if np.any(noise_std > 0) else None)
+    limit = None if faults.torque_limit is None else np.broadcast_to(
+        np.asarray(faults.torque_limit, dtype=float), (n,))
+    dropped, delayed = set(faults.dropped_samples), set(faults.delayed_samples)
+
     bar = None
-    show = progress if progress is not None else True
-    if show:
+    if progress is None or progress:
         from tqdm import tqdm
 
         bar = tqdm(total=K, desc=f"{controller.name} on {arm.name}", unit="step", delay=1.0,
@@ -295,10 +396,15 @@ def simulate(
     violation: EnvelopeViolation | None = None
     diverged: SimulationDiverged | None = None
     last = N - 1
+    k = 0
+    applied = tau_hold
+    measured_prev = (state.q.copy(), state.dq.copy())
     wall0 = time.perf_counter()
     try:
         for k in range(N):
             t = t_arr[k]
+            while switches and t >= switches[0][0] - 1e-12 * dt:
+                plant = switches.pop(0)[1]
             ref = reference(t)
             env = envelope(t)
             e = state.q - ref.q
@@ -312,18 +418,26 @@ def simulate(
                 violation = EnvelopeViolation(arm.joint_names[j], float(t), float(e[j]), bound)
                 if controller.uses_envelope:
                     # The barrier is undefined outside the envelope: stop at this sample.
-                    buf["tau_m"][k] = buf["tau_m"][k - 1] if k > 0 else tau_hold
+                    buf["tau_m"][k] = applied
                     buf["tau_d"][k] = disturbance(t)
                     last = k
                     break
-            tau = controller.compute(Observation(t, state.q, state.dq, ref, env))
+            q_meas = state.q if noise is None else state.q + noise[k]
+            measured = (q_meas, state.dq)
+            if k in delayed:
+                measured, measured_prev = measured_prev, measured
+            else:
+                measured_prev = measured
+            tau = controller.compute(Observation(t, measured[0], measured[1], ref, env))
             bad = ~np.isfinite(tau) | (np.abs(tau) > DIVERGENCE_LIMIT)
             if bad.any():
                 j = int(np.flatnonzero(bad)[0])
                 raise SimulationDiverged("tau_m", arm.joint_names[j], float(t), float(tau[j]),
                                          step=k)
+            if k not in dropped:
+                applied = tau if limit is None else np.clip(tau, -limit, limit)
             tau_d = disturbance(t)
-            buf["tau_m"][k], buf["tau_d"][k] = tau, tau_d
+            buf["tau_m"][k], buf["tau_d"][k] = applied, tau_d
             diag = controller.diagnostics()
             if "S" in diag:
                 buf["S"][k] = diag["S"]
@@ -331,7 +445,7 @@ def simulate(
                 buf["k1"][k] = diag["k1"]
             if k < K:
                 try:
-                    state = plant.step(state, tau, dt, tau_d)
+                    state = plant.step(state, applied, dt, tau_d)
                 except SimulationDiverged as exc:
                     raise SimulationDiverged(exc.variable, exc.joint, exc.t, exc.value,
                                              step=k + 1) from None
@@ -339,19 +453,20 @@ def simulate(
                 bar.update(min(200, K - bar.n))
     except SimulationDiverged as exc:
         diverged = exc
-        last = max(exc.step - 1 if exc.step is not None else k, 0)
-        last = min(last, k)
+        last = max(exc.step - 1 if exc.step is not None else k - 1, 0)
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
     sl = slice(0, last + 1)
+    info = {"arm": arm.source, "n_joints": n, **(meta or {})}
+    if faults.active:
+        info["faults"] = faults.describe()
     result = SimulationResult(
         t=t_arr[sl].copy(), **{name: arr[sl].copy() for name, arr in buf.items()},
         joint_names=arm.joint_names, controller=controller.name, duration=float(duration),
         dt=float(dt), violation=violation, diverged=None if diverged is None else str(diverged),
-        wall_time_s=wall,
-        meta={"arm": arm.source, "n_joints": n, **(meta or {})},
+        wall_time_s=wall, meta=info,
     )
     if diverged is not None:
         diverged.partial_result = result

@@ -24,7 +24,10 @@ from ..envelope import barrier_partials
 from .base import Controller, Gains, Observation, per_joint
 from .tde import TimeDelayEstimator
 
-__all__ = ["AstMftsmGains", "AstMftsm", "xi1", "xi2"]
+__all__ = ["AstMftsmGains", "AstMftsm", "xi1", "xi2", "BARRIER_CLAMP"]
+
+#: Fraction of the envelope a measured error is clamped to before the barrier transform.
+BARRIER_CLAMP = 0.999
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,7 @@ class AstMftsmGains(Gains):
         decoupled: Per-joint norms instead of the Euclidean norm over joints.
         tde_startup: T_s of eq. (15) [s] (None: 2 Δt).
         tde_filter_hz: Low-pass cut-off on the TDE acceleration [Hz] (None: off).
+        tde_delay_steps: TDE delay L in control periods (1: the paper's Δt).
     """
 
     M_bar: Any = 0.12
@@ -56,10 +60,11 @@ class AstMftsmGains(Gains):
     decoupled: bool = False
     tde_startup: Any = None
     tde_filter_hz: Any = None
+    tde_delay_steps: Any = 1
 
     _positive: ClassVar[tuple[str, ...]] = (
         "M_bar", "k3", "epsilon", "eta_q", "varpi", "mu", "k1_init", "tde_startup",
-        "tde_filter_hz")
+        "tde_filter_hz", "tde_delay_steps")
     _nonnegative: ClassVar[tuple[str, ...]] = ("k1_rate",)
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
@@ -99,7 +104,8 @@ class AstMftsm(Controller):
         self.k1_rate, self.epsilon = float(g.k1_rate), float(g.epsilon)
         self.eta_q, self.mu, self.k1_init = float(g.eta_q), float(g.mu), float(g.k1_init)
         self.decoupled = bool(g.decoupled)
-        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz)
+        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
+                                      g.tde_delay_steps)
         self._alpha = self.varpi / self.M_bar
         self.reset(np.zeros(n), np.zeros(n))
 
@@ -115,6 +121,10 @@ class AstMftsm(Controller):
         e = obs.q - obs.ref.q
         e_w = obs.dq - obs.ref.dq
         env = obs.env
+        # The simulator stops when the true error leaves the envelope; a *measured* error
+        # (noise, delay) can still fall outside, where the barrier is undefined. Never feed
+        # it there: clamp to 99.9 % of the bound (no effect on a clean measurement inside).
+        e = np.clip(e, -BARRIER_CLAMP * env.low, BARRIER_CLAMP * env.high)
         eta, deta_dh, deta_dl, gamma = barrier_partials(e, env.high, env.low)
         eta_omega = deta_dh * env.dhigh + deta_dl * env.dlow
         S = eta + self.varpi * e_w

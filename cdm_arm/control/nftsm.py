@@ -36,7 +36,7 @@ class NftsmGains(Gains):
         omega: ω, adaptation rate of ρ1 (20). mu: μ, the |s| threshold (0.003).
         rho1_min, rho1_max: bounds of ρ1 (2, 30). theta: θ of ρ2 = 2θρ1 + 4θ² (0.04).
         rho1_init: ρ1(0), not printed: ρ1min [choice].
-        tde_startup, tde_filter_hz: as for AST-MFTSM.
+        tde_startup, tde_filter_hz, tde_delay_steps: as for AST-MFTSM.
     """
 
     M_bar: Any = 0.12
@@ -53,9 +53,11 @@ class NftsmGains(Gains):
     rho1_init: Any = 2.0
     tde_startup: Any = None
     tde_filter_hz: Any = None
+    tde_delay_steps: Any = 1
 
     _positive: ClassVar[tuple[str, ...]] = (
-        "M_bar", "alpha", "Delta", "rho1_max", "tde_startup", "tde_filter_hz")
+        "M_bar", "alpha", "Delta", "rho1_max", "tde_startup", "tde_filter_hz",
+        "tde_delay_steps")
     _nonnegative: ClassVar[tuple[str, ...]] = (
         "k1", "k2", "eta", "omega", "mu", "rho1_min", "theta", "rho1_init")
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
@@ -78,7 +80,8 @@ class Nftsm(Controller):
         self.alpha, self.Delta = per_joint(g.alpha, n, "alpha"), per_joint(g.Delta, n, "Delta")
         self.r1 = (2 - self.alpha) * self.Delta ** (self.alpha - 1)
         self.r2 = (self.alpha - 1) * self.Delta ** (self.alpha - 2)
-        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz)
+        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
+                                      g.tde_delay_steps)
         self.reset(np.zeros(n), np.zeros(n))
 
     def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:

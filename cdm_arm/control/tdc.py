@@ -26,7 +26,7 @@ class TdcGains(Gains):
         M_bar: M̄ [kg·m²] (0.12, as the other controllers).
         Kp: K_P [1/s²] (default 100: natural frequency 10 rad/s) [choice].
         Kd: K_D [1/s] (default 20: critically damped) [choice].
-        tde_startup, tde_filter_hz: as for AST-MFTSM.
+        tde_startup, tde_filter_hz, tde_delay_steps: as for AST-MFTSM.
     """
 
     M_bar: Any = 0.12
@@ -34,8 +34,10 @@ class TdcGains(Gains):
     Kd: Any = 20.0
     tde_startup: Any = None
     tde_filter_hz: Any = None
+    tde_delay_steps: Any = 1
 
-    _positive: ClassVar[tuple[str, ...]] = ("M_bar", "tde_startup", "tde_filter_hz")
+    _positive: ClassVar[tuple[str, ...]] = (
+        "M_bar", "tde_startup", "tde_filter_hz", "tde_delay_steps")
     _nonnegative: ClassVar[tuple[str, ...]] = ("Kp", "Kd")
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
@@ -50,7 +52,8 @@ class Tdc(Controller):
         self.gains = g = gains or TdcGains()
         self.M_bar = per_joint(g.M_bar, n, "M_bar")
         self.Kp, self.Kd = per_joint(g.Kp, n, "Kp"), per_joint(g.Kd, n, "Kd")
-        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz)
+        self.tde = TimeDelayEstimator(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
+                                      g.tde_delay_steps)
         self.reset(np.zeros(n), np.zeros(n))
 
     def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:

@@ -25,20 +25,30 @@ class TimeDelayEstimator:
 
     Args:
         M_bar: M̃, the constant diagonal inertia of the lumped model [kg·m²], shape ``(n,)``.
-        dt: Δt, the control period and the delay [s].
-        startup: T_s, the start-up window of eq. (15) [s], >= 2 Δt (default 2 Δt).
+        dt: Δt, the control period [s].
+        startup: T_s, the start-up window of eq. (15) [s], >= (L + 1) Δt (default (L + 1) Δt,
+            i.e. 2 Δt for the paper's one-sample delay).
         filter_hz: Cut-off of the optional first-order low-pass filter on q̈ [Hz]
             (``None``: no filter).
+        delay_steps: L, the delay in control periods (default 1, the paper's Δt). With L > 1,
+            f̂(t) = τ_m(t − LΔt) − M̃ q̈(t − LΔt), the acceleration from the second difference
+            centred on t − LΔt.
     """
 
     def __init__(self, M_bar: np.ndarray, dt: float, startup: float | None = None,
-                 filter_hz: float | None = None) -> None:
+                 filter_hz: float | None = None, delay_steps: int = 1) -> None:
         self.M_bar = np.asarray(M_bar, dtype=float)
         self.dt = float(dt)
-        self.startup = 2.0 * dt if startup is None else float(startup)
-        if self.startup < 2.0 * dt * (1 - 1e-12):
+        if isinstance(delay_steps, bool) or not isinstance(delay_steps, int) or delay_steps < 1:
+            raise ScenarioError(f"TDE delay must be an integer >= 1 control period, got "
+                                f"{delay_steps!r}", key="tde_delay_steps", value=delay_steps)
+        self.delay_steps = delay_steps
+        minimum = (delay_steps + 1) * dt
+        self.startup = minimum if startup is None else float(startup)
+        if self.startup < minimum * (1 - 1e-12):
             raise ScenarioError(
-                f"TDE start-up window must be >= 2 control periods ({2 * dt} s), got {startup}",
+                f"TDE start-up window must be >= {delay_steps + 1} control periods "
+                f"({minimum} s), got {startup}",
                 key="tde_startup", value=startup,
             )
         if filter_hz is not None and not (math.isfinite(filter_hz) and filter_hz > 0):
@@ -48,34 +58,35 @@ class TimeDelayEstimator:
         # Discrete first-order filter y += a (x − y), a = Δt / (τ_f + Δt), τ_f = 1 / (2π f_c).
         self._alpha = 1.0 if filter_hz is None else dt / (1.0 / (2 * math.pi * filter_hz) + dt)
         n = self.M_bar.size
-        self._q1 = np.zeros(n)
-        self._q2 = np.zeros(n)
-        self._tau1 = np.zeros(n)
-        self._ddq = np.zeros(n)
+        self.reset(np.zeros(n), np.zeros(n))
 
     def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:
         """At rest at ``q0`` with the held command ``tau0``: past positions are ``q0``."""
-        self._q1 = np.array(q0, dtype=float)
-        self._q2 = np.array(q0, dtype=float)
-        self._tau1 = np.array(tau0, dtype=float)
-        self._ddq = np.zeros_like(self._q1)
+        L = self.delay_steps
+        q0 = np.array(q0, dtype=float)
+        # _q[i] = q(t − (i + 1) Δt) before the current sample is added; _tau[i] likewise.
+        self._q = [q0.copy() for _ in range(L + 1)]
+        self._tau = [np.array(tau0, dtype=float) for _ in range(L)]
+        self._ddq = np.zeros_like(q0)
 
     @property
     def acceleration(self) -> np.ndarray:
-        """The (filtered) estimate of q̈(t − Δt) used by the last :meth:`estimate` [rad/s²]."""
+        """The (filtered) estimate of q̈(t − LΔt) used by the last :meth:`estimate` [rad/s²]."""
         return self._ddq
 
     def estimate(self, t: float, q: np.ndarray) -> np.ndarray:
         """f̂(t) [N·m] from the measured ``q`` at time ``t``; shifts the position history."""
+        L = self.delay_steps
+        q = np.array(q, dtype=float)
+        hist = [q, *self._q]  # hist[i] = q(t − i Δt)
         if t > self.startup + 1e-12 * self.dt:
-            raw = (q - 2.0 * self._q1 + self._q2) / (self.dt * self.dt)
+            raw = (hist[L - 1] - 2.0 * hist[L] + hist[L + 1]) / (self.dt * self.dt)
             self._ddq = self._ddq + self._alpha * (raw - self._ddq)
         else:
             self._ddq = np.zeros_like(q)
-        self._q2 = self._q1
-        self._q1 = np.array(q, dtype=float)
-        return self._tau1 - self.M_bar * self._ddq
+        self._q = hist[: L + 1]
+        return self._tau[L - 1] - self.M_bar * self._ddq
 
     def record(self, tau: np.ndarray) -> None:
-        """Store the command applied now: it is τ_m(t − Δt) at the next sample."""
-        self._tau1 = np.array(tau, dtype=float)
+        """Store the command applied now: it is τ_m(t − LΔt) L samples later."""
+        self._tau = [np.array(tau, dtype=float), *self._tau[: self.delay_steps - 1]]

@@ -13,12 +13,13 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from .arm import DefaultTransmissionWarning
+from .arm import DefaultTransmissionWarning, load_arm
 from .control import CONTROLLERS
 from .errors import CdmArmError, SimulationDiverged
 from .report import plot_compare, plot_run, write_report
 from .scenario import Scenario, load_scenario, run_scenario
 from .simulate import SimulationResult
+from .urdf_check import check_urdf_text, missing_meshes
 
 __all__ = ["main"]
 
@@ -63,9 +64,6 @@ def _summary(result: SimulationResult, threshold: float) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario)
-    if args.controller not in CONTROLLERS:
-        raise UsageError(f"unknown controller {args.controller!r}; choose one of "
-                         f"{sorted(CONTROLLERS)}")
     out = Path(args.out)
     result, code = _run_one(scenario, args.controller, out, not args.no_plots,
                             None if not args.quiet else False)
@@ -78,9 +76,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario)
     names = args.controllers.split(",") if args.controllers else scenario.controller_names()
-    unknown = [c for c in names if c not in CONTROLLERS]
+    known = set(CONTROLLERS) | set(scenario.data.get("controllers", {}))
+    unknown = [c for c in names if c not in known]
     if unknown:
-        raise UsageError(f"unknown controller(s) {unknown}; choose from {sorted(CONTROLLERS)}")
+        raise UsageError(f"unknown controller(s) {unknown}; choose from {sorted(known)}")
     out = Path(args.out)
     results: dict[str, SimulationResult] = {}
     worst = EXIT_OK
@@ -99,6 +98,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {report}")
     return worst
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Validate a scenario, or an arm (URDF path or robot name) with its transmission."""
+    target = args.target
+    if target.endswith(".toml"):
+        scenario = _load(target)
+        arm = scenario.build_arm()
+        print(f"{target}: valid scenario '{scenario.name}' on {arm!r}")
+        return EXIT_OK
+    arm = load_arm(target, args.transmission)
+    summary = check_urdf_text(arm.urdf_path.read_text(encoding="utf-8"), arm.urdf_path)
+    for uri in missing_meshes(summary, arm.urdf_path, arm.package_dirs):
+        print(f"cdm-arm: warning: {arm.urdf_path}: mesh file not found: {uri} (dynamics are "
+              "fine; a viewer will draw this link without it)", file=sys.stderr)
+    print(f"{target}: valid arm {arm!r}, transmission from {arm.transmission.source}")
+    return EXIT_OK
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -130,6 +146,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the per-run PNG plots")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("check", help="validate a scenario, or an arm and its transmission")
+    p.add_argument("target", help="scenario TOML, URDF path or example-robot-data name")
+    p.add_argument("--transmission", help="transmission TOML (default: sidecar or rule)")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("view", help="serve the web viewer on run or compare folders")
     p.add_argument("dirs", nargs="+", help="run folders, or compare folders")

@@ -13,6 +13,9 @@ file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
     [envelope.high] ...
     [disturbance]  kind = "cosine", amplitude, omega [rad/s], phase, offset   (or "none")
     [controllers.astmftsm]  gain = value ...         (overrides of the defaults)
+    [controllers.filtered]  type = "astmftsm", tde_filter_hz = 50.0   (a labelled variant)
+    [faults]       noise_std [rad], seed, torque_limit [N·m], payload_change = [t, kg],
+                   stiffness_drop = [t, factor], dropped_samples, delayed_samples
 """
 
 from __future__ import annotations
@@ -32,7 +35,9 @@ from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError
 from .reference import Quintic
-from .simulate import DEFAULT_CONVERGENCE_THRESHOLD, SimulationResult, simulate
+from .simulate import (
+    DEFAULT_CONVERGENCE_THRESHOLD, Faults, SimulationResult, check_feasible, simulate,
+)
 
 __all__ = ["Scenario", "load_scenario", "run_scenario"]
 
@@ -84,7 +89,12 @@ _TOP = {
     "transmission": (STRING, False), "duration": (NUMBER, True),
     "control_period": (NUMBER, False), "convergence_threshold": (NUMBER, False),
     "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
-    "disturbance": (TABLE, False), "controllers": (TABLE, False),
+    "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
+}
+_FAULTS = {
+    "noise_std": (NUMBERS, False), "seed": (NUMBER, False), "torque_limit": (NUMBERS, False),
+    "payload_change": (NUMBERS, False), "stiffness_drop": (NUMBERS, False),
+    "dropped_samples": (NUMBERS, False), "delayed_samples": (NUMBERS, False),
 }
 _TRAJ = {"units": (STRING, False), "t0": (NUMBER, False), "t1": (NUMBER, True),
          "q0": (NUMBERS, True), "q1": (NUMBERS, True), "v0": (NUMBERS, False),
@@ -231,13 +241,60 @@ class Scenario:
         return named or list(CONTROLLERS)
 
     def build_controller(self, name: str, n: int) -> Controller:
-        gains = self.data.get("controllers", {}).get(name, {})
+        """The controller of label ``name``: a known controller, or a variant table of the
+        file (``[controllers.<label>]`` with ``type = "<controller>"``)."""
+        table = self.data.get("controllers", {})
+        if name not in table and name not in CONTROLLERS:
+            known = sorted(set(CONTROLLERS) | set(table))
+            raise ScenarioError(f"unknown controller {name!r}; choose one of {known}",
+                                source=self.source, key="controller", value=name)
+        gains = dict(table.get(name, {}))
+        kind = gains.pop("type", name)
         try:
-            return make_controller(name, n, self.control_period, gains,
-                                   key=f"controllers.{name}" if gains else "controller")
+            ctrl = make_controller(kind, n, self.control_period, gains,
+                                   key=f"controllers.{name}" if name in table else "controller")
         except ScenarioError as exc:
             raise ScenarioError(exc.reason,
                                 source=self.source, key=exc.key, value=exc.value) from None
+        ctrl.label = name
+        return ctrl
+
+    def build_faults(self) -> Faults:
+        f = self.data.get("faults")
+        if f is None:
+            return Faults()
+
+        def pair(key: str) -> tuple[float, float] | None:
+            if key not in f:
+                return None
+            v = f[key]
+            if not isinstance(v, list) or len(v) != 2:
+                raise ScenarioError("expected [time [s], value]", source=self.source,
+                                    key=f"faults.{key}", value=v)
+            return (float(v[0]), float(v[1]))
+
+        def indices(key: str) -> tuple[int, ...]:
+            v = f.get(key, [])
+            v = v if isinstance(v, list) else [v]
+            if any(not isinstance(k, int) or k < 0 for k in v):
+                raise ScenarioError(f"expected sample indices (integers >= 0), got {v!r}",
+                                    source=self.source, key=f"faults.{key}", value=v)
+            return tuple(v)
+
+        seed = f.get("seed")
+        if seed is not None and (not isinstance(seed, int) or seed < 0):
+            raise ScenarioError(f"expected an integer >= 0, got {seed!r}", source=self.source,
+                                key="faults.seed", value=seed)
+        try:
+            return Faults(
+                noise_std=f.get("noise_std", 0.0), seed=seed,
+                torque_limit=f.get("torque_limit"), payload_change=pair("payload_change"),
+                stiffness_drop=pair("stiffness_drop"), dropped_samples=indices("dropped_samples"),
+                delayed_samples=indices("delayed_samples"),
+            )
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                value=exc.value) from None
 
     def initial_position(self, n: int) -> np.ndarray | None:
         if "q0" not in self.data:
@@ -250,11 +307,23 @@ class Scenario:
         a bad scenario fails before any run."""
         arm = self.build_arm()
         n = arm.n_joints
-        self.build_reference(n)
-        self.build_envelope(n)
+        reference = self.build_reference(n)
+        envelope = self.build_envelope(n)
         self.build_disturbance(n)
+        q0 = self.initial_position(n)
+        try:
+            check_feasible(arm, reference, envelope, reference(0.0).q if q0 is None else q0,
+                           self.duration, self.control_period)
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                value=exc.value) from None
         for name in self.data.get("controllers", {}):
             self.build_controller(name, n)
+        faults = self.build_faults()
+        for key in ("noise_std", "torque_limit"):
+            value = getattr(faults, key)
+            if value is not None and np.ndim(value) == 1:
+                self._vec(value, n, f"faults.{key}")
 
 
 def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
@@ -269,12 +338,20 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
     if "disturbance" in data:
         _kind(data["disturbance"], _DIST, "disturbance.", source)
     for name, gains in data.get("controllers", {}).items():
-        if name not in CONTROLLERS:
-            raise ScenarioError(f"unknown controller; choose from {sorted(CONTROLLERS)}",
-                                source=source, key=f"controllers.{name}", value=name)
         if not isinstance(gains, dict):
             raise ScenarioError("expected a table of gains", source=source,
                                 key=f"controllers.{name}", value=gains)
+        kind = gains.get("type", name)
+        if kind not in CONTROLLERS:
+            what = "controller type" if "type" in gains else "controller"
+            raise ScenarioError(
+                f"unknown {what} {kind!r}; choose from {sorted(CONTROLLERS)} (a variant "
+                "table needs type = \"<controller>\")",
+                source=source, key=f"controllers.{name}" + (".type" if "type" in gains else ""),
+                value=kind,
+            )
+    if "faults" in data:
+        _check_table(data["faults"], _FAULTS, "faults.", source)
     duration = float(data["duration"])
     dt = float(data.get("control_period", 1e-3))
     if not (math.isfinite(duration) and duration > 0):
@@ -330,11 +407,12 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
     envelope = scenario.build_envelope(n)
     disturbance = scenario.build_disturbance(n)
     ctrl = scenario.build_controller(controller, n)
+    faults = scenario.build_faults()
     try:
         return simulate(
             arm, ctrl, reference, envelope, duration=scenario.duration,
             dt=scenario.control_period, disturbance=disturbance,
-            q0=scenario.initial_position(n), progress=progress,
+            q0=scenario.initial_position(n), progress=progress, faults=faults,
             meta={"scenario": scenario.name,
                   "scenario_file": str(scenario.source) if scenario.source else None,
                   "arm_source": scenario.arm, "gains": ctrl_gains(ctrl),

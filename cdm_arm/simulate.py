@@ -391,7 +391,7 @@ def simulate(
     if progress is None or progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=K, desc=f"{controller.name} on {arm.name}", unit="step", delay=1.0,
+        bar = tqdm(total=K, desc=f"{controller.label} on {arm.name}", unit="step", delay=1.0,
                    leave=False, mininterval=0.5)
     violation: EnvelopeViolation | None = None
     diverged: SimulationDiverged | None = None
@@ -464,7 +464,8 @@ def simulate(
         info["faults"] = faults.describe()
     result = SimulationResult(
         t=t_arr[sl].copy(), **{name: arr[sl].copy() for name, arr in buf.items()},
-        joint_names=arm.joint_names, controller=controller.name, duration=float(duration),
+        joint_names=arm.joint_names, controller=controller.label,
+        duration=float(duration),
         dt=float(dt), violation=violation, diverged=None if diverged is None else str(diverged),
         wall_time_s=wall, meta=info,
     )

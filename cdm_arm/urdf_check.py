@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["UrdfSummary", "check_urdf_text"]
+__all__ = ["UrdfSummary", "check_urdf_text", "missing_meshes"]
 
 _JOINT_TYPES = {"revolute", "continuous", "prismatic", "fixed", "floating", "planar"}
 
@@ -202,3 +202,26 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
     meshes = tuple(m.get("filename", "") for m in root.iter("mesh"))
     return UrdfSummary(robot_name=root.get("name", Path(str(source)).stem), mesh_files=meshes,
                        joint_types=joints)
+
+
+def missing_meshes(summary: UrdfSummary, urdf_path: Path,
+                   package_dirs: tuple[str, ...] = ()) -> list[str]:
+    """Mesh files of the URDF that do not exist (fine for dynamics, a warning for viewers).
+
+    ``package://pkg/rest`` is looked up as ``<d>/pkg/rest`` and ``<d>/rest`` for each of
+    ``package_dirs`` and their two parent folders; relative paths against the URDF's folder;
+    ``file://`` stripped."""
+    missing = []
+    for uri in summary.mesh_files:
+        if uri.startswith("package://"):
+            rest = uri[len("package://"):]
+            tail = rest.split("/", 1)[1] if "/" in rest else rest
+            roots = [a for d in package_dirs for a in (Path(d), *list(Path(d).parents)[:2])]
+            candidates = [r / rest for r in roots] + [r / tail for r in roots]
+            candidates.append(urdf_path.parent / tail)
+        else:
+            path = Path(uri.removeprefix("file://"))
+            candidates = [path if path.is_absolute() else urdf_path.parent / path]
+        if not any(c.is_file() for c in candidates):
+            missing.append(uri)
+    return missing

@@ -135,6 +135,8 @@ class Controller(ABC):
             raise ScenarioError(f"control period must be > 0 [s], got {dt!r}",
                                 key="control_period", value=dt)
         self.n, self.dt = n, float(dt)
+        #: Label of this controller in results (a scenario's variant name, else ``name``).
+        self.label = self.name
 
     @abstractmethod
     def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:

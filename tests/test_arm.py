@@ -103,7 +103,7 @@ def test_mdot_minus_2c_is_skew_and_nle(any_arm: Arm, seed: int) -> None:
     )
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(st.lists(st.floats(-3.0, 3.0), min_size=7, max_size=7),
        st.lists(st.floats(-2.0, 2.0), min_size=7, max_size=7))
 def test_property_dynamics_consistency(q_raw: list[float], dq_raw: list[float]) -> None:

@@ -55,7 +55,7 @@ def test_quintic_rejects_bad_times() -> None:
 E_H_L = st.tuples(st.floats(0.01, 1.0), st.floats(0.01, 1.0), st.floats(0.02, 0.98))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(E_H_L)
 def test_barrier_partials_by_finite_differences(args: tuple[float, float, float]) -> None:
     high, low, frac = args

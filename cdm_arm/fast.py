@@ -1,0 +1,1208 @@
+"""A fused, compiled closed loop: the same equations as :func:`cdm_arm.simulate.simulate`,
+fast (issue 5, part 1) and batched over a leading axis (the engine of :mod:`cdm_arm.batch`).
+
+What is fused and what is not:
+
+* The rigid-body dynamics stay in Pinocchio: one ``pinocchio.computeABADerivatives`` per
+  Rosenbrock step (∂q̈/∂q, ∂q̈/∂q̇, M⁻¹, q̈) and one ``pinocchio.aba`` per further stage
+  (``pinocchio.abaInParallel`` over a :class:`pinocchio.ModelPool` in batch mode), called from
+  Python on preallocated arrays. Their outputs are read in place: Pinocchio keeps them in its
+  ``Data`` (``ddq_dq``, ``ddq_dv``, ``Minv``, ``ddq``) at fixed addresses, which the kernels
+  read through pointers, so nothing is copied or allocated per step.
+* Everything else of a control sample is a numba kernel working on preallocated buffers with a
+  leading batch axis: the cable / motor / friction terms and the 4n×4n Jacobian, its LU
+  factorisation (partial pivoting) and the stage solves of the Rosenbrock method (the
+  tableaus of :mod:`cdm_arm.plant`), the controller laws (AST-MFTSM, AST-NFTSM, TDC and the
+  shared TDE, same order of updates, start-up rule and clamps as :mod:`cdm_arm.control`), the
+  envelope check, faults (noise, delay, dropped samples, torque limit), recording and the
+  running metrics.
+
+Per control sample on the paper's arm that is 6 Pinocchio calls and 6 kernel calls.
+
+The reference, envelope and (non-cosine) disturbance are sampled once for all sample times
+with the same NumPy expressions as their ``__call__``; a :class:`~cdm_arm.envelope.CallableBound`
+or a plain callable disturbance is sampled by calling it at every sample time.
+
+Results agree with :func:`~cdm_arm.simulate.simulate` to round-off (the LU and a few
+elementary functions are not LAPACK's / NumPy's bit for bit): ``tests/test_fast.py`` checks
+max |Δq| < 1e-9 on the paper case and equal metrics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numba as nb
+import numpy as np
+import pinocchio as pin
+from numba import types
+from numba.extending import intrinsic
+
+from .arm import Arm
+from .control.astmftsm import BARRIER_CLAMP, AstMftsm
+from .control.base import Controller
+from .control.nftsm import Nftsm
+from .control.tdc import Tdc
+from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
+from .envelope import Envelope, ExponentialBound
+from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from .plant import DIVERGENCE_LIMIT, FlexiblePlant, RosenbrockTableau
+from .reference import Quintic
+from .simulate import Faults, SimulationResult, check_feasible
+
+__all__ = ["simulate_fast", "Engine", "sample_reference", "sample_envelope",
+           "controller_params", "CONTROLLER_CODES", "warmup"]
+
+#: Controller name -> code of the compiled law.
+CONTROLLER_CODES = {"astmftsm": 0, "nftsm": 1, "tdc": 2}
+
+# Record channels (per element, per sample, per joint).
+_R_Q, _R_DQ, _R_E, _R_TAU, _R_TD, _R_S, _R_K1 = range(7)
+_NREC = 7
+# Running-metric accumulators (per element, per joint).
+(_A_SE2, _A_MAXE, _A_FINE, _A_ST2, _A_MAXT, _A_SDT, _A_MARG, _A_PREVT) = range(8)
+_NACC = 8
+# Integer status per element.
+(_S_ACTIVE, _S_LAST, _S_VK, _S_VJ, _S_DKIND, _S_DIDX, _S_DSTEP) = range(7)
+_NSTAT = 7
+# Float status per element.
+(_F_VE, _F_VB, _F_DT, _F_DV) = range(4)
+_NSTATF = 4
+# Plant parameters (per element, per joint).
+(_P_J, _P_DM, _P_DS, _P_KS, _P_FV, _P_FC, _P_VS) = range(7)
+_NPP = 7
+
+
+# ---------------------------------------------------------------------- pointer access
+@intrinsic
+def _as_ptr(typingctx, addr):  # noqa: ARG001 - numba intrinsic signature
+    """int64 address -> float64* (to read Pinocchio's Data buffers in place)."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):  # noqa: ARG001
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+
+    return sig, codegen
+
+
+@nb.njit(cache=True, inline="always")
+def _view(addr, size):
+    return nb.carray(_as_ptr(addr), (size,))
+
+
+# ---------------------------------------------------------------------- linear algebra
+@nb.njit(cache=True)
+def _lu_factor(A, piv, m):
+    """In-place LU with partial pivoting (LAPACK dgetf2's algorithm)."""
+    for k in range(m):
+        p = k
+        amax = abs(A[k, k])
+        for i in range(k + 1, m):
+            v = abs(A[i, k])
+            if v > amax:
+                amax = v
+                p = i
+        piv[k] = p
+        if p != k:
+            for j in range(m):
+                tmp = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = tmp
+        if A[k, k] != 0.0:
+            inv = 1.0 / A[k, k]
+            for i in range(k + 1, m):
+                A[i, k] *= inv
+        for i in range(k + 1, m):
+            lik = A[i, k]
+            if lik != 0.0:
+                for j in range(k + 1, m):
+                    A[i, j] -= lik * A[k, j]
+
+
+@nb.njit(cache=True)
+def _lu_solve(A, piv, b, m):
+    """Solve in place with the factors of :func:`_lu_factor`."""
+    for k in range(m):
+        p = piv[k]
+        if p != k:
+            tmp = b[k]
+            b[k] = b[p]
+            b[p] = tmp
+    for i in range(m):
+        s = b[i]
+        for j in range(i):
+            s -= A[i, j] * b[j]
+        b[i] = s
+    for i in range(m - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, m):
+            s -= A[i, j] * b[j]
+        b[i] = s / A[i, i]
+
+
+# ---------------------------------------------------------------------- plant pieces
+@nb.njit(cache=True)
+def _pin_inputs(x, pp, td, tau_m, pq, pv, pt, n):
+    """Pinocchio's (q, q̇, τ) for the link ABA at state x: τ = τ_s − f_r(q̇) − τ_d."""
+    for j in range(n):
+        q = x[j]
+        th = x[n + j]
+        v = x[2 * n + j]
+        w = x[3 * n + j]
+        tau_s = pp[_P_DS, j] * (w - v) + pp[_P_KS, j] * (th - q)
+        fr = pp[_P_FV, j] * v + pp[_P_FC, j] * math.tanh(v / pp[_P_VS, j])
+        pq[j] = q
+        pv[j] = v
+        pt[j] = tau_s - fr - td[j]
+
+
+@nb.njit(cache=True)
+def _f_value(x, ddq, pp, tau_m, f, n):
+    """ẋ = [q̇, θ̇, q̈ (Pinocchio), θ̈] at x."""
+    for j in range(n):
+        q = x[j]
+        th = x[n + j]
+        v = x[2 * n + j]
+        w = x[3 * n + j]
+        tau_s = pp[_P_DS, j] * (w - v) + pp[_P_KS, j] * (th - q)
+        f[j] = v
+        f[n + j] = w
+        f[2 * n + j] = ddq[j]
+        f[3 * n + j] = (tau_m[j] - tau_s - pp[_P_DM, j] * w) / pp[_P_J, j]
+
+
+@nb.njit(cache=True)
+def _next_point(i, X, KS, tab_a, XI, m):
+    """XI = x + Σ_j a_ij k_j (terms with a_ij = 0 skipped, as in FlexiblePlant)."""
+    for r in range(m):
+        XI[r] = X[r]
+    for j in range(i):
+        a = tab_a[i, j]
+        if a != 0.0:
+            for r in range(m):
+                XI[r] += a * KS[j, r]
+
+
+@nb.njit(cache=True)
+def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, tab_a,
+            tab_m, gamma, h, n):
+    """First Rosenbrock stage for every active element: exact Jacobian (Pinocchio's
+    derivatives read in place), LU of I/(hγ) − J, k_0, and the inputs of stage 1."""
+    m = 4 * n
+    inv_hg = 1.0 / (h * gamma)
+    for b in range(X.shape[0]):
+        if active[b] == 0:
+            continue
+        x = X[b]
+        pp = PP[b]
+        dqm = _view(PTRS[b, 0], n * n)
+        dvm = _view(PTRS[b, 1], n * n)
+        mim = _view(PTRS[b, 2], n * n)
+        ddq = _view(PTRS[b, 3], n)
+        s0 = STRD[b, 0]
+        s1 = STRD[b, 1]
+        A = LU[b]
+        for r in range(m):
+            for c in range(m):
+                A[r, c] = 0.0
+        for j in range(n):
+            J = pp[_P_J, j]
+            ks = pp[_P_KS, j]
+            ds = pp[_P_DS, j]
+            # Constant rows (kinematics and motor), as FlexiblePlant._jac_const.
+            A[j, 2 * n + j] = -1.0
+            A[n + j, 3 * n + j] = -1.0
+            A[3 * n + j, j] = -(ks / J)
+            A[3 * n + j, n + j] = -(-ks / J)
+            A[3 * n + j, 2 * n + j] = -(ds / J)
+            A[3 * n + j, 3 * n + j] = -(-(ds + pp[_P_DM, j]) / J)
+        dfr = DFR[b]
+        for j in range(n):
+            th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
+            dfr[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th)
+                                     / pp[_P_VS, j])
+        for i in range(n):
+            for j in range(n):
+                mi = mim[i * s0 + j * s1]
+                ks = pp[_P_KS, j]
+                A[2 * n + i, j] = -(dqm[i * s0 + j * s1] - mi * ks)
+                A[2 * n + i, n + j] = -(mi * ks)
+                A[2 * n + i, 2 * n + j] = -(dvm[i * s0 + j * s1] - mi * dfr[j])
+                A[2 * n + i, 3 * n + j] = -(mi * pp[_P_DS, j])
+        for r in range(m):
+            A[r, r] += inv_hg
+        _lu_factor(A, PIV[b], m)
+        f = F[b]
+        _f_value(x, ddq, pp, TAUM[b], f, n)
+        k = KS[b, 0]
+        for r in range(m):
+            k[r] = f[r]
+        _lu_solve(A, PIV[b], k, m)
+        xn = XN[b]
+        for r in range(m):
+            xn[r] = x[r]
+        for r in range(m):
+            xn[r] += tab_m[0] * k[r]
+        if tab_m.shape[0] > 1:
+            _next_point(1, x, KS[b], tab_a, XI[b], m)
+            _pin_inputs(XI[b], pp, TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
+
+
+@nb.njit(cache=True)
+def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
+           PIN, PTRS, ACCA, acc_ptr, tab_a, tab_c, tab_m, h, n):
+    """Stage i >= 1 for every active element (f from Pinocchio's q̈ when ``new_eval``), and
+    the inputs of stage i+1 (``next_eval``), or x = x_new after the last stage."""
+    m = 4 * n
+    for b in range(X.shape[0]):
+        if active[b] == 0:
+            continue
+        pp = PP[b]
+        f = F[b]
+        if new_eval:
+            if acc_ptr:
+                ddq = _view(PTRS[b, 3], n)
+            else:
+                ddq = ACCA[b]
+            _f_value(XI[b], ddq, pp, TAUM[b], f, n)
+        ks = KS[b]
+        k = ks[i]
+        for r in range(m):
+            k[r] = f[r]
+        for j in range(i):
+            cj = tab_c[i, j] / h
+            for r in range(m):
+                k[r] += cj * ks[j, r]
+        _lu_solve(LU[b], PIV[b], k, m)
+        xn = XN[b]
+        mi = tab_m[i]
+        for r in range(m):
+            xn[r] += mi * k[r]
+        if last:
+            x = X[b]
+            for r in range(m):
+                x[r] = xn[r]
+        elif next_eval:
+            _next_point(i + 1, X[b], ks, tab_a, XI[b], m)
+            _pin_inputs(XI[b], pp, TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
+
+
+@nb.njit(cache=True)
+def _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t_new, k, limit, n):
+    """Divergence check of the new states (FlexiblePlant.step's rule); Pinocchio inputs for
+    the next step's derivatives are prepared by the controller kernel. Returns the number of
+    elements that stopped."""
+    stopped = 0
+    m = 4 * n
+    for b in range(X.shape[0]):
+        if active[b] == 0:
+            continue
+        x = X[b]
+        for r in range(m):
+            v = x[r]
+            if not (abs(v) <= limit):  # non-finite or too large
+                active[b] = 0
+                STAT[b, _S_ACTIVE] = 0
+                STAT[b, _S_DKIND] = 2
+                STAT[b, _S_DIDX] = r
+                STAT[b, _S_DSTEP] = k + 1
+                STAT[b, _S_LAST] = k
+                STATF[b, _F_DT] = t_new
+                STATF[b, _F_DV] = v
+                stopped += 1
+                break
+    return stopped
+
+
+@nb.njit(cache=True)
+def _substep_inputs(active, X, PP, TAUM, TD, PIN, n):
+    for b in range(X.shape[0]):
+        if active[b] != 0:
+            _pin_inputs(X[b], PP[b], TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
+
+
+# ---------------------------------------------------------------------- controllers
+@nb.njit(cache=True, inline="always")
+def _sign(x):
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    if x == 0.0:
+        return 0.0
+    return x  # nan
+
+
+@nb.njit(cache=True)
+def _tde_estimate(t, qm, QH, L, t_thr, alpha_f, M_bar, ddq, fhat, TH, dt, n):
+    """TimeDelayEstimator.estimate: f̂ = τ(t − LΔt) − M̃ q̈(t − LΔt); shifts the history."""
+    if t > t_thr:
+        for j in range(n):
+            h0 = qm[j] if L - 1 == 0 else QH[L - 2, j]
+            h1 = QH[L - 1, j]
+            h2 = QH[L, j]
+            raw = (h0 - 2.0 * h1 + h2) / (dt * dt)
+            ddq[j] = ddq[j] + alpha_f * (raw - ddq[j])
+    else:
+        for j in range(n):
+            ddq[j] = 0.0
+    for i in range(L, 0, -1):
+        for j in range(n):
+            QH[i, j] = QH[i - 1, j]
+    for j in range(n):
+        QH[0, j] = qm[j]
+    for j in range(n):
+        fhat[j] = TH[L - 1, j] - M_bar[j] * ddq[j]
+
+
+@nb.njit(cache=True)
+def _tde_record(tau, TH, L, n):
+    for i in range(L - 1, 0, -1):
+        for j in range(n):
+            TH[i, j] = TH[i - 1, j]
+    for j in range(n):
+        TH[0, j] = tau[j]
+
+
+@nb.njit(cache=True)
+def _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, cp, csc, cst, QH, TH, L, t_thr,
+         alpha_f, dt, tau, S_out, k1_out, fhat, n):
+    """One controller sample (same equations and order as cdm_arm/control/*.py)."""
+    if code == 0:  # AST-MFTSM
+        M_bar = cp[0]
+        k3 = cp[1]
+        varpi = cp[2]
+        alpha = cp[3]
+        k1_rate = csc[0]
+        eps = csc[1]
+        eta_q = csc[2]
+        mu = csc[3]
+        decoupled = csc[5] != 0.0
+        z = cst[0]
+        k1 = cst[1]
+        eta_om = np.empty(n)
+        gam = np.empty(n)
+        ew = np.empty(n)
+        S = S_out
+        for j in range(n):
+            e = qm[j] - qr[j]
+            ew[j] = dqm[j] - dqr[j]
+            lo_c = -BARRIER_CLAMP * lo[j]
+            hi_c = BARRIER_CLAMP * hi[j]
+            e = max(e, lo_c) if not math.isnan(e) else e
+            e = min(e, hi_c) if not math.isnan(e) else e
+            if math.isinf(hi[j]):
+                eta = e
+                deta_dh = 0.0
+                deta_dl = 0.0
+                g = 1.0
+            else:
+                h = hi[j]
+                l_ = lo[j]
+                dh = h - e
+                dl = l_ + e
+                eta = h * l_ * e / (dh * dl)
+                deta_dh = -l_ * e * e / (dh * dh * dl)
+                deta_dl = h * e * e / (dh * dl * dl)
+                g = h * l_ * (e * e + h * l_) / (dh * dh * dl * dl)
+            eta_om[j] = deta_dh * dhi[j] + deta_dl * dlo[j]
+            gam[j] = g
+            S[j] = eta + varpi[j] * ew[j]
+        _tde_estimate(t, qm, QH, L, t_thr, alpha_f, M_bar, cst[2], fhat, TH, dt, n)
+        nrm_all = 0.0
+        if not decoupled:
+            ss = 0.0
+            for j in range(n):
+                ss += S[j] * S[j]
+            nrm_all = math.sqrt(ss)
+        for j in range(n):
+            nrm = abs(S[j]) if decoupled else nrm_all
+            beta1 = eta_om[j] + gam[j] * ew[j] - alpha[j] * fhat[j] - varpi[j] * ddqr[j]
+            if nrm > 0:
+                xi1 = S[j] / math.sqrt(nrm) + k3[j] * S[j]
+                xi2 = (0.5 * S[j] / nrm + 1.5 * k3[j] * S[j] / math.sqrt(nrm)
+                       + k3[j] * k3[j] * S[j])
+            else:
+                xi1 = 0.0 + k3[j] * S[j]
+                xi2 = 0.0 + k3[j] * k3[j] * S[j]
+            k1j = k1[j]
+            tau[j] = (-beta1 - k1j * xi1 + z[j]) / alpha[j]
+            k2 = eta_q * k1j
+            z[j] = z[j] - dt * k2 * xi2
+            if k1j > mu:
+                k1dot = k1_rate * nrm * _sign(nrm - eps)
+            else:
+                k1dot = mu
+            k1_out[j] = k1j
+            k1[j] = k1j + dt * k1dot
+        _tde_record(tau, TH, L, n)
+    elif code == 1:  # AST-NFTSM
+        M_bar = cp[0]
+        c1 = cp[1]
+        c2 = cp[2]
+        al = cp[3]
+        Delta = cp[4]
+        r1 = cp[5]
+        r2 = cp[6]
+        theta = csc[0]
+        omega = csc[1]
+        mu = csc[2]
+        eta = csc[3]
+        rho1_min = csc[4]
+        rho1_max = csc[5]
+        c4 = csc[7]
+        vv = cst[0]
+        rho1 = cst[1]
+        de_a = np.empty(n)
+        db_a = np.empty(n)
+        s_a = S_out
+        for j in range(n):
+            e = qm[j] - qr[j]
+            de = dqm[j] - dqr[j]
+            abs_e = abs(e)
+            sig_e = abs_e ** al[j] * _sign(e)
+            s_bar = de + c1[j] * e + c2[j] * sig_e
+            terminal = (s_bar == 0) or (abs_e >= Delta[j])
+            safe_e = abs_e if abs_e > 0 else 1.0
+            if terminal:
+                beta = sig_e
+                dbeta = (al[j] * safe_e ** (al[j] - 1) if abs_e > 0 else 0.0) * de
+            else:
+                beta = r1[j] * e + r2[j] * _sign(e) * e * e
+                dbeta = (r1[j] + 2 * r2[j] * abs_e) * de
+            s_a[j] = de + c1[j] * e + c2[j] * beta
+            de_a[j] = de
+            db_a[j] = dbeta
+        _tde_estimate(t, qm, QH, L, t_thr, alpha_f, M_bar, cst[2], fhat, TH, dt, n)
+        for j in range(n):
+            s = s_a[j]
+            r = rho1[j]
+            tau[j] = M_bar[j] * (ddqr[j] - c1[j] * de_a[j] - c2[j] * db_a[j]
+                                 - r * (math.sqrt(abs(s)) * _sign(s)) + vv[j]) + fhat[j]
+            rho2 = 2 * theta * r + c4
+            vv[j] = vv[j] - dt * rho2 * _sign(s)
+            if r > rho1_min:
+                rdot = omega * _sign(abs(s) - mu)
+            else:
+                rdot = eta
+            k1_out[j] = r
+            rho1[j] = min(r + dt * rdot, rho1_max)
+        _tde_record(tau, TH, L, n)
+    else:  # TDC
+        M_bar = cp[0]
+        Kp = cp[1]
+        Kd = cp[2]
+        _tde_estimate(t, qm, QH, L, t_thr, alpha_f, M_bar, cst[2], fhat, TH, dt, n)
+        for j in range(n):
+            e = qm[j] - qr[j]
+            de = dqm[j] - dqr[j]
+            tau[j] = M_bar[j] * (ddqr[j] - Kd[j] * de - Kp[j] * e) + fhat[j]
+            S_out[j] = de + Kd[j] * e
+            k1_out[j] = 0.0
+        _tde_record(tau, TH, L, n)
+
+
+@nb.njit(cache=True)
+def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH, LS, TTHR,
+             ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX, delayed, dropped, LIMIT, has_limit,
+             TAUM, TD, PREV, PP, PIN, REC, record, ACC, LASTABOVE, thr, STAT, STATF, limit):
+    """Sample k of simulate's loop for every active element: record, envelope check,
+    measurement faults, the law, the torque check, the applied torque, the running metrics,
+    and the Pinocchio inputs of the step. Returns the number of elements that stopped."""
+    B = X.shape[0]
+    n = X.shape[1] // 4
+    t = T[k]
+    qr = REF[k, 0]
+    dqr = REF[k, 1]
+    ddqr = REF[k, 2]
+    lo = ENV[k, 0]
+    hi = ENV[k, 1]
+    dlo = ENV[k, 2]
+    dhi = ENV[k, 3]
+    qm = np.empty(n)
+    dqm = np.empty(n)
+    tau = np.empty(n)
+    S = np.empty(n)
+    k1d = np.empty(n)
+    fhat = np.empty(n)
+    stopped = 0
+    for b in range(B):
+        if active[b] == 0:
+            continue
+        x = X[b]
+        # Disturbance at t.
+        td = TD[b]
+        if use_dtab:
+            for j in range(n):
+                td[j] = DTAB[k, j]
+        else:
+            for j in range(n):
+                td[j] = DIST[b, 0, j] * math.cos(DIST[b, 1, j] * t + DIST[b, 2, j]) + DIST[b, 3, j]
+        if record:
+            for j in range(n):
+                REC[b, _R_Q, k, j] = x[j]
+                REC[b, _R_DQ, k, j] = x[2 * n + j]
+                REC[b, _R_E, k, j] = x[j] - qr[j]
+        # Envelope.
+        viol_j = -1
+        for j in range(n):
+            e = x[j] - qr[j]
+            if not ((e > -lo[j]) and (e < hi[j])):
+                viol_j = j
+                break
+        stop_here = False
+        if STAT[b, _S_VK] < 0 and viol_j >= 0:
+            e = x[viol_j] - qr[viol_j]
+            STAT[b, _S_VK] = k
+            STAT[b, _S_VJ] = viol_j
+            STATF[b, _F_VE] = e
+            STATF[b, _F_VB] = hi[viol_j] if e >= hi[viol_j] else -lo[viol_j]
+            if uses_env:
+                stop_here = True
+        if not stop_here:
+            # Measurement: noise on q, then the delayed-sample swap.
+            ni = NIDX[b]
+            for j in range(n):
+                qm[j] = x[j] if ni < 0 else x[j] + NOISE[ni, k, j]
+                dqm[j] = x[2 * n + j]
+            if delayed[k]:
+                for j in range(n):
+                    tq = PREV[b, 0, j]
+                    tv = PREV[b, 1, j]
+                    PREV[b, 0, j] = qm[j]
+                    PREV[b, 1, j] = dqm[j]
+                    qm[j] = tq
+                    dqm[j] = tv
+            else:
+                for j in range(n):
+                    PREV[b, 0, j] = qm[j]
+                    PREV[b, 1, j] = dqm[j]
+            _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, CP[b], CSC[b], CST[b],
+                 QH[b], TH[b], LS[b], TTHR[b], ALF[b], dt, tau, S, k1d, fhat, n)
+            bad = -1
+            for j in range(n):
+                if not (abs(tau[j]) <= limit):
+                    bad = j
+                    break
+            if bad >= 0:
+                active[b] = 0
+                STAT[b, _S_ACTIVE] = 0
+                STAT[b, _S_DKIND] = 1
+                STAT[b, _S_DIDX] = bad
+                STAT[b, _S_DSTEP] = k
+                STAT[b, _S_LAST] = max(k - 1, 0)
+                STATF[b, _F_DT] = t
+                STATF[b, _F_DV] = tau[bad]
+                stopped += 1
+                continue
+            if not dropped[k]:
+                for j in range(n):
+                    v = tau[j]
+                    if has_limit:
+                        v = min(max(v, -LIMIT[b, j]), LIMIT[b, j])
+                    TAUM[b, j] = v
+        if record:
+            for j in range(n):
+                REC[b, _R_TAU, k, j] = TAUM[b, j]
+                REC[b, _R_TD, k, j] = td[j]
+                if not stop_here:
+                    REC[b, _R_S, k, j] = S[j]
+                    REC[b, _R_K1, k, j] = k1d[j]
+        # Running metrics of row k.
+        acc = ACC[b]
+        for j in range(n):
+            e = x[j] - qr[j]
+            ae = abs(e)
+            acc[_A_SE2, j] += e * e
+            if ae > acc[_A_MAXE, j] or math.isnan(ae):
+                acc[_A_MAXE, j] = ae
+            acc[_A_FINE, j] = ae
+            if ae >= thr:
+                LASTABOVE[b, j] = k
+            tm = TAUM[b, j]
+            acc[_A_ST2, j] += tm * tm
+            if abs(tm) > acc[_A_MAXT, j]:
+                acc[_A_MAXT, j] = abs(tm)
+            if k > 0:
+                acc[_A_SDT, j] += abs(tm - acc[_A_PREVT, j])
+            acc[_A_PREVT, j] = tm
+            marg = min(hi[j] - e, e + lo[j])
+            if marg < acc[_A_MARG, j]:
+                acc[_A_MARG, j] = marg
+        STAT[b, _S_LAST] = k
+        if stop_here:
+            active[b] = 0
+            STAT[b, _S_ACTIVE] = 0
+            stopped += 1
+            continue
+        if k < K:
+            _pin_inputs(x, PP[b], td, TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
+    return stopped
+
+
+# ---------------------------------------------------------------------- sampling
+def sample_reference(reference: Quintic, t: np.ndarray) -> np.ndarray:
+    """(N, 3, n): q_d, q̇_d, q̈_d at the times ``t``, the expressions of Quintic.__call__."""
+    n = reference.n
+    out = np.zeros((len(t), 3, n))
+    if type(reference) is not Quintic:
+        for i, ti in enumerate(t):
+            r = reference(float(ti))
+            out[i, 0], out[i, 1], out[i, 2] = r.q, r.dq, r.ddq
+        return out
+    k = reference.coefficients
+    moving = t < reference.t1
+    s = (np.maximum(t[moving], reference.t0) - reference.t0)[:, None]
+    out[moving, 0] = k[0] + s * (k[1] + s * (k[2] + s * (k[3] + s * (k[4] + s * k[5]))))
+    dq = k[1] + s * (2 * k[2] + s * (3 * k[3] + s * (4 * k[4] + s * 5 * k[5])))
+    ddq = 2 * k[2] + s * (6 * k[3] + s * (12 * k[4] + s * 20 * k[5]))
+    before = t[moving] < reference.t0
+    dq[before] = 0.0
+    ddq[before] = 0.0
+    out[moving, 1], out[moving, 2] = dq, ddq
+    out[~moving, 0] = reference.q1
+    return out
+
+
+def sample_envelope(envelope: Envelope, t: np.ndarray) -> np.ndarray:
+    """(N, 4, n): Ω_L, Ω_H, Ω̇_L, Ω̇_H at the times ``t``."""
+    n = envelope.n
+    out = np.zeros((len(t), 4, n))
+    for side, (iv, idv) in ((envelope.low, (0, 2)), (envelope.high, (1, 3))):
+        if isinstance(side, ExponentialBound):
+            decay = side.a * np.exp(-side.b * t[:, None])
+            out[:, iv], out[:, idv] = decay + side.c, -side.b * decay
+        else:
+            for i, ti in enumerate(t):
+                out[i, iv], out[i, idv] = side.values(float(ti))
+    return out
+
+
+def _disturbance_params(disturbance: Disturbance | Callable | None, n: int
+                        ) -> np.ndarray | None:
+    """(4, n) amplitude, omega, phase, offset of a cosine (or none) disturbance; None if the
+    disturbance must be sampled by calling it."""
+    if disturbance is None or type(disturbance) is NoDisturbance:
+        return np.zeros((4, n))
+    if type(disturbance) is CosineDisturbance:
+        return np.stack([disturbance.amplitude, disturbance.omega, disturbance.phase,
+                         disturbance.offset])
+    return None
+
+
+def controller_params(ctrl: Controller) -> tuple[int, np.ndarray, np.ndarray, dict[str, Any]]:
+    """(code, per-joint params (12, n), scalar params (8,), TDE settings) of a controller."""
+    n = ctrl.n
+    cp = np.zeros((12, n))
+    csc = np.zeros(8)
+    if type(ctrl) is AstMftsm:
+        code = 0
+        cp[0], cp[1], cp[2], cp[3] = ctrl.M_bar, ctrl.k3, ctrl.varpi, ctrl._alpha
+        csc[:6] = [ctrl.k1_rate, ctrl.epsilon, ctrl.eta_q, ctrl.mu, ctrl.k1_init,
+                   float(ctrl.decoupled)]
+    elif type(ctrl) is Nftsm:
+        code = 1
+        g = ctrl.gains
+        cp[0], cp[1], cp[2], cp[3] = ctrl.M_bar, ctrl.k1, ctrl.k2, ctrl.alpha
+        cp[4], cp[5], cp[6] = ctrl.Delta, ctrl.r1, ctrl.r2
+        for name in ("theta", "omega", "mu", "eta", "rho1_min", "rho1_max", "rho1_init"):
+            if np.ndim(getattr(g, name)) != 0:
+                raise ScenarioError("the fast engine takes scalar NFTSM gains", key=name,
+                                    value=getattr(g, name))
+        csc[:8] = [g.theta, g.omega, g.mu, g.eta, g.rho1_min, g.rho1_max, g.rho1_init,
+                   4 * g.theta**2]
+    elif type(ctrl) is Tdc:
+        code = 2
+        cp[0], cp[1], cp[2] = ctrl.M_bar, ctrl.Kp, ctrl.Kd
+    else:
+        raise ScenarioError(f"the fast engine has no compiled law for {type(ctrl).__name__}",
+                            key="controller", value=getattr(ctrl, "name", None))
+    tde = ctrl.tde
+    return code, cp, csc, {"L": tde.delay_steps, "startup": tde.startup,
+                           "alpha_f": tde._alpha}
+
+
+# ---------------------------------------------------------------------- the engine
+@dataclass
+class Element:
+    """One run of a batch: its arm (plant), controller, disturbance, noise and q0."""
+
+    arm: Arm
+    controller: Controller
+    disturbance: Any = None
+    noise_std: Any = 0.0
+    seed: int | None = None
+    torque_limit: Any = None
+
+
+class Engine:
+    """B closed loops stepped in lockstep on a leading batch axis.
+
+    Every element shares the reference, envelope, timing, controller *kind* and number of
+    joints; each has its own arm (masses, transmission), gains, TDE delay, disturbance,
+    noise and torque limit.
+
+    Args:
+        elements: The runs.
+        reference, envelope, duration, dt, q0: As for :func:`simulate`.
+        record: Keep the full trajectories (else only the running metrics).
+        parallel: Stage ABAs by ``pinocchio.abaInParallel`` on a ModelPool (batch); False:
+            ``pinocchio.aba`` per element (the single-run path, as FlexiblePlant).
+        threads: Threads of ``abaInParallel``.
+        method, substeps: Plant tableau and sub-steps (FlexiblePlant's).
+        threshold: Convergence threshold of the running metrics [rad].
+        dtab: Sampled disturbance (N, n) used by every element instead of cosines.
+        delayed, dropped: Sample-fault indices (shared).
+    """
+
+    def __init__(self, elements: list[Element], reference: Quintic, envelope: Envelope,
+                 duration: float, dt: float, q0: np.ndarray, record: bool = False,
+                 parallel: bool = True, threads: int = 1, method: str = "rodas4",
+                 substeps: int = 1, threshold: float = 1e-3, dtab: np.ndarray | None = None,
+                 delayed: tuple[int, ...] = (), dropped: tuple[int, ...] = ()) -> None:
+        self.elements = elements
+        B = self.B = len(elements)
+        arm0 = elements[0].arm
+        n = self.n = arm0.n_joints
+        names = {type(e.controller) for e in elements}
+        if len(names) != 1:
+            raise ScenarioError("a batch runs one controller kind", key="controller")
+        self.controller_name = elements[0].controller.name
+        self.uses_envelope = elements[0].controller.uses_envelope
+        self.duration, self.dt = float(duration), float(dt)
+        K = self.K = int(round(duration / dt))
+        N = self.N = K + 1
+        self.T = np.arange(N) * dt
+        self.REF = sample_reference(reference, self.T)
+        self.ENV = sample_envelope(envelope, self.T)
+        self.threshold = float(threshold)
+        self.record = record
+        self.parallel = parallel and B > 1
+        self.threads = threads
+        self.plants = [FlexiblePlant(e.arm, method, substeps) for e in elements]
+        tab: RosenbrockTableau = self.plants[0].tableau
+        self.tab = tab
+        self.tab_a = np.ascontiguousarray(tab.a, dtype=float)
+        self.tab_c = np.ascontiguousarray(tab.c, dtype=float)
+        self.tab_m = np.ascontiguousarray(tab.m, dtype=float)
+        self.new_eval = [tab.new_evaluation(i) for i in range(tab.stages)]
+        self.substeps = substeps
+        self.h = dt / substeps
+        s = tab.stages
+        m = 4 * n
+        self.X = np.zeros((B, m))
+        self.XN = np.zeros((B, m))
+        self.XI = np.zeros((B, m))
+        self.KS = np.zeros((B, s, m))
+        self.F = np.zeros((B, m))
+        self.LU = np.zeros((B, m, m))
+        self.PIV = np.zeros((B, m), dtype=np.int64)
+        self.PP = np.zeros((B, _NPP, n))
+        self.TAUM = np.zeros((B, n))
+        self.TD = np.zeros((B, n))
+        self.PREV = np.zeros((B, 2, n))
+        self.PIN = np.zeros((3, B, n))
+        self.ACCA = np.zeros((B, n))
+        self.PTRS = np.zeros((B, 4), dtype=np.int64)
+        self.STRD = np.zeros((B, 2), dtype=np.int64)
+        self.CP = np.zeros((B, 12, n))
+        self.CSC = np.zeros((B, 8))
+        self.CST = np.zeros((B, 3, n))
+        Ls = []
+        ctrl_info = []
+        for e in elements:
+            code, cp, csc, tde = controller_params(e.controller)
+            ctrl_info.append((code, cp, csc, tde))
+            Ls.append(tde["L"])
+        self.code = ctrl_info[0][0]
+        Lmax = max(Ls)
+        self.QH = np.zeros((B, Lmax + 1, n))
+        self.TH = np.zeros((B, Lmax, n))
+        self.LS = np.array(Ls, dtype=np.int64)
+        self.TTHR = np.zeros(B)
+        self.ALF = np.zeros(B)
+        self.DIST = np.zeros((B, 4, n))
+        self.use_dtab = dtab is not None
+        self.DTAB = np.zeros((1, n)) if dtab is None else np.ascontiguousarray(dtab)
+        self.LIMIT = np.full((B, n), np.inf)
+        self.has_limit = any(e.torque_limit is not None for e in elements)
+        self.delayed = np.zeros(N, dtype=np.bool_)
+        self.dropped = np.zeros(N, dtype=np.bool_)
+        for i in delayed:
+            if i < N:
+                self.delayed[i] = True
+        for i in dropped:
+            if i < N:
+                self.dropped[i] = True
+        # Noise, drawn exactly as simulate does (rng.normal(size=(N, n)) * std).
+        noise_rows = []
+        self.NIDX = np.full(B, -1, dtype=np.int64)
+        for b, e in enumerate(elements):
+            std = np.broadcast_to(np.asarray(e.noise_std, dtype=float), (n,))
+            if np.any(std > 0):
+                self.NIDX[b] = len(noise_rows)
+                noise_rows.append(np.random.default_rng(e.seed).normal(size=(N, n)) * std)
+        self.NOISE = np.stack(noise_rows) if noise_rows else np.zeros((1, 1, n))
+        self.models = [p._model for p in self.plants]
+        self.datas = [p._data for p in self.plants]
+        for b, (e, p) in enumerate(zip(elements, self.plants, strict=True)):
+            self._set_plant(b, p)
+            code, cp, csc, tde = ctrl_info[b]
+            self.CP[b], self.CSC[b] = cp, csc
+            self.TTHR[b] = tde["startup"] + 1e-12 * dt
+            self.ALF[b] = tde["alpha_f"]
+            dp = _disturbance_params(e.disturbance, n)
+            if dp is None and dtab is None:
+                raise ScenarioError("a batch element needs a cosine or no disturbance",
+                                    key="disturbance")
+            if dp is not None:
+                self.DIST[b] = dp
+            if e.torque_limit is not None:
+                self.LIMIT[b] = np.broadcast_to(np.asarray(e.torque_limit, dtype=float), (n,))
+        self.q0 = np.asarray(q0, dtype=float)
+        # Pool for abaInParallel: one model per element.
+        self.pool = None
+        if self.parallel:
+            self.pool = pin.ModelPool(self.models[0], B)
+            models = self.pool.getModels()
+            for b in range(B):
+                models[b] = self.models[b]
+            self._pool_models_ok = self._check_pool()
+        self.reset()
+
+    def _check_pool(self) -> bool:
+        """Whether the pool really holds the per-element models (else fall back to a loop)."""
+        pool_models = self.pool.getModels()
+        ok = all(abs(pool_models[b].inertias[pool_models[b].njoints - 1].mass
+                     - self.models[b].inertias[self.models[b].njoints - 1].mass) == 0.0
+                 for b in range(self.B))
+        if not ok:
+            self.parallel = False
+        return ok
+
+    def _set_plant(self, b: int, plant: FlexiblePlant) -> None:
+        self.plants[b] = plant
+        self.models[b] = plant._model
+        self.datas[b] = plant._data
+        self.PP[b] = np.stack([plant._J, plant._dm, plant._ds, plant._ks, plant._Fv,
+                               plant._Fc, plant._vs])
+        d = plant._data
+        arrs = [d.ddq_dq, d.ddq_dv, d.Minv, d.ddq]
+        for i, a in enumerate(arrs):
+            self.PTRS[b, i] = a.ctypes.data
+        ref = arrs[0]
+        self.STRD[b] = [ref.strides[0] // 8, ref.strides[1] // 8]
+        for a in arrs[1:3]:
+            if a.strides != ref.strides:
+                raise RuntimeError("unexpected layout of Pinocchio's derivative matrices")
+        self._keep = getattr(self, "_keep", {})
+        self._keep[b] = arrs  # keep the views (and so the Data buffers) referenced
+
+    def reset(self) -> None:
+        n, B = self.n, self.B
+        self.active = np.ones(B, dtype=np.int64)
+        self.STAT = np.zeros((B, _NSTAT), dtype=np.int64)
+        self.STAT[:, _S_ACTIVE] = 1
+        self.STAT[:, _S_VK] = -1
+        self.STAT[:, _S_VJ] = -1
+        self.STAT[:, _S_DSTEP] = -1
+        self.STATF = np.zeros((B, _NSTATF))
+        self.ACC = np.zeros((B, _NACC, n))
+        self.ACC[:, _A_MARG] = np.inf
+        self.LASTABOVE = np.full((B, n), -1, dtype=np.int64)
+        self.REC = (np.zeros((B, _NREC, self.N, n)) if self.record
+                    else np.zeros((1, _NREC, 1, n)))
+        self.CST[:] = 0.0
+        for b, (e, p) in enumerate(zip(self.elements, self.plants, strict=True)):
+            st = p.equilibrium_state(self.q0)
+            self.X[b] = st.x
+            hold = p.holding_torque(self.q0)
+            self.TAUM[b] = hold
+            self.PREV[b, 0], self.PREV[b, 1] = st.q, st.dq
+            L = int(self.LS[b])
+            self.QH[b] = self.q0
+            self.TH[b] = hold
+            if self.code == 0:
+                self.CST[b, 1] = e.controller.k1_init
+            elif self.code == 1:
+                self.CST[b, 1] = float(e.controller.gains.rho1_init)
+            del L
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, progress: Any = None, switches: list[tuple[float, list[FlexiblePlant]]]
+            | None = None) -> float:
+        """Run every element to its end; returns the wall time of the loop [s]."""
+        K, N, n, dt = self.K, self.N, self.n, self.dt
+        active = self.active
+        X, XN, XI, KS, F, LU, PIV = self.X, self.XN, self.XI, self.KS, self.F, self.LU, self.PIV
+        PP, TAUM, TD, PIN, PTRS, STRD = self.PP, self.TAUM, self.TD, self.PIN, self.PTRS, \
+            self.STRD
+        ACCA, DFR = self.ACCA, np.zeros((self.B, n))
+        tab_a, tab_c, tab_m = self.tab_a, self.tab_c, self.tab_m
+        gamma, h = float(self.tab.gamma), float(self.h)
+        stages = self.tab.stages
+        new_eval = self.new_eval
+        next_eval = [new_eval[i + 1] if i + 1 < stages else False for i in range(stages)]
+        T, REF, ENV = self.T, self.REF, self.ENV
+        code, uses_env = self.code, self.uses_envelope
+        CP, CSC, CST, QH, TH, LS, TTHR, ALF = (self.CP, self.CSC, self.CST, self.QH, self.TH,
+                                               self.LS, self.TTHR, self.ALF)
+        DIST, DTAB, use_dtab, NOISE, NIDX = self.DIST, self.DTAB, self.use_dtab, self.NOISE, \
+            self.NIDX
+        delayed, dropped, LIMIT, has_limit = self.delayed, self.dropped, self.LIMIT, \
+            self.has_limit
+        PREV, REC, record, ACC, LAB, thr = (self.PREV, self.REC, self.record, self.ACC,
+                                            self.LASTABOVE, self.threshold)
+        STAT, STATF = self.STAT, self.STATF
+        lim = float(DIVERGENCE_LIMIT)
+        substeps = self.substeps
+        cad, aba = pin.computeABADerivatives, pin.aba
+        models, datas = self.models, self.datas
+        PQ, PV, PT = PIN[0], PIN[1], PIN[2]
+        pq, pv, pt = list(PQ), list(PV), list(PT)
+        idx = [b for b in range(self.B) if active[b]]
+        parallel = self.parallel
+        acc_ptr = not parallel
+        pool, threads = self.pool, self.threads
+        if parallel:
+            PQT, PVT, PTT, ACCT = PQ.T, PV.T, PT.T, ACCA.T
+            abap = pin.abaInParallel
+        switches = list(switches or [])
+        wall0 = time.perf_counter()
+        for k in range(N):
+            while switches and T[k] >= switches[0][0] - 1e-12 * dt:
+                for b, plant in enumerate(switches.pop(0)[1]):
+                    self._set_plant(b, plant)
+                models, datas = self.models, self.datas
+            if _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
+                        LS, TTHR, ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX, delayed,
+                        dropped, LIMIT, has_limit, TAUM, TD, PREV, PP, PIN, REC, record,
+                        ACC, LAB, thr, STAT, STATF, lim):
+                idx = [b for b in range(self.B) if active[b]]
+            if k == K or not idx:
+                break
+            for sub in range(substeps):
+                if sub > 0:
+                    _substep_inputs(active, X, PP, TAUM, TD, PIN, n)
+                for b in idx:
+                    cad(models[b], datas[b], pq[b], pv[b], pt[b])
+                _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD,
+                        DFR, tab_a, tab_m, gamma, h, n)
+                for i in range(1, stages):
+                    ne = new_eval[i]
+                    if ne:
+                        if parallel:
+                            abap(threads, pool, PQT, PVT, PTT, ACCT)
+                        else:
+                            for b in idx:
+                                aba(models[b], datas[b], pq[b], pv[b], pt[b])
+                    _stage(i, ne, next_eval[i], i == stages - 1, active, X, XN, XI, KS, F,
+                           LU, PIV, PP, TAUM, TD, PIN, PTRS, ACCA, acc_ptr, tab_a, tab_c,
+                           tab_m, h, n)
+            if _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, lim, n):
+                idx = [b for b in range(self.B) if active[b]]
+                if not idx:
+                    break
+            if progress is not None and k % 200 == 0:
+                progress(min(200, K - k))
+        return time.perf_counter() - wall0
+
+    # ------------------------------------------------------------------ results
+    def violation(self, b: int) -> EnvelopeViolation | None:
+        vk = int(self.STAT[b, _S_VK])
+        if vk < 0:
+            return None
+        j = int(self.STAT[b, _S_VJ])
+        return EnvelopeViolation(self.elements[b].arm.joint_names[j], float(self.T[vk]),
+                                 float(self.STATF[b, _F_VE]), float(self.STATF[b, _F_VB]))
+
+    def divergence(self, b: int) -> SimulationDiverged | None:
+        kind = int(self.STAT[b, _S_DKIND])
+        if kind == 0:
+            return None
+        names = self.elements[b].arm.joint_names
+        i = int(self.STAT[b, _S_DIDX])
+        if kind == 1:
+            variable, joint = "tau_m", names[i]
+        else:
+            variable, joint = ("q", "theta", "dq", "dtheta")[i // self.n], names[i % self.n]
+        return SimulationDiverged(variable, joint, float(self.STATF[b, _F_DT]),
+                                  float(self.STATF[b, _F_DV]), step=int(self.STAT[b, _S_DSTEP]))
+
+    def last(self, b: int) -> int:
+        return int(self.STAT[b, _S_LAST])
+
+    def result(self, b: int, wall: float, meta: dict[str, Any]) -> SimulationResult:
+        """The full :class:`SimulationResult` of element b (``record=True``)."""
+        if not self.record:
+            raise RuntimeError("the engine did not record trajectories")
+        sl = slice(0, self.last(b) + 1)
+        rec = self.REC[b]
+        div = self.divergence(b)
+        arrs = {
+            "q": rec[_R_Q, sl].copy(), "dq": rec[_R_DQ, sl].copy(),
+            "q_ref": self.REF[sl, 0].copy(), "dq_ref": self.REF[sl, 1].copy(),
+            "e": rec[_R_E, sl].copy(), "tau_m": rec[_R_TAU, sl].copy(),
+            "tau_d": rec[_R_TD, sl].copy(), "env_low": self.ENV[sl, 0].copy(),
+            "env_high": self.ENV[sl, 1].copy(), "S": rec[_R_S, sl].copy(),
+            "k1": rec[_R_K1, sl].copy(),
+        }
+        if self.code == 2:
+            arrs["k1"][:] = 0.0
+        e = self.elements[b]
+        return SimulationResult(
+            t=self.T[sl].copy(), **arrs, joint_names=e.arm.joint_names,
+            controller=self.controller_name, duration=self.duration, dt=self.dt,
+            violation=self.violation(b), diverged=None if div is None else str(div),
+            wall_time_s=wall, meta=meta,
+        )
+
+    def summary(self, b: int) -> dict[str, Any]:
+        """The metrics of element b (keys of :meth:`SimulationResult.metrics`, without the
+        wall time), from the running accumulators."""
+        last = self.last(b)
+        samples = last + 1
+        acc = self.ACC[b]
+        div = self.divergence(b)
+        viol = self.violation(b)
+        reached_end = div is None and samples == self.K + 1
+        t = self.T
+        conv = np.full(self.n, np.nan)
+        if reached_end:
+            for j in range(self.n):
+                la = int(self.LASTABOVE[b, j])
+                if la < 0:
+                    conv[j] = t[0]
+                elif la < last:
+                    conv[j] = t[la + 1]
+        span = float(t[last] - t[0])
+        var = acc[_A_SDT] / span if span > 0 else np.zeros(self.n)
+
+        def js(v: np.ndarray) -> list[float | None]:
+            return [None if not math.isfinite(x) else float(x) for x in v]
+
+        return {
+            "controller": self.controller_name,
+            "joint_names": list(self.elements[b].arm.joint_names),
+            "completed": viol is None and div is None,
+            "reached_end": reached_end,
+            "simulated_time_s": float(t[last]),
+            "samples": samples,
+            "convergence_threshold": self.threshold,
+            "rms_error": np.sqrt(acc[_A_SE2] / samples).tolist(),
+            "max_abs_error": acc[_A_MAXE].tolist(),
+            "final_abs_error": acc[_A_FINE].tolist(),
+            "convergence_time": js(conv),
+            "rms_torque": np.sqrt(acc[_A_ST2] / samples).tolist(),
+            "peak_torque": acc[_A_MAXT].tolist(),
+            "torque_variation": var.tolist(),
+            "envelope_min_margin": js(acc[_A_MARG]),
+            "envelope_violation": None if viol is None else viol.as_dict(),
+            "diverged": None if div is None else str(div),
+        }
+
+
+# ---------------------------------------------------------------------- single run
+def simulate_fast(
+    arm: Arm,
+    controller: Controller,
+    reference: Quintic,
+    envelope: Envelope | None = None,
+    duration: float = 10.0,
+    dt: float = 1e-3,
+    disturbance: Disturbance | Callable[[float], np.ndarray] | None = None,
+    q0: np.ndarray | None = None,
+    plant: FlexiblePlant | None = None,
+    progress: bool | None = None,
+    meta: dict[str, Any] | None = None,
+    faults: Faults | None = None,
+) -> SimulationResult:
+    """:func:`cdm_arm.simulate.simulate` on the fused engine: same arguments, same checks,
+    same :class:`SimulationResult` (to round-off), same exceptions.
+
+    ``plant`` only selects the tableau and sub-steps (``FlexiblePlant(arm, method, substeps)``).
+    The controller must be one of the package's (AST-MFTSM, AST-NFTSM, TDC); it is not
+    stepped itself (its gains are read), so its own state is left untouched.
+    """
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"duration must be > 0 [s], got {duration!r}", key="duration",
+                            value=duration)
+    if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= duration):
+        raise ScenarioError(
+            f"control period must satisfy 0 < dt <= duration ({duration} s), got {dt!r}",
+            key="control_period", value=dt,
+        )
+    if controller.n != arm.n_joints:
+        raise ScenarioError(f"controller is for {controller.n} joints, the arm has "
+                            f"{arm.n_joints}", key="controller", value=controller.n)
+    n = arm.n_joints
+    envelope = envelope or Envelope.unconstrained(n)
+    faults = faults or Faults()
+    q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
+    check_feasible(arm, reference, envelope, q0, duration, dt)
+    method, substeps = ("rodas4", 1) if plant is None else (plant.tableau.name, plant.substeps)
+    K = int(round(duration / dt))
+    dtab = None
+    if _disturbance_params(disturbance, n) is None:
+        t_arr = np.arange(K + 1) * dt
+        dtab = np.array([np.asarray(disturbance(float(t)), dtype=float) for t in t_arr])
+    el = Element(arm, controller, disturbance, faults.noise_std, faults.seed,
+                 faults.torque_limit)
+    eng = Engine([el], reference, envelope, duration, dt, q0, record=True, parallel=False,
+                 method=method, substeps=substeps, dtab=dtab,
+                 delayed=faults.delayed_samples, dropped=faults.dropped_samples)
+    switches = []
+    if faults.payload_change is not None or faults.stiffness_drop is not None:
+        events = ([(faults.payload_change[0], "payload")] if faults.payload_change else []) + (
+            [(faults.stiffness_drop[0], "stiffness")] if faults.stiffness_drop else [])
+        current = arm
+        for t_event, kind in sorted(events):
+            if kind == "payload":
+                current = current.with_payload(faults.payload_change[1])
+            else:
+                tr = current.transmission
+                current = current.with_transmission(tr.replace(
+                    cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1]))
+            switches.append((t_event, [FlexiblePlant(current, method, substeps)]))
+    bar = None
+    if progress is None or progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=K, desc=f"{controller.name} on {arm.name} (fast)", unit="step",
+                   delay=1.0, leave=False, mininterval=0.5)
+    try:
+        wall = eng.run(progress=None if bar is None else bar.update, switches=switches)
+    finally:
+        if bar is not None:
+            bar.close()
+    info = {"arm": arm.source, "n_joints": n, **(meta or {})}
+    if faults.active:
+        info["faults"] = faults.describe()
+    result = eng.result(0, wall, info)
+    div = eng.divergence(0)
+    if div is not None:
+        div.partial_result = result
+        raise div
+    return result
+
+
+def warmup() -> None:
+    """Compile (or load from the numba cache) every kernel: a 20-sample run per law."""
+    from .arm import load_arm
+    from .control import make_controller
+    from .envelope import ConstantBound
+    from pathlib import Path
+
+    urdf = Path(__file__).resolve().parent.parent / "urdf" / "cable_arm_2dof.urdf"
+    if not urdf.is_file():
+        return
+    arm = load_arm(urdf)
+    ref = Quintic(0.0, 0.5, 0.0, 1.0, n=2)
+    env = Envelope(ConstantBound(0.5, 2), ConstantBound(0.5, 2))
+    for name in CONTROLLER_CODES:
+        ctrl = make_controller(name, 2, 1e-3)
+        simulate_fast(arm, ctrl, ref, env, 0.02, 1e-3, progress=False)

@@ -254,7 +254,7 @@ def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DF
 
 @nb.njit(cache=True)
 def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
-           PIN, PTRS, ACCA, acc_ptr, tab_a, tab_c, tab_m, h, n):
+           PIN, PTRS, ACCA, ACCSEL, tab_a, tab_c, tab_m, h, n):
     """Stage i >= 1 for every active element (f from Pinocchio's q̈ when ``new_eval``), and
     the inputs of stage i+1 (``next_eval``), or x = x_new after the last stage."""
     m = 4 * n
@@ -264,7 +264,7 @@ def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, 
         pp = PP[b]
         f = F[b]
         if new_eval:
-            if acc_ptr:
+            if ACCSEL[b] == 0:
                 ddq = _view(PTRS[b, 3], n)
             else:
                 ddq = ACCA[b]
@@ -644,6 +644,160 @@ def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
     return stopped
 
 
+# ---------------------------------------------------------------------- packed entry points
+# Every buffer lives in one float64 and one int64 workspace; a kernel call from Python passes
+# (wf, wi, off, ...) only, since numba's dispatch costs grow with the number of arguments.
+F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
+           "ACCA", "DFR", "PREV", "PIN", "CP", "CSC", "CST", "QH", "TH", "TTHR", "ALF", "DIST",
+           "DTAB", "LIMIT", "NOISE", "REC", "ACC", "STATF", "TA", "TC", "TM")
+I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LS", "NIDX", "DELAYED", "DROPPED",
+           "STAT", "LAB", "NEWEVAL", "ACCSEL")
+(_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
+ _CP, _CSC, _CST, _QH, _TH, _TTHR, _ALF, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF,
+ _TA, _TC, _TM) = range(len(F_NAMES))
+_NF = len(F_NAMES)
+(_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LS, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
+ _NEWEVAL, _ACCSEL) = range(_NF, _NF + len(I_NAMES))
+# float header: dt, h, gamma, threshold, divergence limit
+# int header:
+(_H_B, _H_N, _H_NS, _H_S, _H_LMAX, _H_ND, _H_BN, _H_NN, _H_BR, _H_NR, _H_CODE, _H_USEENV,
+ _H_USEDTAB, _H_HASLIM, _H_RECORD, _H_ACCPTR, _H_K) = range(17)
+_NIHDR = 24
+
+
+def _f_shapes(B, n, N, s, Lmax, Nd, Bn, Nn, Br, Nr):
+    m = 4 * n
+    return {
+        "HDR": (16,), "T": (N,), "REF": (N, 3, n), "ENV": (N, 4, n), "X": (B, m),
+        "XN": (B, m), "XI": (B, m), "F": (B, m), "KS": (B, s, m), "LU": (B, m, m),
+        "PP": (B, _NPP, n), "TAUM": (B, n), "TD": (B, n), "ACCA": (B, n), "DFR": (B, n),
+        "PREV": (B, 2, n), "PIN": (3, B, n), "CP": (B, 12, n), "CSC": (B, 8), "CST": (B, 3, n),
+        "QH": (B, Lmax + 1, n), "TH": (B, Lmax, n), "TTHR": (B,), "ALF": (B,),
+        "DIST": (B, 4, n), "DTAB": (Nd, n), "LIMIT": (B, n), "NOISE": (Bn, Nn, n),
+        "REC": (Br, _NREC, Nr, n), "ACC": (B, _NACC, n), "STATF": (B, _NSTATF),
+        "TA": (s, s), "TC": (s, s), "TM": (s,),
+    }
+
+
+def _i_shapes(B, n, N, s):
+    return {"IHDR": (_NIHDR,), "ACTIVE": (B,), "PIV": (B, 4 * n), "PTRS": (B, 4),
+            "STRD": (B, 2), "LS": (B,), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
+            "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,)}
+
+
+@nb.njit(cache=True, inline="always")
+def _v1(w, off, i, d0):
+    o = off[i]
+    return w[o:o + d0]
+
+
+@nb.njit(cache=True, inline="always")
+def _v2(w, off, i, d0, d1):
+    o = off[i]
+    return w[o:o + d0 * d1].reshape((d0, d1))
+
+
+@nb.njit(cache=True, inline="always")
+def _v3(w, off, i, d0, d1, d2):
+    o = off[i]
+    return w[o:o + d0 * d1 * d2].reshape((d0, d1, d2))
+
+
+@nb.njit(cache=True, inline="always")
+def _v4(w, off, i, d0, d1, d2, d3):
+    o = off[i]
+    return w[o:o + d0 * d1 * d2 * d3].reshape((d0, d1, d2, d3))
+
+
+@nb.njit(cache=True)
+def _k_stage0(wf, wi, off):
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n, s = ih[_H_B], ih[_H_N], ih[_H_S]
+    m = 4 * n
+    hdr = _v1(wf, off, _HDR, 16)
+    _stage0(_v1(wi, off, _ACTIVE, B), _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m),
+            _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m),
+            _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+            _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
+            _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wi, off, _STRD, B, 2),
+            _v2(wf, off, _DFR, B, n), _v2(wf, off, _TA, s, s), _v1(wf, off, _TM, s),
+            hdr[2], hdr[1], n)
+
+
+@nb.njit(cache=True)
+def _k_stage(wf, wi, off, i, last):
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n, s = ih[_H_B], ih[_H_N], ih[_H_S]
+    m = 4 * n
+    hdr = _v1(wf, off, _HDR, 16)
+    ne = _v1(wi, off, _NEWEVAL, s)
+    new_eval = ne[i] != 0
+    next_eval = (ne[i + 1] != 0) if i + 1 < s else False
+    _stage(i, new_eval, next_eval, last, _v1(wi, off, _ACTIVE, B), _v2(wf, off, _X, B, m),
+           _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m),
+           _v2(wf, off, _F, B, m), _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+           _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
+           _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wf, off, _ACCA, B, n),
+           _v1(wi, off, _ACCSEL, B), _v2(wf, off, _TA, s, s), _v2(wf, off, _TC, s, s),
+           _v1(wf, off, _TM, s), hdr[1], n)
+
+
+@nb.njit(cache=True)
+def _k_substep_inputs(wf, wi, off):
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n = ih[_H_B], ih[_H_N]
+    _substep_inputs(_v1(wi, off, _ACTIVE, B), _v2(wf, off, _X, B, 4 * n),
+                    _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n),
+                    _v2(wf, off, _TD, B, n), _v3(wf, off, _PIN, 3, B, n), n)
+
+
+@nb.njit(cache=True)
+def _k_control(wf, wi, off, k):
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n, N = ih[_H_B], ih[_H_N], ih[_H_NS]
+    hdr = _v1(wf, off, _HDR, 16)
+    Lmax = ih[_H_LMAX]
+    return _control(
+        k, ih[_H_K], _v1(wi, off, _ACTIVE, B), _v2(wf, off, _X, B, 4 * n), _v1(wf, off, _T, N),
+        _v3(wf, off, _REF, N, 3, n), _v3(wf, off, _ENV, N, 4, n), ih[_H_CODE],
+        ih[_H_USEENV] != 0, _v3(wf, off, _CP, B, 12, n), _v2(wf, off, _CSC, B, 8),
+        _v3(wf, off, _CST, B, 3, n), _v3(wf, off, _QH, B, Lmax + 1, n),
+        _v3(wf, off, _TH, B, Lmax, n), _v1(wi, off, _LS, B), _v1(wf, off, _TTHR, B),
+        _v1(wf, off, _ALF, B), hdr[0], _v3(wf, off, _DIST, B, 4, n),
+        _v2(wf, off, _DTAB, ih[_H_ND], n), ih[_H_USEDTAB] != 0,
+        _v3(wf, off, _NOISE, ih[_H_BN], ih[_H_NN], n), _v1(wi, off, _NIDX, B),
+        _v1(wi, off, _DELAYED, N), _v1(wi, off, _DROPPED, N), _v2(wf, off, _LIMIT, B, n),
+        ih[_H_HASLIM] != 0, _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
+        _v3(wf, off, _PREV, B, 2, n), _v3(wf, off, _PP, B, _NPP, n),
+        _v3(wf, off, _PIN, 3, B, n), _v4(wf, off, _REC, ih[_H_BR], _NREC, ih[_H_NR], n),
+        ih[_H_RECORD] != 0, _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n),
+        hdr[3], _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF), hdr[4])
+
+
+@nb.njit(cache=True)
+def _k_after(wf, wi, off, k):
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n, N = ih[_H_B], ih[_H_N], ih[_H_NS]
+    hdr = _v1(wf, off, _HDR, 16)
+    T = _v1(wf, off, _T, N)
+    return _after_step(_v1(wi, off, _ACTIVE, B), _v2(wf, off, _X, B, 4 * n),
+                       _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n),
+                       _v2(wf, off, _TD, B, n), _v3(wf, off, _PIN, 3, B, n),
+                       _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF),
+                       T[k] + hdr[0], k, hdr[4], n)
+
+
+@nb.njit(cache=True)
+def _k_final(wf, wi, off, i, k, control_next):
+    """Last stage of the step from sample k, the divergence check, and (``control_next``)
+    sample k+1 of the controller: one kernel call."""
+    _k_stage(wf, wi, off, i, True)
+    stopped = _k_after(wf, wi, off, k)
+    if control_next:
+        stopped += _k_control(wf, wi, off, k + 1)
+    return stopped
+
+
 # ---------------------------------------------------------------------- sampling
 def sample_reference(reference: Quintic, t: np.ndarray) -> np.ndarray:
     """(N, 3, n): q_d, q̇_d, q̈_d at the times ``t``, the expressions of Quintic.__call__."""
@@ -776,9 +930,6 @@ class Engine:
         self.duration, self.dt = float(duration), float(dt)
         K = self.K = int(round(duration / dt))
         N = self.N = K + 1
-        self.T = np.arange(N) * dt
-        self.REF = sample_reference(reference, self.T)
-        self.ENV = sample_envelope(envelope, self.T)
         self.threshold = float(threshold)
         self.record = record
         self.parallel = parallel and B > 1
@@ -786,67 +937,73 @@ class Engine:
         self.plants = [FlexiblePlant(e.arm, method, substeps) for e in elements]
         tab: RosenbrockTableau = self.plants[0].tableau
         self.tab = tab
-        self.tab_a = np.ascontiguousarray(tab.a, dtype=float)
-        self.tab_c = np.ascontiguousarray(tab.c, dtype=float)
-        self.tab_m = np.ascontiguousarray(tab.m, dtype=float)
         self.new_eval = [tab.new_evaluation(i) for i in range(tab.stages)]
         self.substeps = substeps
         self.h = dt / substeps
         s = tab.stages
-        m = 4 * n
-        self.X = np.zeros((B, m))
-        self.XN = np.zeros((B, m))
-        self.XI = np.zeros((B, m))
-        self.KS = np.zeros((B, s, m))
-        self.F = np.zeros((B, m))
-        self.LU = np.zeros((B, m, m))
-        self.PIV = np.zeros((B, m), dtype=np.int64)
-        self.PP = np.zeros((B, _NPP, n))
-        self.TAUM = np.zeros((B, n))
-        self.TD = np.zeros((B, n))
-        self.PREV = np.zeros((B, 2, n))
-        self.PIN = np.zeros((3, B, n))
-        self.ACCA = np.zeros((B, n))
-        self.PTRS = np.zeros((B, 4), dtype=np.int64)
-        self.STRD = np.zeros((B, 2), dtype=np.int64)
-        self.CP = np.zeros((B, 12, n))
-        self.CSC = np.zeros((B, 8))
-        self.CST = np.zeros((B, 3, n))
-        Ls = []
-        ctrl_info = []
-        for e in elements:
-            code, cp, csc, tde = controller_params(e.controller)
-            ctrl_info.append((code, cp, csc, tde))
-            Ls.append(tde["L"])
+        ctrl_info = [controller_params(e.controller) for e in elements]
+        Ls = [c[3]["L"] for c in ctrl_info]
         self.code = ctrl_info[0][0]
         Lmax = max(Ls)
-        self.QH = np.zeros((B, Lmax + 1, n))
-        self.TH = np.zeros((B, Lmax, n))
-        self.LS = np.array(Ls, dtype=np.int64)
-        self.TTHR = np.zeros(B)
-        self.ALF = np.zeros(B)
-        self.DIST = np.zeros((B, 4, n))
-        self.use_dtab = dtab is not None
-        self.DTAB = np.zeros((1, n)) if dtab is None else np.ascontiguousarray(dtab)
-        self.LIMIT = np.full((B, n), np.inf)
-        self.has_limit = any(e.torque_limit is not None for e in elements)
-        self.delayed = np.zeros(N, dtype=np.bool_)
-        self.dropped = np.zeros(N, dtype=np.bool_)
-        for i in delayed:
-            if i < N:
-                self.delayed[i] = True
-        for i in dropped:
-            if i < N:
-                self.dropped[i] = True
         # Noise, drawn exactly as simulate does (rng.normal(size=(N, n)) * std).
         noise_rows = []
-        self.NIDX = np.full(B, -1, dtype=np.int64)
+        nidx = np.full(B, -1, dtype=np.int64)
         for b, e in enumerate(elements):
             std = np.broadcast_to(np.asarray(e.noise_std, dtype=float), (n,))
             if np.any(std > 0):
-                self.NIDX[b] = len(noise_rows)
+                nidx[b] = len(noise_rows)
                 noise_rows.append(np.random.default_rng(e.seed).normal(size=(N, n)) * std)
-        self.NOISE = np.stack(noise_rows) if noise_rows else np.zeros((1, 1, n))
+        Bn, Nn = (len(noise_rows), N) if noise_rows else (1, 1)
+        Nd = N if dtab is not None else 1
+        Br, Nr = (B, N) if record else (1, 1)
+        fsh = _f_shapes(B, n, N, s, Lmax, Nd, Bn, Nn, Br, Nr)
+        ish = _i_shapes(B, n, N, s)
+        offs, tot = [], 0
+        for name in F_NAMES:
+            offs.append(tot)
+            tot += int(np.prod(fsh[name]))
+        self.wf = np.zeros(tot)
+        itot = 0
+        for name in I_NAMES:
+            offs.append(itot)
+            itot += int(np.prod(ish[name]))
+        self.wi = np.zeros(itot, dtype=np.int64)
+        self.off = np.array(offs, dtype=np.int64)
+        for i, name in enumerate(F_NAMES):
+            size = int(np.prod(fsh[name]))
+            setattr(self, name, self.wf[offs[i]:offs[i] + size].reshape(fsh[name]))
+        for i, name in enumerate(I_NAMES):
+            size = int(np.prod(ish[name]))
+            o = offs[len(F_NAMES) + i]
+            setattr(self, name, self.wi[o:o + size].reshape(ish[name]))
+        self.HDR[:5] = [dt, self.h, tab.gamma, self.threshold, DIVERGENCE_LIMIT]
+        ih = self.IHDR
+        ih[_H_B], ih[_H_N], ih[_H_NS], ih[_H_S], ih[_H_LMAX] = B, n, N, s, Lmax
+        ih[_H_ND], ih[_H_BN], ih[_H_NN], ih[_H_BR], ih[_H_NR] = Nd, Bn, Nn, Br, Nr
+        ih[_H_CODE], ih[_H_USEENV] = self.code, int(self.uses_envelope)
+        ih[_H_USEDTAB] = int(dtab is not None)
+        self.has_limit = any(e.torque_limit is not None for e in elements)
+        ih[_H_HASLIM], ih[_H_RECORD] = int(self.has_limit), int(record)
+        ih[_H_K] = K
+        self.T[:] = np.arange(N) * dt
+        self.REF[:] = sample_reference(reference, self.T)
+        self.ENV[:] = sample_envelope(envelope, self.T)
+        self.TA[:], self.TC[:], self.TM[:] = tab.a, tab.c, tab.m
+        self.NEWEVAL[:] = self.new_eval
+        self.LS[:] = Ls
+        self.NIDX[:] = nidx
+        if noise_rows:
+            self.NOISE[:] = np.stack(noise_rows)
+        if dtab is not None:
+            self.DTAB[:] = dtab
+        self.LIMIT[:] = np.inf
+        self.use_dtab = dtab is not None
+        for i in delayed:
+            if i < N:
+                self.DELAYED[i] = 1
+        for i in dropped:
+            if i < N:
+                self.DROPPED[i] = 1
         self.models = [p._model for p in self.plants]
         self.datas = [p._data for p in self.plants]
         for b, (e, p) in enumerate(zip(elements, self.plants, strict=True)):
@@ -864,25 +1021,26 @@ class Engine:
             if e.torque_limit is not None:
                 self.LIMIT[b] = np.broadcast_to(np.asarray(e.torque_limit, dtype=float), (n,))
         self.q0 = np.asarray(q0, dtype=float)
-        # Pool for abaInParallel: one model per element.
-        self.pool = None
+        # Groups of consecutive elements sharing one Pinocchio model: their stage ABAs go to
+        # one abaInParallel call (a ModelPool holds one model per *thread*, so a group is
+        # one model); singletons call pinocchio.aba (read through Data.ddq).
+        self.groups: list[tuple[int, int, Any]] = []
+        self.singles: list[int] = list(range(B))
         if self.parallel:
-            self.pool = pin.ModelPool(self.models[0], B)
-            models = self.pool.getModels()
-            for b in range(B):
-                models[b] = self.models[b]
-            self._pool_models_ok = self._check_pool()
+            self.singles = []
+            b = 0
+            while b < B:
+                g1 = b + 1
+                while g1 < B and self.models[g1] is self.models[b]:
+                    g1 += 1
+                if g1 - b > 1:
+                    pool = pin.ModelPool(self.models[b], max(1, threads))
+                    self.groups.append((b, g1, pool))
+                    self.ACCSEL[b:g1] = 1
+                else:
+                    self.singles.append(b)
+                b = g1
         self.reset()
-
-    def _check_pool(self) -> bool:
-        """Whether the pool really holds the per-element models (else fall back to a loop)."""
-        pool_models = self.pool.getModels()
-        ok = all(abs(pool_models[b].inertias[pool_models[b].njoints - 1].mass
-                     - self.models[b].inertias[self.models[b].njoints - 1].mass) == 0.0
-                 for b in range(self.B))
-        if not ok:
-            self.parallel = False
-        return ok
 
     def _set_plant(self, b: int, plant: FlexiblePlant) -> None:
         self.plants[b] = plant
@@ -903,19 +1061,19 @@ class Engine:
         self._keep[b] = arrs  # keep the views (and so the Data buffers) referenced
 
     def reset(self) -> None:
-        n, B = self.n, self.B
-        self.active = np.ones(B, dtype=np.int64)
-        self.STAT = np.zeros((B, _NSTAT), dtype=np.int64)
+        n = self.n
+        self.ACTIVE[:] = 1
+        self.STAT[:] = 0
         self.STAT[:, _S_ACTIVE] = 1
         self.STAT[:, _S_VK] = -1
         self.STAT[:, _S_VJ] = -1
         self.STAT[:, _S_DSTEP] = -1
-        self.STATF = np.zeros((B, _NSTATF))
-        self.ACC = np.zeros((B, _NACC, n))
+        self.STATF[:] = 0.0
+        self.ACC[:] = 0.0
         self.ACC[:, _A_MARG] = np.inf
-        self.LASTABOVE = np.full((B, n), -1, dtype=np.int64)
-        self.REC = (np.zeros((B, _NREC, self.N, n)) if self.record
-                    else np.zeros((1, _NREC, 1, n)))
+        self.LAB[:] = -1
+        self.REC[:] = 0.0
+        del n
         self.CST[:] = 0.0
         for b, (e, p) in enumerate(zip(self.elements, self.plants, strict=True)):
             st = p.equilibrium_state(self.q0)
@@ -935,78 +1093,64 @@ class Engine:
     # ------------------------------------------------------------------ the loop
     def run(self, progress: Any = None, switches: list[tuple[float, list[FlexiblePlant]]]
             | None = None) -> float:
-        """Run every element to its end; returns the wall time of the loop [s]."""
-        K, N, n, dt = self.K, self.N, self.n, self.dt
-        active = self.active
-        X, XN, XI, KS, F, LU, PIV = self.X, self.XN, self.XI, self.KS, self.F, self.LU, self.PIV
-        PP, TAUM, TD, PIN, PTRS, STRD = self.PP, self.TAUM, self.TD, self.PIN, self.PTRS, \
-            self.STRD
-        ACCA, DFR = self.ACCA, np.zeros((self.B, n))
-        tab_a, tab_c, tab_m = self.tab_a, self.tab_c, self.tab_m
-        gamma, h = float(self.tab.gamma), float(self.h)
-        stages = self.tab.stages
+        """Run every element to its end; returns the wall time of the loop [s].
+
+        Per sample: ``computeABADerivatives`` per element, then stage kernels with one
+        ``aba`` (per element, or ``abaInParallel`` on the pool) before each stage that needs
+        a new evaluation; the last stage's kernel also checks divergence and runs the
+        controller of the next sample."""
+        K, T, dt = self.K, self.T, self.dt
+        wf, wi, off = self.wf, self.wi, self.off
+        active = self.ACTIVE
+        stages, substeps = self.tab.stages, self.substeps
         new_eval = self.new_eval
-        next_eval = [new_eval[i + 1] if i + 1 < stages else False for i in range(stages)]
-        T, REF, ENV = self.T, self.REF, self.ENV
-        code, uses_env = self.code, self.uses_envelope
-        CP, CSC, CST, QH, TH, LS, TTHR, ALF = (self.CP, self.CSC, self.CST, self.QH, self.TH,
-                                               self.LS, self.TTHR, self.ALF)
-        DIST, DTAB, use_dtab, NOISE, NIDX = self.DIST, self.DTAB, self.use_dtab, self.NOISE, \
-            self.NIDX
-        delayed, dropped, LIMIT, has_limit = self.delayed, self.dropped, self.LIMIT, \
-            self.has_limit
-        PREV, REC, record, ACC, LAB, thr = (self.PREV, self.REC, self.record, self.ACC,
-                                            self.LASTABOVE, self.threshold)
-        STAT, STATF = self.STAT, self.STATF
-        lim = float(DIVERGENCE_LIMIT)
-        substeps = self.substeps
         cad, aba = pin.computeABADerivatives, pin.aba
         models, datas = self.models, self.datas
-        PQ, PV, PT = PIN[0], PIN[1], PIN[2]
+        PQ, PV, PT = self.PIN[0], self.PIN[1], self.PIN[2]
         pq, pv, pt = list(PQ), list(PV), list(PT)
-        idx = [b for b in range(self.B) if active[b]]
-        parallel = self.parallel
-        acc_ptr = not parallel
-        pool, threads = self.pool, self.threads
-        if parallel:
-            PQT, PVT, PTT, ACCT = PQ.T, PV.T, PT.T, ACCA.T
-            abap = pin.abaInParallel
+        threads = self.threads
+        ACCA = self.ACCA
+        groups = [(pool, PQ[g0:g1].T, PV[g0:g1].T, PT[g0:g1].T, ACCA[g0:g1].T)
+                  for g0, g1, pool in self.groups]
+        singles_all = set(self.singles)
+        abap = pin.abaInParallel
+        k_stage0, k_stage, k_final, k_control = _k_stage0, _k_stage, _k_final, _k_control
+        k_sub = _k_substep_inputs
         switches = list(switches or [])
+        last_stage = stages - 1
         wall0 = time.perf_counter()
-        for k in range(N):
-            while switches and T[k] >= switches[0][0] - 1e-12 * dt:
-                for b, plant in enumerate(switches.pop(0)[1]):
-                    self._set_plant(b, plant)
-                models, datas = self.models, self.datas
-            if _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
-                        LS, TTHR, ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX, delayed,
-                        dropped, LIMIT, has_limit, TAUM, TD, PREV, PP, PIN, REC, record,
-                        ACC, LAB, thr, STAT, STATF, lim):
-                idx = [b for b in range(self.B) if active[b]]
-            if k == K or not idx:
+        stopped = k_control(wf, wi, off, 0)
+        idx = [b for b in range(self.B) if active[b]]
+        sidx = [b for b in idx if b in singles_all]
+        for k in range(K):
+            if not idx:
                 break
             for sub in range(substeps):
                 if sub > 0:
-                    _substep_inputs(active, X, PP, TAUM, TD, PIN, n)
+                    k_sub(wf, wi, off)
                 for b in idx:
                     cad(models[b], datas[b], pq[b], pv[b], pt[b])
-                _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD,
-                        DFR, tab_a, tab_m, gamma, h, n)
+                k_stage0(wf, wi, off)
                 for i in range(1, stages):
-                    ne = new_eval[i]
-                    if ne:
-                        if parallel:
-                            abap(threads, pool, PQT, PVT, PTT, ACCT)
-                        else:
-                            for b in idx:
-                                aba(models[b], datas[b], pq[b], pv[b], pt[b])
-                    _stage(i, ne, next_eval[i], i == stages - 1, active, X, XN, XI, KS, F,
-                           LU, PIV, PP, TAUM, TD, PIN, PTRS, ACCA, acc_ptr, tab_a, tab_c,
-                           tab_m, h, n)
-            if _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, lim, n):
+                    if new_eval[i]:
+                        for pool, gq, gv, gt, ga in groups:
+                            abap(threads, pool, gq, gv, gt, ga)
+                        for b in sidx:
+                            aba(models[b], datas[b], pq[b], pv[b], pt[b])
+                    if i < last_stage:
+                        k_stage(wf, wi, off, i, False)
+                    elif sub < substeps - 1:
+                        k_stage(wf, wi, off, i, True)
+            fuse = not switches
+            stopped = k_final(wf, wi, off, last_stage, k, fuse)
+            if not fuse:
+                while switches and T[k + 1] >= switches[0][0] - 1e-12 * dt:
+                    for b, plant in enumerate(switches.pop(0)[1]):
+                        self._set_plant(b, plant)
+                stopped += k_control(wf, wi, off, k + 1)
+            if stopped:
                 idx = [b for b in range(self.B) if active[b]]
-                if not idx:
-                    break
+                sidx = [b for b in idx if b in singles_all]
             if progress is not None and k % 200 == 0:
                 progress(min(200, K - k))
         return time.perf_counter() - wall0
@@ -1074,7 +1218,7 @@ class Engine:
         conv = np.full(self.n, np.nan)
         if reached_end:
             for j in range(self.n):
-                la = int(self.LASTABOVE[b, j])
+                la = int(self.LAB[b, j])
                 if la < 0:
                     conv[j] = t[0]
                 elif la < last:

@@ -154,6 +154,10 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
+def _secs(x: float | None) -> str:
+    return "never" if x is None else f"{x:.3g} s"
+
+
 def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> str:
     """A markdown table: one row per controller and joint."""
     rows = ["| controller | joint | RMS e [rad] | max abs e [rad] | final abs e [rad] | "
@@ -201,7 +205,7 @@ def paper_claims(results: Mapping[str, SimulationResult], threshold: float, t1: 
     ))
     inside = bool(p.completed and p.inside_envelope().all())
     claims.append(Claim(
-        f"The proposed controller keeps −Ω_L < e < Ω_H at every sample.", inside,
+        "The proposed controller keeps −Ω_L < e < Ω_H at every sample.", inside,
         f"{len(p.t)} samples, min margin {min(mp['envelope_min_margin']):.3g} rad"
         + ("" if p.violation is None else f"; violation {p.violation}"),
     ))
@@ -218,26 +222,29 @@ def paper_claims(results: Mapping[str, SimulationResult], threshold: float, t1: 
     def conv(x: float | None) -> float:
         return np.inf if x is None else x
 
-    shorter = all(conv(a) <= conv(c) and not (conv(a) == conv(c) == 0.0) for a, c in zip(
-        mp["convergence_time"], mb["convergence_time"], strict=True))
+    pairs = [(conv(a), conv(c)) for a, c in zip(mp["convergence_time"],
+                                                 mb["convergence_time"], strict=True)]
+    shorter = all(a <= c for a, c in pairs) and any(a < c for a, c in pairs)
     claims.append(Claim(
-        f"{proposed} converges sooner than {baseline} (abs e stays below {threshold:g} rad).",
+        f"{proposed} converges sooner than {baseline} (abs e stays below {threshold:g} rad; "
+        "no later on any joint, sooner on at least one).",
         shorter,
-        ", ".join(f"{j}: {_fmt(a)} s vs {_fmt(c)} s" for j, a, c in zip(
+        ", ".join(f"{j}: {_secs(a)} vs {_secs(c)}" for j, a, c in zip(
             p.joint_names, mp["convergence_time"], mb["convergence_time"], strict=True)),
     ))
     hold = _hold_phase(p, t1)
     corr = []
-    for j in range(len(p.joint_names)):
+    for j in range(len(p.joint_names)) if hold.sum() > 1 else []:
         tau = p.tau_m[hold, j] - p.tau_m[hold, j].mean()
         d = p.tau_d[hold, j] - p.tau_d[hold, j].mean()
         denom = np.linalg.norm(tau) * np.linalg.norm(d)
         corr.append(float(tau @ d / denom) if denom > 0 else 0.0)
     claims.append(Claim(
-        f"The proposed controller's torque varies with the disturbance (correlation of τ_m and "
-        f"τ_d after t1 + 1 s above 0.9 on every joint).",
-        all(c > 0.9 for c in corr),
-        ", ".join(f"{j}: {c:.3f}" for j, c in zip(p.joint_names, corr, strict=True)),
+        "The proposed controller's torque varies with the disturbance (correlation of τ_m and "
+        "τ_d after t1 + 1 s above 0.9 on every joint).",
+        bool(corr) and all(c > 0.9 for c in corr),
+        ", ".join(f"{j}: {c:.3f}" for j, c in zip(p.joint_names, corr, strict=True))
+        if corr else f"the run stopped at t = {p.t[-1]:.3f} s, before t1 + 1 s",
     ))
     tv_p, tv_b = mp["torque_variation"], mb["torque_variation"]
     claims.append(Claim(

@@ -6,9 +6,17 @@ re-raised as one of these, naming the file, joint or key and the offending value
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class CdmArmError(Exception):
     """Base class of every error raised by cdm_arm on purpose."""
+
+
+def _prefixed(message: str, *parts: str | None) -> str:
+    """``"a: b: message"`` from the parts that are given."""
+    given = [p for p in parts if p is not None]
+    return ": ".join([*given, message])
 
 
 class ModelError(CdmArmError, ValueError):
@@ -30,15 +38,11 @@ class ModelError(CdmArmError, ValueError):
         field: str | None = None,
         value: object = None,
     ) -> None:
-        parts = []
-        if source is not None:
-            parts.append(f"{source}")
-        if joint is not None:
-            parts.append(f"joint '{joint}'")
-        if field is not None:
-            parts.append(f"field '{field}'")
-        prefix = ": ".join(parts)
-        super().__init__(f"{prefix}: {message}" if prefix else message)
+        super().__init__(_prefixed(
+            message, None if source is None else f"{source}",
+            None if joint is None else f"joint '{joint}'",
+            None if field is None else f"field '{field}'",
+        ))
         self.source = source
         self.joint = joint
         self.field = field
@@ -58,13 +62,8 @@ class ScenarioError(CdmArmError, ValueError):
     def __init__(
         self, message: str, *, source: object = None, key: str | None = None, value: object = None
     ) -> None:
-        parts = []
-        if source is not None:
-            parts.append(f"{source}")
-        if key is not None:
-            parts.append(f"key '{key}'")
-        prefix = ": ".join(parts)
-        super().__init__(f"{prefix}: {message}" if prefix else message)
+        super().__init__(_prefixed(message, None if source is None else f"{source}",
+                                   None if key is None else f"key '{key}'"))
         self.reason = message
         self.source = source
         self.key = key
@@ -120,3 +119,19 @@ class EnvelopeViolation(CdmArmError):
 
     def as_dict(self) -> dict[str, object]:
         return {"joint": self.joint, "t": self.t, "error": self.error, "bound": self.bound}
+
+
+def read_toml(path: str | Path, what: str, error: type[ModelError] | type[ScenarioError]
+              ) -> dict:
+    """Parse a TOML file; an unreadable or malformed file raises ``error`` naming it."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"cannot read {what} file ({exc.strerror})", source=path) from exc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"malformed TOML: {exc}", source=path) from exc

@@ -21,7 +21,6 @@ file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,7 @@ from .arm import Arm, load_arm
 from .control import CONTROLLERS, Controller, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
-from .errors import CdmArmError, ModelError, ScenarioError
+from .errors import CdmArmError, ModelError, ScenarioError, read_toml
 from .reference import Quintic
 from .simulate import (
     DEFAULT_CONVERGENCE_THRESHOLD, Faults, SimulationResult, check_feasible, simulate,
@@ -382,15 +381,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (the schema only; :meth:`Scenario.validate` also
     builds the arm and every piece)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file ({exc.strerror})", source=path) from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"malformed TOML: {exc}", source=path) from exc
-    return _parse(data, path)
+    return _parse(read_toml(path, "scenario", ScenarioError), path)
 
 
 def scenario_from_mapping(data: dict[str, Any]) -> Scenario:

@@ -15,14 +15,13 @@ A transmission file is TOML with one table per joint, keyed by joint name::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError
+from .errors import ModelError, read_toml
 
 __all__ = ["Transmission", "FIELDS", "DEFAULT_CABLE_FREQUENCY_HZ", "DEFAULT_CABLE_DAMPING_RATIO"]
 
@@ -181,14 +180,7 @@ class Transmission:
     def from_toml(cls, path: str | Path, joint_names: Sequence[str]) -> Transmission:
         """Read a transmission file (see the module docstring for the layout)."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ModelError(f"cannot read transmission file ({exc.strerror})", source=path) from exc
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ModelError(f"malformed TOML: {exc}", source=path) from exc
+        data = read_toml(path, "transmission", ModelError)
         if "joints" not in data:
             raise ModelError("missing the [joints.<name>] tables", source=path, field="joints")
         return cls.from_mapping(data, joint_names, source=str(path))

@@ -17,7 +17,7 @@ from .arm import DefaultTransmissionWarning, load_arm
 from .control import CONTROLLERS
 from .errors import CdmArmError, SimulationDiverged
 from .report import plot_compare, plot_run, write_report
-from .scenario import Scenario, load_scenario, run_scenario
+from .scenario import ENGINES, Scenario, load_scenario, run_scenario
 from .simulate import SimulationResult
 from .urdf_check import check_urdf_text, missing_meshes
 
@@ -37,9 +37,9 @@ def _load(path: str) -> Scenario:
 
 
 def _run_one(scenario: Scenario, controller: str, out: Path, plots: bool,
-             progress: bool | None) -> tuple[SimulationResult, int]:
+             progress: bool | None, engine: str) -> tuple[SimulationResult, int]:
     try:
-        result = run_scenario(scenario, controller, progress=progress)
+        result = run_scenario(scenario, controller, progress=progress, engine=engine)
         code = EXIT_OK if result.violation is None else EXIT_VIOLATION
     except SimulationDiverged as exc:
         result = exc.partial_result  # type: ignore[assignment]
@@ -66,7 +66,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario)
     out = Path(args.out)
     result, code = _run_one(scenario, args.controller, out, not args.no_plots,
-                            None if not args.quiet else False)
+                            None if not args.quiet else False, args.engine)
     if not args.quiet:
         print(_summary(result, scenario.convergence_threshold))
         print(f"wrote {out / 'metrics.json'}, {out / 'trajectory.npz'}")
@@ -85,7 +85,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     worst = EXIT_OK
     for name in names:
         result, code = _run_one(scenario, name, out / name, not args.no_plots,
-                                None if not args.quiet else False)
+                                None if not args.quiet else False, args.engine)
         results[name] = result
         worst = max(worst, code)
         if not args.quiet:
@@ -98,6 +98,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {report}")
     return worst
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .batch import main as sweep_main
+
+    argv = [args.sweep]
+    for flag in ("out", "runs", "workers", "scheduler"):
+        value = getattr(args, flag)
+        if value is not None:
+            argv += [f"--{flag}", str(value)]
+    return sweep_main(argv)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -137,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no summary, no progress bar")
+    p.add_argument("--engine", choices=ENGINES, default="fast",
+                   help="fast (numba-fused, default) or reference (plain NumPy); same results "
+                        "to round-off")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("compare", help="run every controller of a scenario and write a report")
@@ -145,7 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", help="comma-separated subset (default: the scenario's)")
     p.add_argument("--no-plots", action="store_true", help="skip the per-run PNG plots")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--engine", choices=ENGINES, default="fast")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sweep", help="Monte Carlo sweep of a scenario (batched, parallel)")
+    p.add_argument("sweep", help="sweep TOML file (e.g. benchmarks/robustness_2dof.toml)")
+    p.add_argument("--out", help="output folder")
+    p.add_argument("--runs", type=int, help="override the runs per controller")
+    p.add_argument("--workers", type=int, help="worker processes (default: cores)")
+    p.add_argument("--scheduler", help="dask.distributed scheduler address (a cluster)")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("check", help="validate a scenario, or an arm and its transmission")
     p.add_argument("target", help="scenario TOML, URDF path or example-robot-data name")

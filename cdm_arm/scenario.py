@@ -389,9 +389,20 @@ def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
     return _parse(data, None)
 
 
-def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None
-                 ) -> SimulationResult:
-    """Run ``controller`` on the scenario; input errors are raised before the run."""
+ENGINES = ("fast", "reference")
+
+
+def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None,
+                 engine: str = "reference") -> SimulationResult:
+    """Run ``controller`` on the scenario; input errors are raised before the run.
+
+    ``engine``: ``"reference"`` (:func:`cdm_arm.simulate.simulate`, plain NumPy, the
+    definition) or ``"fast"`` (:func:`cdm_arm.fast.simulate_fast`, the same equations fused
+    and compiled with numba; agrees to round-off, ~10x faster).
+    """
+    if engine not in ENGINES:
+        raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
+                            key="engine", value=engine)
     arm = scenario.build_arm()
     n = arm.n_joints
     reference = scenario.build_reference(n)
@@ -399,8 +410,12 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
     disturbance = scenario.build_disturbance(n)
     ctrl = scenario.build_controller(controller, n)
     faults = scenario.build_faults()
+    if engine == "fast":
+        from .fast import simulate_fast as run
+    else:
+        run = simulate
     try:
-        return simulate(
+        return run(
             arm, ctrl, reference, envelope, duration=scenario.duration,
             dt=scenario.control_period, disturbance=disturbance,
             q0=scenario.initial_position(n), progress=progress, faults=faults,

@@ -1,0 +1,632 @@
+"""Batched runs of one scenario (issue 5, parts 2-4): B variations stepped in lockstep by the
+fused engine of :mod:`cdm_arm.fast`, in chunks handed to any ``concurrent.futures``-style
+executor (a process pool by default; ``dask.distributed`` for a cluster).
+
+A :class:`Variation` changes any of: payload and link mass scale, cable stiffness and damping
+scale, disturbance amplitude and frequency, measurement noise on q (with its seed), TDE delay
+and controller gains. Each variation's numbers are those of running it alone with
+:func:`cdm_arm.fast.simulate_fast` (or :func:`cdm_arm.simulate.simulate`), to round-off:
+``tests/test_batch.py`` checks it.
+
+With ``parallel=True``, variations of a chunk that share the link model (same payload and
+mass scale) are grouped and their stage ABAs go to one ``pinocchio.abaInParallel`` call
+(a ModelPool holds one model per thread, not per batch column). The Jacobian
+(``pinocchio.computeABADerivatives``) is one Python-level call per element and step, which is
+the bottleneck of a batch (about 2 µs per element and step on the paper's arm).
+
+Cluster (optional extra ``cluster`` = ``dask[distributed]``)::
+
+    dask scheduler &                       # or: dask scheduler --port 8786
+    dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &
+    python -c "from distributed import Client; from cdm_arm.batch import run_sweep; \\
+               run_sweep('benchmarks/robustness_2dof.toml', 'out/robustness', \\
+                         executor=Client('tcp://127.0.0.1:8786'))"
+
+or in-process ``distributed.LocalCluster(n_workers=2, threads_per_worker=1)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .arm import Arm
+from .control import CONTROLLERS, make_controller
+from .disturbance import CosineDisturbance, NoDisturbance
+from .errors import ScenarioError
+from .fast import Element, Engine
+from .scenario import Scenario, ctrl_gains, load_scenario
+
+__all__ = ["Variation", "simulate_batch", "load_sweep", "run_sweep", "Sweep",
+           "variation_inputs"]
+
+
+@dataclass(frozen=True)
+class Variation:
+    """One variation of a scenario. ``None`` (or the neutral value) keeps the scenario's.
+
+    Attributes:
+        payload: Point mass at the end effector [kg].
+        mass_scale: Factor on every link mass and inertia.
+        stiffness_scale, damping_scale: Factors on the cable stiffness k_s and damping d_s.
+        disturbance_amplitude: A [N·m] of τ_d = A cos(ω t) (scalar or per joint).
+        disturbance_omega: ω [rad/s] (scalar or per joint).
+        noise_std: Encoder noise on the measured q [rad] (scalar or per joint).
+        tde_delay_steps: TDE delay L [control periods].
+        gains: Controller gain overrides (names of the controller's gains dataclass).
+        seed: Seed of the noise.
+        tag: Free label kept with the result.
+    """
+
+    payload: float = 0.0
+    mass_scale: float = 1.0
+    stiffness_scale: float = 1.0
+    damping_scale: float = 1.0
+    disturbance_amplitude: Any = None
+    disturbance_omega: Any = None
+    noise_std: Any = 0.0
+    tde_delay_steps: int | None = None
+    gains: Mapping[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    tag: Any = None
+
+    def as_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        for k, v in out.items():
+            if isinstance(v, np.ndarray):
+                out[k] = v.tolist()
+        out["gains"] = dict(self.gains)
+        return out
+
+
+# ---------------------------------------------------------------------- building a variation
+_ARMS: dict[tuple, Arm] = {}
+
+
+def _base_arm(scenario: Scenario) -> Arm:
+    key = ("base", scenario.arm, scenario.transmission)
+    if key not in _ARMS:
+        _ARMS[key] = scenario.build_arm()
+    return _ARMS[key]
+
+
+def _variant_arm(scenario: Scenario, v: Variation) -> Arm:
+    """The arm of a variation; variations with the same payload and mass scale share one
+    Pinocchio model (so one abaInParallel group)."""
+    base = _base_arm(scenario)
+    mkey = ("model", scenario.arm, scenario.transmission, float(v.payload), float(v.mass_scale))
+    if mkey not in _ARMS:
+        _ARMS[mkey] = (base if (v.payload == 0.0 and v.mass_scale == 1.0)
+                       else base.with_payload(float(v.payload), float(v.mass_scale)))
+    arm = _ARMS[mkey]
+    if v.stiffness_scale != 1.0 or v.damping_scale != 1.0:
+        tr = arm.transmission
+        arm = arm.with_transmission(tr.replace(
+            cable_stiffness=tr.cable_stiffness * float(v.stiffness_scale),
+            cable_damping=tr.cable_damping * float(v.damping_scale)))
+    return arm
+
+
+def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[str, Any]:
+    """The arguments of :func:`~cdm_arm.simulate.simulate` (and ``simulate_fast``) that run
+    variation ``v`` alone: ``arm``, ``controller``, ``reference``, ``envelope``, ``duration``,
+    ``dt``, ``disturbance``, ``q0``, ``faults``."""
+    from .simulate import Faults
+
+    arm = _variant_arm(scenario, v)
+    n = arm.n_joints
+    gains = dict(scenario.data.get("controllers", {}).get(controller, {}))
+    gains.update(v.gains)
+    if v.tde_delay_steps is not None:
+        gains["tde_delay_steps"] = int(v.tde_delay_steps)
+    ctrl = make_controller(controller, n, scenario.control_period, gains,
+                           key=f"controllers.{controller}")
+    dist = scenario.build_disturbance(n)
+    if v.disturbance_amplitude is not None or v.disturbance_omega is not None:
+        if isinstance(dist, CosineDisturbance):
+            amp, om, ph, off = dist.amplitude, dist.omega, dist.phase, dist.offset
+        else:
+            amp, om, ph, off = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        if v.disturbance_amplitude is not None:
+            amp = np.broadcast_to(np.asarray(v.disturbance_amplitude, dtype=float), (n,))
+        if v.disturbance_omega is not None:
+            om = np.broadcast_to(np.asarray(v.disturbance_omega, dtype=float), (n,))
+        dist = CosineDisturbance(amp, om, n, phase=ph, offset=off)
+    elif isinstance(dist, NoDisturbance):
+        dist = NoDisturbance(n)
+    return {
+        "arm": arm, "controller": ctrl, "reference": scenario.build_reference(n),
+        "envelope": scenario.build_envelope(n), "duration": scenario.duration,
+        "dt": scenario.control_period, "disturbance": dist, "q0": scenario.initial_position(n),
+        "faults": Faults(noise_std=v.noise_std, seed=v.seed),
+    }
+
+
+def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variation],
+               record: bool, threads: int, parallel: bool = True) -> tuple[list[Any], float]:
+    """Run one chunk in this process: (summaries or SimulationResults, wall time [s])."""
+    from .simulate import check_feasible
+
+    t0 = time.perf_counter()
+    inputs = [variation_inputs(scenario, controller, v) for v in variations]
+    first = inputs[0]
+    n = first["arm"].n_joints
+    q0 = first["reference"](0.0).q.copy() if first["q0"] is None else first["q0"]
+    check_feasible(first["arm"], first["reference"], first["envelope"], q0, first["duration"],
+                   first["dt"])
+    # Group variations sharing a link model next to each other (abaInParallel groups).
+    order = sorted(range(len(inputs)), key=lambda i: id(inputs[i]["arm"].model))
+    elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
+                        inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
+                for i in order]
+    eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
+                 first["dt"], q0, record=record, parallel=parallel, threads=threads,
+                 threshold=scenario.convergence_threshold)
+    wall = eng.run()
+    out: list[Any] = [None] * len(inputs)
+    for b, i in enumerate(order):
+        v = variations[i]
+        if record:
+            meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
+                    "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"])}
+            out[i] = eng.result(b, wall, meta)
+        else:
+            s = eng.summary(b)
+            s["variation"] = v.as_dict()
+            out[i] = s
+    return out, time.perf_counter() - t0
+
+
+def _portable(scenario: Scenario) -> Scenario:
+    """The scenario without its cached arm (picklable for another process)."""
+    return dataclasses.replace(scenario, _arm_cache=[])
+
+
+def simulate_batch(
+    scenario: Scenario | str | Path,
+    controller: str,
+    variations: Sequence[Variation],
+    executor: Executor | Any | None = None,
+    chunk_size: int | None = None,
+    record: bool = False,
+    threads: int = 1,
+    progress: bool | None = None,
+    parallel: bool = False,
+) -> list[Any]:
+    """Run every variation of ``scenario`` with ``controller``.
+
+    Args:
+        scenario: A :class:`Scenario` or its file.
+        controller: Controller name.
+        variations: The B variations.
+        executor: Where the chunks run: ``None`` runs them here, in this process; ``"process"``
+            a :class:`~concurrent.futures.ProcessPoolExecutor` on every core; or any object
+            with ``submit(fn, *args) -> future`` (a concurrent.futures executor, a
+            ``distributed.Client``).
+        chunk_size: Variations per chunk (default: B split evenly over the executor's
+            workers, at most 250).
+        record: Return full :class:`~cdm_arm.simulate.SimulationResult` objects (memory:
+            about 3.5 MB per 20 s run) instead of metric summaries.
+        threads: Threads of ``abaInParallel`` inside a chunk.
+        parallel: Stage ABAs of variations sharing a link model by ``abaInParallel``
+            (faster when many variations share a model; Pinocchio's parallel ABA differs
+            from ``pinocchio.aba`` by ~1e-14 relative, which the sign() switching of the
+            sliding-mode laws can amplify, and the groups depend on the chunking).
+            Default False: ``pinocchio.aba`` per element, bit-identical to
+            :func:`~cdm_arm.fast.simulate_fast` of each variation alone, whatever the
+            chunking or executor.
+        progress: Progress bar over runs (with an ETA).
+
+    Returns:
+        One entry per variation, in order: a summary dict (the keys of
+        :meth:`SimulationResult.metrics` without the wall time, plus ``variation``) or a
+        SimulationResult.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"unknown controller {controller!r}", key="controller",
+                            value=controller)
+    variations = list(variations)
+    B = len(variations)
+    if B == 0:
+        return []
+    own = False
+    if executor == "process":
+        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
+        own = True
+    workers = _workers(executor)
+    if chunk_size is None:
+        chunk_size = max(1, min(250, math.ceil(B / workers)))
+    chunks = [variations[i:i + chunk_size] for i in range(0, B, chunk_size)]
+    bar = None
+    if progress is None or progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=B, desc=f"{controller} x{B}", unit="run", delay=0.5,
+                   disable=progress is None and B < 2)
+    out: list[Any] = [None] * B
+    try:
+        if executor is None:
+            port = scenario
+            for ci, chunk in enumerate(chunks):
+                res, _ = _run_chunk(port, controller, chunk, record, threads, parallel)
+                out[ci * chunk_size: ci * chunk_size + len(chunk)] = res
+                if bar is not None:
+                    bar.update(len(chunk))
+        else:
+            port = _portable(scenario)
+            futures = {}
+            for ci, chunk in enumerate(chunks):
+                fut = executor.submit(_run_chunk, port, controller, chunk, record, threads,
+                                      parallel)
+                futures[fut] = ci
+            for fut in _as_completed(executor, futures):
+                ci = futures[fut]
+                res, _ = fut.result()
+                out[ci * chunk_size: ci * chunk_size + len(res)] = res
+                if bar is not None:
+                    bar.update(len(res))
+    finally:
+        if bar is not None:
+            bar.close()
+        if own:
+            executor.shutdown()
+    return out
+
+
+def _workers(executor: Any) -> int:
+    if executor is None:
+        return 1
+    for attr in ("_max_workers",):
+        if hasattr(executor, attr):
+            return int(getattr(executor, attr))
+    if hasattr(executor, "nthreads"):  # distributed.Client
+        try:
+            return max(1, sum(executor.nthreads().values()))
+        except Exception:  # pragma: no cover - scheduler not reachable
+            return 1
+    return os.cpu_count() or 1
+
+
+def _as_completed(executor: Any, futures: Iterable[Any]) -> Iterable[Any]:
+    """concurrent.futures.as_completed, or distributed's for a Client's futures."""
+    futures = list(futures)
+    if futures and type(futures[0]).__module__.startswith("distributed"):
+        from distributed import as_completed as das
+
+        return das(futures)
+    return as_completed(futures)
+
+
+# ---------------------------------------------------------------------- sweep files
+_VAR_FIELDS = ("payload", "mass_scale", "stiffness_scale", "damping_scale",
+               "disturbance_amplitude", "disturbance_omega", "noise_std", "tde_delay_steps")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A Monte Carlo sweep: scenario, controllers, run count and the distributions."""
+
+    name: str
+    scenario: Scenario
+    controllers: tuple[str, ...]
+    runs: int
+    seed: int
+    chunk_size: int | None
+    sample: dict[str, Any]
+    gains: dict[str, dict[str, Any]]
+    source: Path | None = None
+
+    def variations(self, controller: str) -> list[Variation]:
+        """The sampled variations; the same draws for every controller (common random
+        numbers), gain draws come from a generator of their own per controller."""
+        rng = np.random.default_rng(self.seed)
+        draws = {k: _draw(rng, spec, self.runs, k) for k, spec in self.sample.items()}
+        grng = np.random.default_rng([self.seed, sorted(CONTROLLERS).index(controller)])
+        gdraws = {k: _draw(grng, spec, self.runs, f"gains.{controller}.{k}")
+                  for k, spec in self.gains.get(controller, {}).items()}
+        seeds = rng.integers(0, 2**31 - 1, size=self.runs)
+        out = []
+        for i in range(self.runs):
+            kw = {k: _py(draws[k][i]) for k in draws}
+            if "tde_delay_steps" in kw:
+                kw["tde_delay_steps"] = int(kw["tde_delay_steps"])
+            out.append(Variation(**kw, gains={k: _py(v[i]) for k, v in gdraws.items()},
+                                 seed=int(seeds[i]), tag=i))
+        return out
+
+
+def _py(x: Any) -> Any:
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def _draw(rng: np.random.Generator, spec: Any, size: int, key: str) -> np.ndarray:
+    """A distribution: a number (fixed), {uniform = [lo, hi]}, {loguniform = [lo, hi]},
+    {choice = [...]}, {normal = [mean, std]}."""
+    if isinstance(spec, int | float) and not isinstance(spec, bool):
+        return np.full(size, spec)
+    if not isinstance(spec, dict) or len(spec) != 1:
+        raise ScenarioError("expected a number or one of {uniform, loguniform, choice, "
+                            "normal} = [...]", key=key, value=spec)
+    (kind, args), = spec.items()
+    if kind == "uniform":
+        return rng.uniform(args[0], args[1], size)
+    if kind == "loguniform":
+        return np.exp(rng.uniform(math.log(args[0]), math.log(args[1]), size))
+    if kind == "normal":
+        return rng.normal(args[0], args[1], size)
+    if kind == "choice":
+        return np.asarray(args)[rng.integers(0, len(args), size)]
+    raise ScenarioError(f"unknown distribution {kind!r}", key=key, value=kind)
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read a sweep file (see ``benchmarks/robustness_2dof.toml``)::
+
+        name = "robustness_2dof"
+        scenario = "paper_2dof.toml"            # relative to the sweep file
+        controllers = ["astmftsm", "nftsm", "tdc"]
+        runs = 500                              # per controller
+        seed = 2024
+        chunk_size = 50                         # optional
+        [sample]                                # Variation fields
+        payload = {uniform = [0.0, 0.3]}
+        noise_std = {choice = [0.0, 1e-5, 1e-4]}
+        [gains.astmftsm]                        # optional gain distributions
+        k3 = {uniform = [6.0, 10.0]}
+    """
+    path = Path(path)
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    allowed = {"name", "description", "scenario", "controllers", "runs", "seed", "chunk_size",
+               "sample", "gains"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ScenarioError(f"unknown key; allowed: {sorted(allowed)}", source=path,
+                            key=unknown[0])
+    scenario = load_scenario((path.parent / data["scenario"]).resolve())
+    controllers = tuple(data.get("controllers", scenario.controller_names()))
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ScenarioError("unknown controller", source=path, key="controllers", value=c)
+    sample = dict(data.get("sample", {}))
+    for k in sample:
+        if k not in _VAR_FIELDS:
+            raise ScenarioError(f"unknown variation field; allowed: {list(_VAR_FIELDS)}",
+                                source=path, key=f"sample.{k}", value=k)
+    return Sweep(name=data.get("name", path.stem), scenario=scenario, controllers=controllers,
+                 runs=int(data.get("runs", 100)), seed=int(data.get("seed", 0)),
+                 chunk_size=data.get("chunk_size"), sample=sample,
+                 gains=dict(data.get("gains", {})), source=path)
+
+
+def run_sweep(path: str | Path | Sweep, out_dir: str | Path, executor: Any = "process",
+              runs: int | None = None, progress: bool | None = True) -> dict[str, Any]:
+    """Run a sweep for each of its controllers and write ``runs.jsonl``, ``summary.json``,
+    ``report.md`` and the plots to ``out_dir``. Returns the summary."""
+    sweep = path if isinstance(path, Sweep) else load_sweep(path)
+    if runs is not None:
+        sweep = dataclasses.replace(sweep, runs=int(runs))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    own = None
+    if executor == "process":
+        own = executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
+    all_rows: dict[str, list[dict[str, Any]]] = {}
+    timing: dict[str, float] = {}
+    try:
+        for ctrl in sweep.controllers:
+            t0 = time.perf_counter()
+            rows = simulate_batch(sweep.scenario, ctrl, sweep.variations(ctrl),
+                                  executor=executor, chunk_size=sweep.chunk_size,
+                                  progress=progress)
+            timing[ctrl] = time.perf_counter() - t0
+            all_rows[ctrl] = rows
+    finally:
+        if own is not None:
+            own.shutdown()
+    with (out / "runs.jsonl").open("w") as fh:
+        for ctrl, rows in all_rows.items():
+            for r in rows:
+                fh.write(json.dumps(_clean(r), allow_nan=False) + "\n")
+    summary = summarise(sweep, all_rows, timing)
+    (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2, allow_nan=False)
+                                      + "\n")
+    write_sweep_report(sweep, all_rows, summary, out)
+    return summary
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, np.generic):
+        return _clean(x.item())
+    return x
+
+
+# ---------------------------------------------------------------------- robustness report
+def _kept(r: dict[str, Any]) -> bool:
+    return r["envelope_violation"] is None and r["diverged"] is None
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    a = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"mean": None, "median": None, "p95": None, "max": None}
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
+              timing: Mapping[str, float]) -> dict[str, Any]:
+    """Per controller: envelope-kept fraction, divergences, error and torque statistics
+    (over joints: the worst joint of each run), wall time and aggregate real-time factor."""
+    out: dict[str, Any] = {"name": sweep.name, "runs_per_controller": sweep.runs,
+                           "scenario": sweep.scenario.name, "duration": sweep.scenario.duration,
+                           "controllers": {}}
+    for ctrl, rs in rows.items():
+        kept = [_kept(r) for r in rs]
+        wall = timing.get(ctrl, float("nan"))
+        sim = sum(r["simulated_time_s"] for r in rs)
+        rs = [r for r in rs if r["diverged"] is None]  # error / torque statistics
+        out["controllers"][ctrl] = {
+            "runs": len(kept),
+            "envelope_kept_fraction": float(np.mean(kept)) if kept else None,
+            "diverged": len(kept) - len(rs),
+            "rms_error_max_joint": _stats([max(r["rms_error"]) for r in rs]),
+            "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
+            "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
+            "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
+            "wall_time_s": wall,
+            "aggregate_real_time_factor": sim / wall if wall > 0 else None,
+        }
+    return out
+
+
+def _rate_curve(x: np.ndarray, kept: np.ndarray, bins: int = 8
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept rate per bin of x (quantile bins; one bin per value if x takes few values)."""
+    values = np.unique(x)
+    if values.size <= bins:
+        centres = values
+        rate = np.array([kept[x == v].mean() for v in values])
+        count = np.array([(x == v).sum() for v in values])
+        return centres, rate, count
+    edges = np.unique(np.quantile(x, np.linspace(0, 1, bins + 1)))
+    which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    rate = np.array([kept[which == i].mean() if np.any(which == i) else np.nan
+                     for i in range(len(centres))])
+    count = np.array([(which == i).sum() for i in range(len(centres))])
+    return centres, rate, count
+
+
+def _variation_value(r: dict[str, Any], key: str) -> float:
+    v = r["variation"].get(key)
+    if v is None:
+        return float("nan")
+    return float(np.max(np.asarray(v, dtype=float)))
+
+
+def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
+                       summary: Mapping[str, Any], out_dir: str | Path) -> Path:
+    """``report.md`` plus ``kept_vs_disturbance.png`` and ``kept_vs_noise.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    base_amp = sweep.scenario.data.get("disturbance", {}).get("amplitude", 0.0)
+    plots = []
+    for key, fname, label, logx in (
+            ("disturbance_amplitude", "kept_vs_disturbance.png", "disturbance amplitude [N·m]",
+             False),
+            ("noise_std", "kept_vs_noise.png", "encoder noise std on q [rad]", True)):
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        for ctrl, rs in rows.items():
+            x = np.array([_variation_value(r, key) for r in rs])
+            if key == "disturbance_amplitude":
+                x = np.where(np.isnan(x), float(np.max(base_amp)), x)
+            kept = np.array([_kept(r) for r in rs], dtype=float)
+            ok = np.isfinite(x)
+            if not ok.any():
+                continue
+            if logx:
+                x = np.where(x > 0, x, np.nan)
+                ok = np.isfinite(x)
+            c, rate, cnt = _rate_curve(x[ok], kept[ok])
+            ax.plot(c, rate, "o-", label=f"{ctrl}")
+        if logx:
+            ax.set_xscale("log")
+        ax.set_xlabel(label + (" (zero-noise runs not shown)" if logx else ""))
+        ax.set_ylabel("fraction of runs that kept the envelope")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        ax.set_title(f"{sweep.name}: envelope kept vs {key.replace('_', ' ')}")
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=120)
+        plt.close(fig)
+        plots.append(fname)
+
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    lines = [f"# Robustness sweep: {sweep.name}", "",
+             f"Scenario `{sweep.scenario.name}` ({sweep.scenario.duration:g} s at "
+             f"{1 / sweep.scenario.control_period:g} Hz), {sweep.runs} runs per controller, "
+             f"seed {sweep.seed}. The same variations (common random numbers) for every "
+             "controller; sampled: " + ", ".join(f"`{k}` = {v}" for k, v in sweep.sample.items())
+             + ".", "",
+             "| controller | runs | envelope kept | diverged | RMS error (worst joint) mean / "
+             "p95 [rad] | max abs error p95 [rad] | RMS torque mean [N·m] | peak torque p95 "
+             "[N·m] | wall [s] | aggregate RTF |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for ctrl, c in summary["controllers"].items():
+        lines.append(
+            f"| {ctrl} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
+            f"{c['diverged']} | {f(c['rms_error_max_joint']['mean'])} / "
+            f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
+            f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
+            f"{c['wall_time_s']:.1f} | {f(c['aggregate_real_time_factor'])}x |")
+    lines += ["", "Error and torque statistics over the runs that did not diverge (a violating "
+              "AST-MFTSM run stops at its violation, so they cover the samples up to it); "
+              "'envelope kept' counts a diverged run as not kept.", ""]
+    lines += [f"![{p}]({p})" for p in plots]
+    lines += ["", "Per-run metrics: `runs.jsonl`; this summary: `summary.json`."]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m cdm_arm.batch SWEEP.toml [--out DIR] [--runs N] [--workers W]``
+    (what ``cdm-arm sweep`` runs)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="cdm-arm sweep")
+    ap.add_argument("sweep")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--runs", type=int, default=None, help="override the runs per controller")
+    ap.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    ap.add_argument("--scheduler", default=None,
+                    help="address of a dask.distributed scheduler (tcp://host:8786)")
+    args = ap.parse_args(argv)
+    sweep = load_sweep(args.sweep)
+    out = args.out or f"out/{sweep.name}"
+    if args.scheduler:
+        from distributed import Client
+
+        executor: Any = Client(args.scheduler)
+    elif args.workers == 1:
+        executor = None
+    else:
+        executor = ProcessPoolExecutor(max_workers=args.workers or os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    summary = run_sweep(sweep, out, executor=executor, runs=args.runs)
+    for ctrl, c in summary["controllers"].items():
+        print(f"{ctrl}: envelope kept in {100 * c['envelope_kept_fraction']:.1f} % of "
+              f"{c['runs']} runs, {c['diverged']} diverged; aggregate "
+              f"{c['aggregate_real_time_factor']:.0f}x real time")
+    print(f"wrote {out}/report.md ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

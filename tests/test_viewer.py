@@ -1,0 +1,403 @@
+"""The web viewer (issue 4): the page in a real headless Chromium, and its input errors.
+
+The browser tests need Debian's Chromium (CI: ``apt-get install chromium``); playwright drives
+it through ``executable_path``, nothing is downloaded. They are skipped only when no Chromium
+is installed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+pytest.importorskip("playwright")
+
+from cdm_arm import CdmArmError, DefaultTransmissionWarning, load_arm  # noqa: E402
+from cdm_arm.scenario import load_scenario, run_scenario  # noqa: E402
+from viewer import ViewerError, load_runs  # noqa: E402
+from viewer.app import start_viewer, usage_color, usage_of  # noqa: E402
+from viewer.data import urdf_configuration  # noqa: E402
+from viewer.plots import MAX_POINTS, TimeGrid, build_plots  # noqa: E402
+from viewer.screenshot import (  # noqa: E402
+    canvas_png,
+    colourful_pixels,
+    find_chromium,
+    png_pixels,
+    save_screenshot,
+    viewer_session,
+)
+
+from .conftest import ARM_2DOF, ROOT  # noqa: E402
+
+ARTIFACTS = ROOT / "tests" / "artifacts"
+SKIP_NO_CHROMIUM = "needs Debian's chromium (apt-get install chromium)"
+
+
+# ---------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 2 s AST-MFTSM run of the paper's 2-DOF scenario (about a second to compute)."""
+    scenario = dataclasses.replace(load_scenario(ROOT / "benchmarks" / "paper_2dof.toml"),
+                                   duration=2.0)
+    out = tmp_path_factory.mktemp("viewer") / "astmftsm"
+    run_scenario(scenario, "astmftsm", progress=False).save(out)
+    return out
+
+
+@pytest.fixture()
+def chromium() -> str:
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip(SKIP_NO_CHROMIUM)
+    return exe
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def listening_addresses(port: int) -> list[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) of the sockets listening on ``port``."""
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            addr, hex_port = fields[1].rsplit(":", 1)
+            if int(hex_port, 16) == port and fields[3] == "0A":  # 0A: LISTEN
+                out.append(addr)
+    return out
+
+
+def wait_until(cond: Callable[[], bool], message: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, message
+        time.sleep(0.02)
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def edit_metrics(run: Path, **meta: object) -> None:
+    path = run / "metrics.json"
+    m = json.loads(path.read_text())
+    m["meta"].update(meta)
+    path.write_text(json.dumps(m))
+
+
+# ---------------------------------------------------------------------- the page
+def test_page_in_chromium(run_dir: Path, chromium: str) -> None:
+    """The page in headless Chromium: 3D scene rendered, controls, plots and metrics there,
+    playback moves the clock and the arm; the screenshot is saved by the README's code path
+    (viewer_session + save_screenshot, i.e. take_screenshot), on 127.0.0.1 only."""
+    port = free_port()
+    with viewer_session([run_dir], at_time=0.4, port=port, chromium=chromium,
+                        settle_s=1.0) as (app, page):
+        assert app.port == port and app.url == f"http://127.0.0.1:{port}"
+        if Path("/proc/net/tcp").exists():  # listening on the loopback address only
+            assert listening_addresses(port) == ["0100007F"]
+        out = save_screenshot(page, ARTIFACTS / "viewer.png")
+        shot = png_pixels(out.read_bytes())
+        assert shot.shape == (1000, 1600, 3)
+
+        # The scene rendered: a canvas that is not blank and shows the coloured arm.
+        before = png_pixels(canvas_png(page))
+        assert before.astype(float).var() > 50, "3D canvas is blank"
+        assert colourful_pixels(before) > 500, "no arm in the 3D canvas"
+
+        # Playback controls, plots and metrics are on the page.
+        play = page.get_by_role("button", name="Play")
+        assert play.is_visible()
+        for label in ("Speed", "Time [s]", "Loop", "Arm shows run"):
+            assert page.get_by_text(label, exact=True).first.is_visible(), label
+        titles = page.locator(".u-title").all_inner_texts()
+        for joint in ("shoulder", "elbow"):
+            assert f"e(t): {joint} [rad]" in titles
+            assert f"τ_m(t): {joint} [N·m]" in titles
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        body = page.locator("body").inner_text()
+        assert "rms_error" in body and f"{metrics['rms_error'][0]:.4g}" in body
+
+        clock = page.get_by_text(re.compile(r"^t = \d+\.\d{3} s$")).first
+        assert clock.inner_text() == "t = 0.400 s"
+
+        # Loop off, play: the clock runs to the end of the run and playback stops there.
+        page.get_by_label("Loop").uncheck()
+        wait_until(lambda: not app.loop, "the Loop checkbox did not reach the server")
+        play.click()
+        wait_until(lambda: app.time >= 2.0 - 1e-9 and not app.playing,
+                   "playback did not run to the end of the run")
+        page.get_by_role("button", name="Play").wait_for(timeout=30_000)
+        page.get_by_text("t = 2.000 s", exact=True).wait_for(timeout=30_000)
+        time.sleep(1.0)  # let the last pose render
+        after = png_pixels(canvas_png(page))
+        changed = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
+        assert changed.sum() > 200, "the arm did not move on the canvas"
+
+
+# ---------------------------------------------------------------------- bad input
+def test_not_a_run_folder(tmp_path: Path) -> None:
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(ViewerError, match="not a run folder") as info:
+        start_viewer([tmp_path], port=free_port())
+    assert str(tmp_path) in str(info.value)
+    with pytest.raises(ViewerError, match="no such folder"):
+        load_runs([tmp_path / "nope"])
+    assert issubclass(ViewerError, CdmArmError)
+
+
+def test_run_missing_a_file(run_dir: Path, tmp_path: Path) -> None:
+    bad = copy_run(run_dir, tmp_path / "run")
+    (bad / "trajectory.npz").unlink()
+    with pytest.raises(ViewerError, match="missing") as info:
+        load_runs([bad])
+    assert str(bad / "trajectory.npz") in str(info.value)
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.02])
+def test_truncated_trajectory(run_dir: Path, tmp_path: Path, keep: float) -> None:
+    bad = copy_run(run_dir, tmp_path / "run")
+    npz = bad / "trajectory.npz"
+    data = npz.read_bytes()
+    npz.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(ViewerError, match="truncated or corrupt") as info:
+        start_viewer([bad], port=free_port())
+    assert str(npz) in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_inconsistent_shapes(run_dir: Path, tmp_path: Path) -> None:
+    bad = copy_run(run_dir, tmp_path / "run")
+    with np.load(bad / "trajectory.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["tau_m"] = arrays["tau_m"][:-3]
+    np.savez(bad / "trajectory.npz", **arrays)
+    with pytest.raises(ViewerError, match=r"array 'tau_m' has shape \(\d+, 2\), expected"):
+        load_runs([bad])
+
+
+def test_run_of_another_arm(run_dir: Path, tmp_path: Path) -> None:
+    """A 2-DOF run whose meta.arm names the UR5: its joints are not the UR5's."""
+    bad = copy_run(run_dir, tmp_path / "run")
+    edit_metrics(bad, arm="ur5")
+    with pytest.raises(ViewerError, match="do not match the joints") as info:
+        start_viewer([bad], port=free_port())
+    assert "shoulder_pan_joint" in str(info.value) and str(bad) in str(info.value)
+
+
+def test_runs_of_different_arms(run_dir: Path, tmp_path: Path) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DefaultTransmissionWarning)
+        ur5 = load_arm("ur5")
+    other = tmp_path / "ur5_run"
+    other.mkdir()
+    n, k = ur5.n_joints, 5
+    zeros = np.zeros((k, n))
+    np.savez(other / "trajectory.npz", t=np.arange(k) * 0.1, q=zeros, dq=zeros, q_ref=zeros,
+             dq_ref=zeros, e=zeros, tau_m=zeros, tau_d=zeros, env_low=zeros + 0.1,
+             env_high=zeros + 0.1, S=zeros, k1=zeros, joint_names=np.array(ur5.joint_names))
+    (other / "metrics.json").write_text(json.dumps(
+        {"controller": "tdc", "joint_names": list(ur5.joint_names), "meta": {"arm": "ur5"}}))
+    assert len(load_runs([other])[0]) == 1  # fine on its own
+    with pytest.raises(ViewerError, match="runs of different arms cannot share a page"):
+        load_runs([run_dir, other])
+
+
+def test_compare_folder_opens_every_run(run_dir: Path, tmp_path: Path) -> None:
+    compare = tmp_path / "compare"
+    for name in ("astmftsm", "tdc"):
+        copy_run(run_dir, compare / name)
+    (compare / "report.md").write_text("# report\n")
+    runs, arm = load_runs([compare])
+    assert [r.label for r in runs] == ["astmftsm", "tdc"]
+    assert arm.joint_names == ("shoulder", "elbow")
+
+
+def test_compare_page_switches_run(run_dir: Path, tmp_path: Path) -> None:
+    """A compare folder on one page: the dropdown picks the run that drives the arm; a run
+    that left its envelope gets a marker on that joint's error plot."""
+    compare = tmp_path / "compare"
+    copy_run(run_dir, compare / "astmftsm")
+    other = copy_run(run_dir, compare / "tdc")
+    m = json.loads((other / "metrics.json").read_text())
+    m["envelope_violation"] = {"joint": "elbow", "t": 1.5, "error": 0.02, "bound": 0.019}
+    (other / "metrics.json").write_text(json.dumps(m))
+    app = start_viewer([compare], port=free_port())
+    try:
+        assert [r.label for r in app.runs] == ["astmftsm", "tdc"]
+        assert app.driver.label == "astmftsm"
+        app.select_run("tdc")
+        assert app.driver.label == "tdc"
+        with pytest.raises(ViewerError, match="no run 'nope'"):
+            app.select_run("nope")
+    finally:
+        app.stop()
+    runs, _ = load_runs([compare])
+    err, _ = build_plots(runs, TimeGrid(runs))
+    labels = [[c.get("label") for c in p.config] for p in err]
+    assert "violation (tdc)" in labels[1] and "violation (tdc)" not in labels[0]
+    marker = err[1].series[labels[1].index("violation (tdc)") - 1]
+    assert np.nanmax(marker) == pytest.approx(0.02) and np.isfinite(marker).sum() == 1
+
+
+def test_busy_port(run_dir: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(ViewerError, match=f"^port {port} on 127.0.0.1 is already in use"):
+            start_viewer([run_dir], host="127.0.0.1", port=port)
+
+
+def test_port_moved_by_viser_is_refused(run_dir: Path, monkeypatch: pytest.MonkeyPatch
+                                        ) -> None:
+    """Second guard: if the pre-check misses a busy port, viser moves to the next port;
+    that is refused too and the server stopped."""
+    import viewer.app
+
+    monkeypatch.setattr(viewer.app, "check_port_free", lambda host, port: None)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(ViewerError, match=f"port {port} on 127.0.0.1 is already in use"):
+            start_viewer([run_dir], host="127.0.0.1", port=port)
+    assert listening_addresses(port + 1) == []
+
+
+def test_cli_one_line_errors(run_dir: Path, tmp_path: Path) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "cdm_arm.cli", "view", str(empty)],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "not a run folder" in lines[0] and str(empty) in lines[0]
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "cdm_arm.cli", "view", str(run_dir),
+                               "--port", str(port)], capture_output=True, text=True,
+                              timeout=60, cwd=ROOT)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"cdm-arm: error: port {port} on 127.0.0.1 is already in use"], proc.stderr
+
+
+def test_cli_serves_until_ctrl_c(run_dir: Path) -> None:
+    """`cdm-arm view` prints the address, serves the page, and stops on Ctrl-C."""
+    import signal
+    import urllib.request
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "cdm_arm.cli", "view", str(run_dir),
+                             "--port", str(port)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith(f"viewer: http://127.0.0.1:{port}"), line
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as resp:
+            assert resp.status == 200 and b"<html" in resp.read(2000).lower()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert "Traceback" not in err, err
+    assert listening_addresses(port) == []
+
+
+def test_missing_mesh_warns_and_serves(run_dir: Path, tmp_path: Path,
+                                       caplog: pytest.LogCaptureFixture) -> None:
+    urdf = tmp_path / "arm_with_mesh.urdf"
+    text = ARM_2DOF.read_text().replace(
+        '<link name="tool">',
+        '<link name="tool"><visual><geometry><mesh filename="package://nowhere/meshes/'
+        'missing_tool.stl"/></geometry></visual>', 1)
+    urdf.write_text(text)
+    shutil.copy(ARM_2DOF.with_name("cable_arm_2dof.transmission.toml"),
+                tmp_path / "arm_with_mesh.transmission.toml")
+    run = copy_run(run_dir, tmp_path / "run")
+    edit_metrics(run, arm=str(urdf))
+    with caplog.at_level("WARNING", logger="viewer"):
+        app = start_viewer([run], port=free_port())
+    try:
+        assert any("mesh file not found" in r.getMessage() and "missing_tool.stl" in
+                   r.getMessage() for r in caplog.records)
+    finally:
+        app.stop()
+
+
+# ---------------------------------------------------------------------- pieces
+@pytest.mark.parametrize("arm_name", ["arm2", "ur5", "panda"])
+def test_joints_mapped_by_name(arm_name: str, request: pytest.FixtureRequest) -> None:
+    """The URDF drawn with yourdfpy, posed from a q in Pinocchio's order, puts the end
+    effector where Pinocchio does (also for the Panda and its finger joints)."""
+    import yourdfpy
+
+    arm = request.getfixturevalue(arm_name)
+    model = yourdfpy.URDF.load(str(arm.urdf_path), load_meshes=False, build_scene_graph=True)
+    rng = np.random.default_rng(4)
+    lo = np.maximum(arm.lower_limits, -2.5)
+    hi = np.minimum(arm.upper_limits, 2.5)
+    for _ in range(3):
+        q = rng.uniform(lo, hi)
+        model.update_cfg(urdf_configuration(model, arm.joint_names, q))
+        p_urdf = model.get_transform(arm.ee_frame)[:3, 3]
+        np.testing.assert_allclose(p_urdf, arm.end_effector_position(q), atol=1e-6)
+
+
+def test_envelope_usage_colours() -> None:
+    u = usage_of(np.array([0.05, -0.05, 0.2, 0.0, 0.1]), np.array([0.1, 0.1, 0.1, 0.1, np.inf]),
+                 np.array([0.1, 0.2, 0.1, 0.1, np.inf]))
+    np.testing.assert_allclose(u[:4], [0.5, 0.5, 1.0, 0.0])
+    assert np.isnan(u[4])  # unconstrained
+    g, r = usage_color(0.0), usage_color(1.0)
+    assert g[1] > 200 and g[0] < 80 and r[0] > 200 and r[1] < 80
+    assert usage_color(float("nan")) == (160, 160, 160)
+
+
+def test_plot_series_downsampled(run_dir: Path) -> None:
+    runs, _ = load_runs([run_dir])
+    run = runs[0]
+    long = dataclasses.replace(run, t=np.linspace(0, 20, 20001), **{
+        k: np.repeat(getattr(run, k), 11, axis=0)[:20001]
+        for k in ("q", "q_ref", "e", "tau_m", "env_low", "env_high")})
+    grid = TimeGrid([long, run])
+    err, tau = build_plots([long, run], grid)
+    assert len(err) == len(tau) == 2
+    data = err[0].data_at(3.0)
+    assert len(data[0]) <= MAX_POINTS + 3
+    assert all(len(s) == len(data[0]) for s in data)
+    assert np.all(np.diff(data[0]) >= 0)  # time axis sorted, cursor inside
+    # The decimated torque keeps the extremes of the raw samples.
+    raw = long.tau_m[:, 0]
+    np.testing.assert_allclose(np.nanmax(tau[0].series[0]), raw.max())
+    np.testing.assert_allclose(np.nanmin(tau[0].series[0]), raw.min())

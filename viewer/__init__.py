@@ -1,0 +1,25 @@
+"""Web viewer of cdm_arm runs (the ``viewer`` extra: viser).
+
+``cdm-arm view DIR [DIR ...]`` serves it; in Python::
+
+    from viewer import start_viewer
+    app = start_viewer(["out/paper"], host="127.0.0.1", port=8080)
+    ...               # app.url, app.set_time(1.0), app.play()
+    app.stop()
+
+The library ``cdm_arm`` never imports this package.
+"""
+
+from __future__ import annotations
+
+from .data import Run, ViewerError, load_runs
+
+__all__ = ["Run", "ViewerError", "load_runs", "start_viewer", "serve", "ViewerApp"]
+
+
+def __getattr__(name: str):  # viser is imported only when the server is wanted
+    if name in ("start_viewer", "serve", "ViewerApp"):
+        from . import app
+
+        return getattr(app, name)
+    raise AttributeError(name)

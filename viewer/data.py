@@ -1,0 +1,382 @@
+"""Reading and checking the run folders a viewer page shows, and the arm they are of.
+
+Everything here runs before any server starts: a folder that is not a run, a truncated
+``trajectory.npz``, arrays of inconsistent shapes, a run of another arm than the one its
+``meta.arm`` names, or runs of different arms on one page each raise a one-line
+:class:`ViewerError`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import warnings
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cdm_arm import Arm, CdmArmError, DefaultTransmissionWarning, load_arm
+
+__all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
+           "check_same_arm", "PackageResolver", "load_visual_urdf", "actuated_index",
+           "urdf_configuration"]
+
+logger = logging.getLogger("viewer")
+
+#: Arrays of trajectory.npz the viewer needs (the file may hold more).
+REQUIRED_ARRAYS = ("t", "q", "q_ref", "e", "tau_m", "env_low", "env_high")
+
+
+class ViewerError(CdmArmError, ValueError):
+    """Bad viewer input: not a run folder, unreadable files, mismatched arm, busy port."""
+
+
+@dataclass
+class Run:
+    """One run folder, as the viewer uses it.
+
+    Attributes:
+        label: Name shown on the page (the folder name, made unique on the page).
+        path: The run folder.
+        metrics: ``metrics.json`` as read.
+        joint_names: Column names of the arrays (Pinocchio order of the run's arm).
+        t: Sample times [s], ``(N,)``.
+        q, q_ref, e, tau_m, env_low, env_high: ``(N, n)`` arrays of ``trajectory.npz``.
+        arm_source: ``meta.arm`` of the run (URDF path or example-robot-data name).
+    """
+
+    label: str
+    path: Path
+    metrics: dict[str, Any]
+    joint_names: tuple[str, ...]
+    t: np.ndarray
+    q: np.ndarray
+    q_ref: np.ndarray
+    e: np.ndarray
+    tau_m: np.ndarray
+    env_low: np.ndarray
+    env_high: np.ndarray
+    arm_source: str
+    arm: Arm | None = field(default=None, repr=False)
+
+    @property
+    def controller(self) -> str:
+        return str(self.metrics.get("controller", self.label))
+
+    @property
+    def violation(self) -> dict[str, Any] | None:
+        v = self.metrics.get("envelope_violation")
+        return v if isinstance(v, dict) else None
+
+    def index_at(self, t: float) -> int:
+        """Index of the last sample at or before ``t`` (clamped to the run)."""
+        k = int(np.searchsorted(self.t, t, side="right")) - 1
+        return min(max(k, 0), len(self.t) - 1)
+
+
+# ---------------------------------------------------------------------- folders
+def _is_run_like(d: Path) -> bool:
+    return (d / "metrics.json").is_file() or (d / "trajectory.npz").is_file()
+
+
+def _check_run_files(d: Path) -> None:
+    for name in ("metrics.json", "trajectory.npz"):
+        if not (d / name).is_file():
+            other = "trajectory.npz" if name == "metrics.json" else "metrics.json"
+            raise ViewerError(f"{d / name}: missing (the run folder {d} has {other} but no "
+                              f"{name})")
+
+
+def find_run_dirs(folder: str | Path) -> list[Path]:
+    """The run folders in ``folder``: itself if it is a run (``metrics.json`` and
+    ``trajectory.npz``), else its run subfolders (a compare folder), sorted by name."""
+    d = Path(folder)
+    if not d.exists():
+        raise ViewerError(f"{d}: no such folder")
+    if not d.is_dir():
+        raise ViewerError(f"{d}: not a folder (give a run folder or a compare folder)")
+    if _is_run_like(d):
+        _check_run_files(d)
+        return [d]
+    subs = sorted(p for p in d.iterdir() if p.is_dir() and _is_run_like(p))
+    if not subs:
+        raise ViewerError(f"{d}: not a run folder (no metrics.json and trajectory.npz) and "
+                          "no run subfolders in it")
+    for sub in subs:
+        _check_run_files(sub)
+    return subs
+
+
+# ---------------------------------------------------------------------- one run
+def _read_metrics(path: Path) -> dict[str, Any]:
+    try:
+        metrics = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ViewerError(f"{path}: not valid JSON (truncated or corrupt?): {exc}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ViewerError(f"{path}: cannot read: {exc}") from exc
+    if not isinstance(metrics, dict):
+        raise ViewerError(f"{path}: expected a JSON object, got {type(metrics).__name__}")
+    return metrics
+
+
+def _read_trajectory(path: Path) -> tuple[dict[str, np.ndarray], tuple[str, ...]]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ViewerError(f"{path}: not an .npz archive")
+            missing = [k for k in (*REQUIRED_ARRAYS, "joint_names") if k not in z.files]
+            if missing:
+                raise ViewerError(f"{path}: missing array(s) {missing}")
+            arrays = {k: np.asarray(z[k], dtype=float) for k in REQUIRED_ARRAYS}
+            names = np.asarray(z["joint_names"])
+    except ViewerError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, EOFError, OSError,
+            TypeError, AttributeError) as exc:
+        raise ViewerError(f"{path}: cannot read (truncated or corrupt file?): "
+                          f"{type(exc).__name__}: {exc}") from exc
+    if names.ndim != 1 or names.size == 0:
+        raise ViewerError(f"{path}: 'joint_names' should be a non-empty list of names, its "
+                          f"shape is {names.shape}")
+    return arrays, tuple(str(s) for s in names)
+
+
+def _check_shapes(path: Path, arrays: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
+    t = arrays["t"]
+    if t.ndim != 1 or t.size == 0:
+        raise ViewerError(f"{path}: array 't' should have shape (N,) with N >= 1, its shape "
+                          f"is {t.shape}")
+    n_samples, n = t.size, len(names)
+    for key in REQUIRED_ARRAYS[1:]:
+        shape = arrays[key].shape
+        if shape != (n_samples, n):
+            raise ViewerError(
+                f"{path}: array '{key}' has shape {shape}, expected ({n_samples}, {n}) "
+                f"(t has {n_samples} samples, joint_names {n} joints)")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise ViewerError(f"{path}: array 't' should be finite and non-decreasing")
+    for key in ("q", "q_ref"):
+        bad = ~np.isfinite(arrays[key])
+        if bad.any():
+            k, j = (int(i) for i in np.argwhere(bad)[0])
+            raise ViewerError(f"{path}: array '{key}' is not finite at sample {k}, joint "
+                              f"'{names[j]}'")
+
+
+def load_run(run_dir: str | Path) -> Run:
+    """Read and check one run folder (the arm is not loaded here)."""
+    d = Path(run_dir)
+    _check_run_files(d)
+    mpath, tpath = d / "metrics.json", d / "trajectory.npz"
+    metrics = _read_metrics(mpath)
+    arrays, names = _read_trajectory(tpath)
+    _check_shapes(tpath, arrays, names)
+    m_names = metrics.get("joint_names")
+    if m_names is not None and [str(x) for x in m_names] != list(names):
+        raise ViewerError(f"{mpath}: joint_names {list(m_names)} differ from those of "
+                          f"{tpath} {list(names)}")
+    meta = metrics.get("meta") if isinstance(metrics.get("meta"), dict) else {}
+    source = meta.get("arm") or meta.get("arm_source")
+    if not isinstance(source, str) or not source:
+        raise ViewerError(f"{mpath}: no meta.arm: cannot tell which arm the run is of")
+    return Run(label=d.name, path=d, metrics=metrics, joint_names=names,
+               arm_source=source, **arrays)
+
+
+# ---------------------------------------------------------------------- the arm
+def _resolve_arm_source(source: str, run_dir: Path) -> str:
+    looks_like_path = source.endswith((".urdf", ".xml")) or "/" in source or "\\" in source
+    if not looks_like_path:
+        return source
+    p = Path(source)
+    if p.is_absolute():
+        return str(p)
+    for base in (Path.cwd(), run_dir, run_dir.parent):
+        if (base / p).is_file():
+            return str((base / p).resolve())
+    return source
+
+
+def load_arm_of(run: Run, cache: dict[str, Arm] | None = None) -> Arm:
+    """The arm the run's ``meta.arm`` names; its joints must be the run's."""
+    key = _resolve_arm_source(run.arm_source, run.path)
+    arm = cache.get(key) if cache is not None else None
+    if arm is None:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DefaultTransmissionWarning)
+                arm = load_arm(key)
+        except CdmArmError as exc:
+            raise ViewerError(f"{run.path / 'metrics.json'}: cannot load the run's arm "
+                              f"(meta.arm = {run.arm_source!r}): {exc}") from exc
+        if cache is not None:
+            cache[key] = arm
+    if tuple(arm.joint_names) != tuple(run.joint_names):
+        raise ViewerError(
+            f"{run.path}: the run's joints {list(run.joint_names)} do not match the joints "
+            f"{list(arm.joint_names)} of its arm {arm.source!r} ({arm.urdf_path}): "
+            "a run of a different arm?")
+    run.arm = arm
+    return arm
+
+
+def check_same_arm(runs: list[Run]) -> Arm:
+    """All runs of one page must be of one arm (same URDF file and joints)."""
+    first = runs[0]
+    assert first.arm is not None
+    for run in runs[1:]:
+        assert run.arm is not None
+        same = (Path(run.arm.urdf_path).resolve() == Path(first.arm.urdf_path).resolve()
+                and run.arm.joint_names == first.arm.joint_names)
+        if not same:
+            raise ViewerError(
+                f"runs of different arms cannot share a page: {first.path} is of "
+                f"{first.arm.source!r}, {run.path} is of {run.arm.source!r}")
+    return first.arm
+
+
+def _unique_labels(runs: list[Run]) -> None:
+    labels = [r.path.name for r in runs]
+    for i, r in enumerate(runs):
+        if labels.count(r.path.name) > 1:
+            labels[i] = f"{r.path.parent.name}/{r.path.name}"
+    seen: dict[str, int] = {}
+    for i, r in enumerate(runs):
+        n = seen.get(labels[i], 0)
+        seen[labels[i]] = n + 1
+        r.label = labels[i] if n == 0 else f"{labels[i]} ({n + 1})"
+
+
+def load_runs(dirs: list[str | Path] | tuple[str | Path, ...]) -> tuple[list[Run], Arm]:
+    """Read and check every run of the page (run folders or compare folders) and their
+    common arm. Raises :class:`ViewerError` at the first problem."""
+    if not dirs:
+        raise ViewerError("no run folder given")
+    run_dirs: list[Path] = []
+    for d in dirs:
+        for rd in find_run_dirs(d):
+            if rd.resolve() not in [r.resolve() for r in run_dirs]:
+                run_dirs.append(rd)
+    runs = [load_run(rd) for rd in run_dirs]
+    cache: dict[str, Arm] = {}
+    for run in runs:
+        load_arm_of(run, cache)
+    arm = check_same_arm(runs)
+    _unique_labels(runs)
+    return runs, arm
+
+
+# ---------------------------------------------------------------------- visual URDF
+class PackageResolver:
+    """yourdfpy filename handler: ``package://pkg/rest`` and relative mesh paths resolved
+    against the arm's package folders (and their parents), then the URDF's folder.
+
+    A mesh that cannot be found is logged once as a warning naming the file; yourdfpy then
+    draws the link without it."""
+
+    def __init__(self, package_dirs: tuple[str, ...] | list[str], urdf_dir: Path) -> None:
+        bases: list[Path] = []
+        for d in [*package_dirs, str(urdf_dir)]:
+            p = Path(d).resolve()
+            for cand in (p, *p.parents):
+                if cand not in bases:
+                    bases.append(cand)
+        self.bases = bases
+        self.urdf_dir = Path(urdf_dir).resolve()
+        self.missing: list[str] = []
+        self._no_collada_warned = False
+
+    def _loadable(self, path: str, raw: str) -> str:
+        """``path``, unless it is a COLLADA mesh and pycollada (trimesh's reader) is missing:
+        then the link is drawn without it, with a warning."""
+        if not path.lower().endswith(".dae"):
+            return path
+        try:
+            import collada  # noqa: F401
+        except ImportError:
+            if not self._no_collada_warned:
+                self._no_collada_warned = True
+                logger.warning("viewer: warning: pycollada is not installed: the .dae meshes "
+                               "(e.g. %s) are not drawn (pip install pycollada)", raw)
+            self.missing.append(raw)
+            return path + ".unreadable-without-pycollada"
+        return path
+
+    def __call__(self, fname: str) -> str:
+        raw = fname
+        if fname.startswith("file://"):
+            fname = fname[len("file://"):]
+        rel = fname[len("package://"):] if fname.startswith("package://") else None
+        if rel is None:
+            p = Path(fname)
+            if p.is_absolute():
+                if p.is_file():
+                    return self._loadable(str(p), raw)
+                return self._missing(raw, str(p))
+            if (self.urdf_dir / p).is_file():
+                return self._loadable(str(self.urdf_dir / p), raw)
+            rel = fname
+        parts = Path(rel).parts
+        for k in range(len(parts)):
+            tail = Path(*parts[k:])
+            for base in self.bases:
+                cand = base / tail
+                if cand.is_file():
+                    return self._loadable(str(cand), raw)
+        return self._missing(raw, str(self.urdf_dir / rel))
+
+    def _missing(self, raw: str, guess: str) -> str:
+        if raw not in self.missing:
+            self.missing.append(raw)
+            logger.warning("viewer: warning: mesh file not found: %s (searched %s); the link "
+                           "is drawn without it", raw, ", ".join(str(b) for b in self.bases[:3]))
+        return guess
+
+
+def load_visual_urdf(arm: Arm) -> Any:
+    """The arm's URDF as a yourdfpy model with its visual meshes (missing meshes warned)."""
+    import yourdfpy
+
+    resolver = PackageResolver(arm.package_dirs, Path(arm.urdf_path).parent)
+    ylog = logging.getLogger("yourdfpy")
+    level = ylog.level
+    ylog.setLevel(logging.ERROR)  # its "Can't find" duplicates our warning
+    try:
+        urdf = yourdfpy.URDF.load(
+            str(arm.urdf_path), build_scene_graph=True, load_meshes=True,
+            build_collision_scene_graph=False, load_collision_meshes=False,
+            filename_handler=resolver,
+        )
+    except Exception as exc:  # yourdfpy/trimesh raise many kinds; name the file
+        raise ViewerError(f"{arm.urdf_path}: cannot load the URDF for display: "
+                          f"{type(exc).__name__}: {exc}") from exc
+    finally:
+        ylog.setLevel(level)
+    urdf._viewer_missing_meshes = list(resolver.missing)  # noqa: SLF001 - for callers/tests
+    return urdf
+
+
+def actuated_index(urdf: Any, joint_names: tuple[str, ...], urdf_path: Path) -> np.ndarray:
+    """For each run joint (in run order), its index in yourdfpy's actuated joint vector."""
+    names = list(urdf.actuated_joint_names)
+    missing = [j for j in joint_names if j not in names]
+    if missing:
+        raise ViewerError(f"{urdf_path}: joint(s) {missing} of the run are not actuated joints "
+                          f"of the URDF (actuated: {names})")
+    return np.array([names.index(j) for j in joint_names], dtype=int)
+
+
+def urdf_configuration(urdf: Any, joint_names: tuple[str, ...] | list[str], q: np.ndarray,
+                       urdf_path: Path | str = "URDF") -> np.ndarray:
+    """yourdfpy's configuration vector (its actuated-joint order) for the positions ``q``
+    given in ``joint_names`` order: joints are matched by name, the others (e.g. the Panda's
+    fingers) stay at 0."""
+    index = actuated_index(urdf, tuple(joint_names), Path(urdf_path))
+    cfg = np.zeros(len(urdf.actuated_joint_names))
+    cfg[index] = np.asarray(q, dtype=float)
+    return cfg

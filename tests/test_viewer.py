@@ -401,3 +401,62 @@ def test_plot_series_downsampled(run_dir: Path) -> None:
     raw = long.tau_m[:, 0]
     np.testing.assert_allclose(np.nanmax(tau[0].series[0]), raw.max())
     np.testing.assert_allclose(np.nanmin(tau[0].series[0]), raw.min())
+
+
+# ---------------------------------------------------------------------- many clients
+def _playback_rate(app, seconds: float = 1.5) -> float:
+    """Simulated seconds advanced per wall second while playing (speed 1, loop on)."""
+    app.set_time(0.0)
+    app.play()
+    t0, w0 = app.time, time.monotonic()
+    time.sleep(seconds)
+    t1, w1 = app.time, time.monotonic()
+    app.pause()
+    span = t1 - t0 if t1 >= t0 else t1 + (app.duration - t0)  # one wrap at most (loop)
+    return span / (w1 - w0)
+
+
+def test_many_tabs_and_a_disconnect(run_dir: Path, chromium: str) -> None:
+    """Four tabs on one server do not slow the playback clock; closing tabs mid-playback does
+    not stop the server, and the remaining tab keeps receiving the clock."""
+    from playwright.sync_api import sync_playwright
+
+    from viewer.screenshot import CHROMIUM_ARGS
+
+    def connect(page) -> None:  # the GUI is there: the client is connected to the server
+        page.goto(app.url, wait_until="domcontentloaded", timeout=60_000)
+        page.get_by_role("button", name="Play").or_(
+            page.get_by_role("button", name="Pause")).first.wait_for(timeout=60_000)
+
+    port = free_port()
+    app = start_viewer([run_dir], host="127.0.0.1", port=port)
+    try:
+        app.set_speed(1.0)
+        app.set_loop(True)
+        alone = _playback_rate(app)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            try:
+                pages = [browser.new_page(viewport={"width": 640, "height": 480})
+                         for _ in range(4)]
+                for page in pages:
+                    connect(page)
+                crowded = _playback_rate(app)
+                assert crowded > 0.8 * alone, (alone, crowded)
+                assert 0.8 < alone < 1.2, alone  # and the clock is real time at speed 1
+                app.play()
+                for page in pages[:3]:
+                    page.close()  # clients leave mid-playback
+                time.sleep(1.0)
+                assert app.playing
+                clock = pages[3].get_by_text(re.compile(r"^t = \d+\.\d{3} s$")).first
+                first = clock.inner_text()
+                wait_until(lambda: clock.inner_text() != first,
+                           "the remaining tab stopped receiving the clock", timeout=20)
+                connect(browser.new_page(viewport={"width": 640, "height": 480}))  # a new one can
+            finally:
+                browser.close()
+        time.sleep(0.5)
+        assert app.playing  # every client gone: the server and its clock go on
+    finally:
+        app.stop()

@@ -90,3 +90,23 @@ def test_random_arm_proposed_controller_keeps_generous_envelope(tmp_path: Path,
     r = simulate(arm, ctrl, ref, env, duration=2.0, progress=False)
     assert r.completed, r.violation
     assert np.all(np.abs(r.e) < 0.2)
+
+
+def test_three_joint_arm_with_transmission_file_default_gains(tmp_path: Path) -> None:
+    """A 3-joint URDF (yaw, two pitches) with its own transmission file, through the CLI with
+    the paper's default gains: every controller keeps a generous 0.3 rad envelope."""
+    import json
+    import subprocess
+    import sys
+
+    scenario = Path(__file__).resolve().parent / "data" / "arm3" / "scenario.toml"
+    out = tmp_path / "cmp"
+    proc = subprocess.run([sys.executable, "-m", "cdm_arm.cli", "compare", str(scenario),
+                           "--out", str(out), "--quiet", "--no-plots"], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    for ctrl in ("astmftsm", "nftsm", "tdc"):
+        m = json.loads((out / ctrl / "metrics.json").read_text())
+        assert m["joint_names"] == ["yaw", "pitch1", "pitch2"]
+        assert m["envelope_violation"] is None and m["completed"]
+        assert max(m["max_abs_error"]) < 0.01

@@ -31,6 +31,7 @@ endif
 bench: $(STAMP)
 	$(PY) benchmarks/plant_speed.py
 	$(PY) benchmarks/integrator_accuracy.py
+	$(PY) benchmarks/speed.py
 
 clean:
 	rm -rf $(VENV) out

@@ -35,7 +35,10 @@ def main() -> None:
     print(f"{'arm':16s} {'method':18s} {'max|q-q_ref| [rad]':>20s} {'µs/step':>9s}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DefaultTransmissionWarning)
-        for name, src in (("cable_arm_2dof", ROOT / "urdf" / "cable_arm_2dof.urdf"), ("ur5", "ur5")):
+        for name, src in (
+            ("cable_arm_2dof", ROOT / "urdf" / "cable_arm_2dof.urdf"),
+            ("ur5", "ur5"),
+        ):
             arm = load_arm(src)
             n = arm.n_joints
             q0, taus = problem(arm)

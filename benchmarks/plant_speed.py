@@ -35,8 +35,10 @@ def time_steps(plant: FlexiblePlant, steps: int = 2000) -> float:
 
 
 def main() -> None:
-    print(f"# plant_speed  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}"
-          f"  python {platform.python_version()}")
+    print(
+        f"# plant_speed  {time.strftime('%Y-%m-%d')}  {platform.processor() or platform.machine()}"
+        f"  python {platform.python_version()}"
+    )
     print(f"{'arm':16s} {'joints':>6s} {'method':>7s} {'µs/step':>9s} {'steps/s':>9s}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DefaultTransmissionWarning)

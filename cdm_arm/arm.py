@@ -36,12 +36,16 @@ def _vector(x: object, n: int, name: str, source: object = None) -> np.ndarray:
     if arr.shape != (n,):
         raise ModelError(
             f"'{name}' should be a flat vector of shape ({n},), its shape is {arr.shape}",
-            source=source, field=name, value=arr.shape,
+            source=source,
+            field=name,
+            value=arr.shape,
         )
     if not np.all(np.isfinite(arr)):
         i = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ModelError(
-            f"'{name}' is not finite at index {i}: {arr[i]!r}", source=source, field=name,
+            f"'{name}' is not finite at index {i}: {arr[i]!r}",
+            source=source,
+            field=name,
             value=arr[i],
         )
     return arr
@@ -100,7 +104,8 @@ class Arm:
                 raise ModelError(
                     f"transmission joints {list(transmission.joint_names)} do not match the "
                     f"arm's joints {list(self.joint_names)}",
-                    source=transmission.source, value=list(transmission.joint_names),
+                    source=transmission.source,
+                    value=list(transmission.joint_names),
                 )
             return transmission
         if isinstance(transmission, Mapping):
@@ -120,31 +125,47 @@ class Arm:
     def with_transmission(self, transmission: Transmission) -> Arm:
         """A new arm on the same model with another transmission."""
         return Arm(
-            self.model, name=self.name, source=self.source, urdf_path=self.urdf_path,
-            package_dirs=self.package_dirs, locked_joints=self.locked_joints,
+            self.model,
+            name=self.name,
+            source=self.source,
+            urdf_path=self.urdf_path,
+            package_dirs=self.package_dirs,
+            locked_joints=self.locked_joints,
             transmission=transmission,
         )
 
     def with_payload(self, payload: float = 0.0, mass_scale: float = 1.0) -> Arm:
         """A new arm whose link masses and inertias are scaled by ``mass_scale`` and with a
         point ``payload`` [kg] at the end-effector frame. The transmission is kept."""
-        for name, value, ok in (("payload", payload, payload >= 0),
-                                ("mass_scale", mass_scale, mass_scale > 0)):
+        for name, value, ok in (
+            ("payload", payload, payload >= 0),
+            ("mass_scale", mass_scale, mass_scale > 0),
+        ):
             if not (np.isfinite(value) and ok):
-                raise ModelError(f"{name} must be finite and {'>= 0' if name == 'payload' else '> 0'},"
-                                 f" got {value!r}", source=self.source, field=name, value=value)
+                raise ModelError(
+                    f"{name} must be finite and {'>= 0' if name == 'payload' else '> 0'},"
+                    f" got {value!r}",
+                    source=self.source,
+                    field=name,
+                    value=value,
+                )
         model = pin.Model(self.model)
         for i in range(1, model.njoints):
             inertia = model.inertias[i]
-            model.inertias[i] = pin.Inertia(inertia.mass * mass_scale, inertia.lever,
-                                            inertia.inertia * mass_scale)
+            model.inertias[i] = pin.Inertia(
+                inertia.mass * mass_scale, inertia.lever, inertia.inertia * mass_scale
+            )
         if payload > 0:
             frame = model.frames[self._ee_frame_id]
             point = pin.Inertia(payload, frame.placement.translation, np.zeros((3, 3)))
             model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + point
         return Arm(
-            model, name=self.name, source=self.source, urdf_path=self.urdf_path,
-            package_dirs=self.package_dirs, locked_joints=self.locked_joints,
+            model,
+            name=self.name,
+            source=self.source,
+            urdf_path=self.urdf_path,
+            package_dirs=self.package_dirs,
+            locked_joints=self.locked_joints,
             transmission=self.transmission,
         )
 
@@ -227,13 +248,17 @@ def _fixed_base_reduced(model: pin.Model, source: object) -> tuple[pin.Model, tu
             raise ModelError(
                 f"floating-base or multi-DOF joint ({kind}) is not supported: "
                 "cdm_arm handles fixed-base arms with 1-DOF joints",
-                source=source, joint=name, value=kind,
+                source=source,
+                joint=name,
+                value=kind,
             )
         if joint.nq != joint.nv:
             raise ModelError(
                 f"continuous (unbounded) joint ({kind}) is not supported: give it limits "
                 "(type 'revolute') in the URDF",
-                source=source, joint=name, value=kind,
+                source=source,
+                joint=name,
+                value=kind,
             )
     locked = tuple(n for n in model.names[1:] if LOCKED_JOINT_PATTERN.search(n))
     if locked:
@@ -248,18 +273,18 @@ def _load_robot_name(name: str) -> tuple[str, Path, tuple[str, ...]]:
     try:
         from example_robot_data.robots_loader import ROBOTS
     except ImportError as exc:  # pragma: no cover - dependency of the package
-        raise ModelError(
-            "example-robot-data-loaders is not installed", source=name
-        ) from exc
+        raise ModelError("example-robot-data-loaders is not installed", source=name) from exc
     if name not in ROBOTS:
         raise ModelError(
-            f"unknown robot name (not a file either); example-robot-data knows "
-            f"{sorted(ROBOTS)}", source=name, value=name,
+            f"unknown robot name (not a file either); example-robot-data knows {sorted(ROBOTS)}",
+            source=name,
+            value=name,
         )
     loader_cls = ROBOTS[name]
     if loader_cls.free_flyer:
         raise ModelError(
-            "is a floating-base robot; cdm_arm handles fixed-base arms only", source=name,
+            "is a floating-base robot; cdm_arm handles fixed-base arms only",
+            source=name,
             value=name,
         )
     try:
@@ -315,6 +340,11 @@ def load_arm(
         if sidecar.is_file():
             transmission = sidecar
     return Arm(
-        model, name=name, source=src, urdf_path=urdf_path, package_dirs=package_dirs,
-        locked_joints=locked, transmission=transmission,
+        model,
+        name=name,
+        source=src,
+        urdf_path=urdf_path,
+        package_dirs=package_dirs,
+        locked_joints=locked,
+        transmission=transmission,
     )

@@ -437,7 +437,7 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path, executor: Any = "pr
         if own is not None:
             own.shutdown()
     with (out / "runs.jsonl").open("w") as fh:
-        for ctrl, rows in all_rows.items():
+        for rows in all_rows.values():
             for r in rows:
                 fh.write(json.dumps(_clean(r), allow_nan=False) + "\n")
     summary = summarise(sweep, all_rows, timing)

@@ -1336,10 +1336,11 @@ def simulate_fast(
 
 def warmup() -> None:
     """Compile (or load from the numba cache) every kernel: a 20-sample run per law."""
+    from pathlib import Path
+
     from .arm import load_arm
     from .control import make_controller
     from .envelope import ConstantBound
-    from pathlib import Path
 
     urdf = Path(__file__).resolve().parent.parent / "urdf" / "cable_arm_2dof.urdf"
     if not urdf.is_file():

@@ -35,7 +35,11 @@ from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError, read_toml
 from .reference import Quintic
 from .simulate import (
-    DEFAULT_CONVERGENCE_THRESHOLD, Faults, SimulationResult, check_feasible, simulate,
+    DEFAULT_CONVERGENCE_THRESHOLD,
+    Faults,
+    SimulationResult,
+    check_feasible,
+    simulate,
 )
 
 __all__ = ["Scenario", "load_scenario", "run_scenario"]

@@ -27,15 +27,33 @@ from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
 from .plant import DIVERGENCE_LIMIT, FlexiblePlant
 from .reference import Quintic
 
-__all__ = ["simulate", "Faults", "SimulationResult", "check_feasible", "DEFAULT_CONVERGENCE_THRESHOLD",
-           "TRAJECTORY_ARRAYS"]
+__all__ = [
+    "simulate",
+    "Faults",
+    "SimulationResult",
+    "check_feasible",
+    "DEFAULT_CONVERGENCE_THRESHOLD",
+    "TRAJECTORY_ARRAYS",
+]
 
 #: |e| threshold [rad] of the convergence time metric.
 DEFAULT_CONVERGENCE_THRESHOLD = 1e-3
 
 #: Arrays of trajectory.npz, time along the first axis.
-TRAJECTORY_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "e", "tau_m", "tau_d", "env_low",
-                     "env_high", "S", "k1")
+TRAJECTORY_ARRAYS = (
+    "t",
+    "q",
+    "dq",
+    "q_ref",
+    "dq_ref",
+    "e",
+    "tau_m",
+    "tau_d",
+    "env_low",
+    "env_high",
+    "S",
+    "k1",
+)
 
 
 def _jsonable(x: float) -> float | None:
@@ -127,8 +145,11 @@ class SimulationResult:
         """The metrics of ``metrics.json`` (per-joint values as lists)."""
         e, tau = self.e, self.tau_m
         span = float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
-        variation = (np.sum(np.abs(np.diff(tau, axis=0)), axis=0) / span
-                     if span > 0 else np.zeros(tau.shape[1]))
+        variation = (
+            np.sum(np.abs(np.diff(tau, axis=0)), axis=0) / span
+            if span > 0
+            else np.zeros(tau.shape[1])
+        )
         margin = self.envelope_margin().min(axis=0)
         simulated = float(self.t[-1]) if len(self.t) else 0.0
         return {
@@ -161,8 +182,7 @@ class SimulationResult:
         """Write ``metrics.json`` and ``trajectory.npz`` (plus ``joint_names``) to ``out_dir``."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        np.savez(out / "trajectory.npz", joint_names=np.array(self.joint_names),
-                 **self.arrays())
+        np.savez(out / "trajectory.npz", joint_names=np.array(self.joint_names), **self.arrays())
         metrics = self.metrics(threshold)
         metrics["meta"] = self.meta
         metrics["dt"] = self.dt
@@ -180,16 +200,21 @@ class SimulationResult:
             names = tuple(str(s) for s in z["joint_names"])
         v = metrics.get("envelope_violation")
         return cls(
-            **arrays, joint_names=names, controller=metrics["controller"],
-            duration=metrics["duration"], dt=metrics["dt"],
+            **arrays,
+            joint_names=names,
+            controller=metrics["controller"],
+            duration=metrics["duration"],
+            dt=metrics["dt"],
             violation=None if v is None else EnvelopeViolation(**v),
-            diverged=metrics.get("diverged"), wall_time_s=metrics["wall_time_s"],
+            diverged=metrics.get("diverged"),
+            wall_time_s=metrics["wall_time_s"],
             meta=metrics.get("meta", {}),
         )
 
 
-def check_feasible(arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndarray,
-                   duration: float, dt: float) -> None:
+def check_feasible(
+    arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndarray, duration: float, dt: float
+) -> None:
     """Input checks before any simulation (SPEC section 2): the initial error strictly inside
     the envelope; q_d − Ω_L and q_d + Ω_H within the joint limits at every sample."""
     env0 = envelope(0.0)
@@ -200,7 +225,8 @@ def check_feasible(arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndar
         raise ScenarioError(
             f"initial error of joint '{arm.joint_names[j]}' is outside the envelope: "
             f"e(0) = {e0[j]:.6g} rad, envelope ({-env0.low[j]:.6g}, {env0.high[j]:.6g})",
-            key="envelope", value=float(e0[j]),
+            key="envelope",
+            value=float(e0[j]),
         )
     times = np.linspace(0.0, duration, max(2, min(2001, round(duration / dt) + 1)))
     for t in times:
@@ -215,7 +241,8 @@ def check_feasible(arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndar
                 f"envelope infeasible for the joint limits of '{arm.joint_names[j]}' at "
                 f"t = {t:.6g} s: [q_d − Ω_L, q_d + Ω_H] = [{low_edge[j]:.6g}, {high_edge[j]:.6g}]"
                 f" rad, limits [{arm.lower_limits[j]:.6g}, {arm.upper_limits[j]:.6g}] rad",
-                key="envelope", value=[float(low_edge[j]), float(high_edge[j])],
+                key="envelope",
+                value=[float(low_edge[j]), float(high_edge[j])],
             )
 
 
@@ -252,44 +279,68 @@ class Faults:
     def __post_init__(self) -> None:
         std = np.asarray(self.noise_std, dtype=float)
         if not np.all(np.isfinite(std)) or np.any(std < 0):
-            raise ScenarioError(f"must be finite and >= 0 [rad], got {self.noise_std!r}",
-                                key="faults.noise_std", value=self.noise_std)
+            raise ScenarioError(
+                f"must be finite and >= 0 [rad], got {self.noise_std!r}",
+                key="faults.noise_std",
+                value=self.noise_std,
+            )
         if self.torque_limit is not None:
             lim = np.asarray(self.torque_limit, dtype=float)
             if np.any(np.isnan(lim)) or np.any(lim <= 0):
-                raise ScenarioError(f"must be > 0 [N·m], got {self.torque_limit!r}",
-                                    key="faults.torque_limit", value=self.torque_limit)
+                raise ScenarioError(
+                    f"must be > 0 [N·m], got {self.torque_limit!r}",
+                    key="faults.torque_limit",
+                    value=self.torque_limit,
+                )
         for name in ("payload_change", "stiffness_drop"):
             v = getattr(self, name)
             if v is None:
                 continue
             if len(v) != 2 or not all(math.isfinite(float(x)) for x in v) or v[0] < 0:
-                raise ScenarioError(f"expected (time >= 0 [s], value), got {v!r}",
-                                    key=f"faults.{name}", value=v)
+                raise ScenarioError(
+                    f"expected (time >= 0 [s], value), got {v!r}", key=f"faults.{name}", value=v
+                )
         if self.payload_change is not None and self.payload_change[1] < 0:
-            raise ScenarioError("payload mass must be >= 0 [kg]", key="faults.payload_change",
-                                value=self.payload_change)
+            raise ScenarioError(
+                "payload mass must be >= 0 [kg]",
+                key="faults.payload_change",
+                value=self.payload_change,
+            )
         if self.stiffness_drop is not None and self.stiffness_drop[1] <= 0:
-            raise ScenarioError("stiffness factor must be > 0", key="faults.stiffness_drop",
-                                value=self.stiffness_drop)
+            raise ScenarioError(
+                "stiffness factor must be > 0",
+                key="faults.stiffness_drop",
+                value=self.stiffness_drop,
+            )
         for name in ("dropped_samples", "delayed_samples"):
             v = getattr(self, name)
             if any(isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 0 for k in v):
-                raise ScenarioError(f"expected sample indices (integers >= 0), got {v!r}",
-                                    key=f"faults.{name}", value=v)
+                raise ScenarioError(
+                    f"expected sample indices (integers >= 0), got {v!r}",
+                    key=f"faults.{name}",
+                    value=v,
+                )
 
     @property
     def active(self) -> bool:
-        return bool(np.any(np.asarray(self.noise_std) > 0) or self.torque_limit is not None
-                    or self.payload_change or self.stiffness_drop or self.dropped_samples
-                    or self.delayed_samples)
+        return bool(
+            np.any(np.asarray(self.noise_std) > 0)
+            or self.torque_limit is not None
+            or self.payload_change
+            or self.stiffness_drop
+            or self.dropped_samples
+            or self.delayed_samples
+        )
 
     def describe(self) -> dict[str, Any]:
         return {
-            "noise_std": np.asarray(self.noise_std).tolist(), "seed": self.seed,
-            "torque_limit": None if self.torque_limit is None
+            "noise_std": np.asarray(self.noise_std).tolist(),
+            "seed": self.seed,
+            "torque_limit": None
+            if self.torque_limit is None
             else np.asarray(self.torque_limit).tolist(),
-            "payload_change": self.payload_change, "stiffness_drop": self.stiffness_drop,
+            "payload_change": self.payload_change,
+            "stiffness_drop": self.stiffness_drop,
             "dropped_samples": list(self.dropped_samples),
             "delayed_samples": list(self.delayed_samples),
         }
@@ -338,16 +389,21 @@ def simulate(
         outside) stops there, the others run on and the envelope is only measured.
     """
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
-        raise ScenarioError(f"duration must be > 0 [s], got {duration!r}", key="duration",
-                            value=duration)
+        raise ScenarioError(
+            f"duration must be > 0 [s], got {duration!r}", key="duration", value=duration
+        )
     if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= duration):
         raise ScenarioError(
             f"control period must satisfy 0 < dt <= duration ({duration} s), got {dt!r}",
-            key="control_period", value=dt,
+            key="control_period",
+            value=dt,
         )
     if controller.n != arm.n_joints:
-        raise ScenarioError(f"controller is for {controller.n} joints, the arm has "
-                            f"{arm.n_joints}", key="controller", value=controller.n)
+        raise ScenarioError(
+            f"controller is for {controller.n} joints, the arm has {arm.n_joints}",
+            key="controller",
+            value=controller.n,
+        )
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     disturbance = disturbance or NoDisturbance(n)
@@ -376,23 +432,35 @@ def simulate(
                 current = current.with_payload(faults.payload_change[1])  # type: ignore[index]
             else:
                 tr = current.transmission
-                current = current.with_transmission(tr.replace(
-                    cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1]))  # type: ignore[index]
-            switches.append((t_event, FlexiblePlant(current, plant.tableau.name,
-                                                    plant.substeps)))
+                current = current.with_transmission(
+                    tr.replace(cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1])
+                )  # type: ignore[index]
+            switches.append((t_event, FlexiblePlant(current, plant.tableau.name, plant.substeps)))
     noise_std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
-    noise = (np.random.default_rng(faults.seed).normal(size=(N, n)) * noise_std
-             if np.any(noise_std > 0) else None)
-    limit = None if faults.torque_limit is None else np.broadcast_to(
-        np.asarray(faults.torque_limit, dtype=float), (n,))
+    noise = (
+        np.random.default_rng(faults.seed).normal(size=(N, n)) * noise_std
+        if np.any(noise_std > 0)
+        else None
+    )
+    limit = (
+        None
+        if faults.torque_limit is None
+        else np.broadcast_to(np.asarray(faults.torque_limit, dtype=float), (n,))
+    )
     dropped, delayed = set(faults.dropped_samples), set(faults.delayed_samples)
 
     bar = None
     if progress is None or progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=K, desc=f"{controller.label} on {arm.name}", unit="step", delay=1.0,
-                   leave=False, mininterval=0.5)
+        bar = tqdm(
+            total=K,
+            desc=f"{controller.label} on {arm.name}",
+            unit="step",
+            delay=1.0,
+            leave=False,
+            mininterval=0.5,
+        )
     violation: EnvelopeViolation | None = None
     diverged: SimulationDiverged | None = None
     last = N - 1
@@ -432,8 +500,9 @@ def simulate(
             bad = ~np.isfinite(tau) | (np.abs(tau) > DIVERGENCE_LIMIT)
             if bad.any():
                 j = int(np.flatnonzero(bad)[0])
-                raise SimulationDiverged("tau_m", arm.joint_names[j], float(t), float(tau[j]),
-                                         step=k)
+                raise SimulationDiverged(
+                    "tau_m", arm.joint_names[j], float(t), float(tau[j]), step=k
+                )
             if k not in dropped:
                 applied = tau if limit is None else np.clip(tau, -limit, limit)
             tau_d = disturbance(t)
@@ -447,8 +516,9 @@ def simulate(
                 try:
                     state = plant.step(state, applied, dt, tau_d)
                 except SimulationDiverged as exc:
-                    raise SimulationDiverged(exc.variable, exc.joint, exc.t, exc.value,
-                                             step=k + 1) from None
+                    raise SimulationDiverged(
+                        exc.variable, exc.joint, exc.t, exc.value, step=k + 1
+                    ) from None
             if bar is not None and k % 200 == 0:
                 bar.update(min(200, K - bar.n))
     except SimulationDiverged as exc:
@@ -463,11 +533,16 @@ def simulate(
     if faults.active:
         info["faults"] = faults.describe()
     result = SimulationResult(
-        t=t_arr[sl].copy(), **{name: arr[sl].copy() for name, arr in buf.items()},
-        joint_names=arm.joint_names, controller=controller.label,
+        t=t_arr[sl].copy(),
+        **{name: arr[sl].copy() for name, arr in buf.items()},
+        joint_names=arm.joint_names,
+        controller=controller.label,
         duration=float(duration),
-        dt=float(dt), violation=violation, diverged=None if diverged is None else str(diverged),
-        wall_time_s=wall, meta=info,
+        dt=float(dt),
+        violation=violation,
+        diverged=None if diverged is None else str(diverged),
+        wall_time_s=wall,
+        meta=info,
     )
     if diverged is not None:
         diverged.partial_result = result

@@ -55,14 +55,21 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
     mass = _float(mass_el.get("value"), source, f"link '{name}' mass")
     inertia_el = inertial.find("inertia")
     keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-    if mass == 0.0 and inertia_el is not None and all(
-        _float(inertia_el.get(k, "0"), source, f"link '{name}' inertia {k}") == 0.0 for k in keys
+    if (
+        mass == 0.0
+        and inertia_el is not None
+        and all(
+            _float(inertia_el.get(k, "0"), source, f"link '{name}' inertia {k}") == 0.0
+            for k in keys
+        )
     ):
         return  # a massless frame written as an all-zero <inertial> (UR5's ee_link does this)
     if not math.isfinite(mass) or mass <= 0.0:
         raise ModelError(
-            f"link '{name}': mass must be finite and > 0, got {mass!r}", source=source,
-            field="mass", value=mass,
+            f"link '{name}': mass must be finite and > 0, got {mass!r}",
+            source=source,
+            field="mass",
+            value=mass,
         )
     if inertia_el is None:
         raise ModelError(f"link '{name}': <inertial> without <inertia>", source=source)
@@ -70,8 +77,10 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
     bad = [k for k, v in vals.items() if not math.isfinite(v)]
     if bad:
         raise ModelError(
-            f"link '{name}': inertia {bad[0]} is not finite ({vals[bad[0]]!r})", source=source,
-            field="inertia", value=vals[bad[0]],
+            f"link '{name}': inertia {bad[0]} is not finite ({vals[bad[0]]!r})",
+            source=source,
+            field="inertia",
+            value=vals[bad[0]],
         )
     inertia = np.array(
         [
@@ -85,7 +94,9 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
     if eig[0] <= 1e-12 * scale or eig[0] <= 0.0:
         raise ModelError(
             f"link '{name}': inertia is not positive definite (principal moments {eig.tolist()})",
-            source=source, field="inertia", value=eig.tolist(),
+            source=source,
+            field="inertia",
+            value=eig.tolist(),
         )
     tol = 1e-9 * scale
     a, b, c = eig
@@ -93,7 +104,9 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
         raise ModelError(
             f"link '{name}': inertia breaks the triangle inequality "
             f"(principal moments {eig.tolist()}: {a:.6g} + {b:.6g} < {c:.6g})",
-            source=source, field="inertia", value=eig.tolist(),
+            source=source,
+            field="inertia",
+            value=eig.tolist(),
         )
 
 
@@ -103,12 +116,14 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         line, col = exc.position
+        reason = str(exc).split(":", 1)[0]  # expat's message, without its own position
         raise ModelError(
-            f"malformed XML at line {line}, column {col}: {exc.msg if hasattr(exc, 'msg') else exc}",
-            source=source,
+            f"malformed XML at line {line}, column {col}: {reason}", source=source
         ) from None
     if root.tag != "robot":
-        raise ModelError(f"not a URDF: the root element is <{root.tag}>, not <robot>", source=source)
+        raise ModelError(
+            f"not a URDF: the root element is <{root.tag}>, not <robot>", source=source
+        )
 
     links: dict[str, ET.Element] = {}
     for link in root.findall("link"):
@@ -129,11 +144,17 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
         if not name:
             raise ModelError("a <joint> has no name", source=source)
         if name in joints:
-            raise ModelError(f"duplicate joint name '{name}'", source=source, joint=name, value=name)
+            raise ModelError(
+                f"duplicate joint name '{name}'", source=source, joint=name, value=name
+            )
         jtype = joint.get("type")
         if jtype not in _JOINT_TYPES:
             raise ModelError(
-                f"unknown joint type {jtype!r}", source=source, joint=name, field="type", value=jtype
+                f"unknown joint type {jtype!r}",
+                source=source,
+                joint=name,
+                field="type",
+                value=jtype,
             )
         joints[name] = jtype
         parent_el, child_el = joint.find("parent"), joint.find("child")
@@ -144,14 +165,19 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
                 raise ModelError(f"joint has no <{role} link=...>", source=source, joint=name)
             if link_name not in links:
                 raise ModelError(
-                    f"{role} link '{link_name}' does not exist", source=source, joint=name,
-                    field=role, value=link_name,
+                    f"{role} link '{link_name}' does not exist",
+                    source=source,
+                    joint=name,
+                    field=role,
+                    value=link_name,
                 )
         if child in parent_of:
             raise ModelError(
                 f"link '{child}' has two parent joints ('{parent_of[child]}' and '{name}'): "
                 "a kinematic loop, not a tree",
-                source=source, joint=name, value=child,
+                source=source,
+                joint=name,
+                value=child,
             )
         parent_of[child] = name
         children[parent].append(child)  # type: ignore[index]
@@ -159,24 +185,34 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
             limit = joint.find("limit")
             if limit is None or limit.get("lower") is None or limit.get("upper") is None:
                 raise ModelError(
-                    f"{jtype} joint without <limit lower=... upper=...>", source=source,
-                    joint=name, field="limit",
+                    f"{jtype} joint without <limit lower=... upper=...>",
+                    source=source,
+                    joint=name,
+                    field="limit",
                 )
             lo = _float(limit.get("lower"), source, f"joint '{name}' lower limit")
             hi = _float(limit.get("upper"), source, f"joint '{name}' upper limit")
             if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
                 raise ModelError(
                     f"limits must be finite with lower < upper, got [{lo}, {hi}]",
-                    source=source, joint=name, field="limit", value=(lo, hi),
+                    source=source,
+                    joint=name,
+                    field="limit",
+                    value=(lo, hi),
                 )
         if jtype != "fixed":
             axis = joint.find("axis")
             if axis is not None:
-                xyz = [_float(s, source, f"joint '{name}' axis") for s in axis.get("xyz", "").split()]
+                xyz = [
+                    _float(s, source, f"joint '{name}' axis") for s in axis.get("xyz", "").split()
+                ]
                 if len(xyz) != 3 or not all(map(math.isfinite, xyz)) or np.linalg.norm(xyz) == 0:
                     raise ModelError(
                         f"axis must be three finite numbers, not all zero, got {axis.get('xyz')!r}",
-                        source=source, joint=name, field="axis", value=axis.get("xyz"),
+                        source=source,
+                        joint=name,
+                        field="axis",
+                        value=axis.get("xyz"),
                     )
 
     roots = [name for name in links if name not in parent_of]
@@ -193,19 +229,22 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
     if unreachable:
         raise ModelError(
             f"link(s) {unreachable} are not reachable from the root '{roots[0]}': a kinematic loop",
-            source=source, value=unreachable,
+            source=source,
+            value=unreachable,
         )
 
     for name, link in links.items():
         _check_inertial(link, name, source)
 
     meshes = tuple(m.get("filename", "") for m in root.iter("mesh"))
-    return UrdfSummary(robot_name=root.get("name", Path(str(source)).stem), mesh_files=meshes,
-                       joint_types=joints)
+    return UrdfSummary(
+        robot_name=root.get("name", Path(str(source)).stem), mesh_files=meshes, joint_types=joints
+    )
 
 
-def missing_meshes(summary: UrdfSummary, urdf_path: Path,
-                   package_dirs: tuple[str, ...] = ()) -> list[str]:
+def missing_meshes(
+    summary: UrdfSummary, urdf_path: Path, package_dirs: tuple[str, ...] = ()
+) -> list[str]:
     """Mesh files of the URDF that do not exist (fine for dynamics, a warning for viewers).
 
     ``package://pkg/rest`` is looked up as ``<d>/pkg/rest`` and ``<d>/rest`` for each of
@@ -214,7 +253,7 @@ def missing_meshes(summary: UrdfSummary, urdf_path: Path,
     missing = []
     for uri in summary.mesh_files:
         if uri.startswith("package://"):
-            rest = uri[len("package://"):]
+            rest = uri[len("package://") :]
             tail = rest.split("/", 1)[1] if "/" in rest else rest
             roots = [a for d in package_dirs for a in (Path(d), *list(Path(d).parents)[:2])]
             candidates = [r / rest for r in roots] + [r / tail for r in roots]

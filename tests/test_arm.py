@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdm_arm import Arm, DefaultTransmissionWarning, ModelError, load_arm
+from cdm_arm import Arm, DefaultTransmissionWarning, load_arm
 
 from .conftest import ARM_2DOF, load_quiet
 

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from cdm_arm.control import (
-    AstMftsm, AstMftsmGains, Nftsm, Observation, Tdc, TimeDelayEstimator, make_controller,
+    AstMftsm,
+    AstMftsmGains,
+    Nftsm,
+    Observation,
+    Tdc,
+    TimeDelayEstimator,
+    make_controller,
 )
 from cdm_arm.control.astmftsm import xi1, xi2
 from cdm_arm.envelope import Envelope, ExponentialBound

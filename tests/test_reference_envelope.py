@@ -9,7 +9,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cdm_arm.envelope import (
-    CallableBound, ConstantBound, Envelope, ExponentialBound, barrier, barrier_partials,
+    CallableBound,
+    ConstantBound,
+    Envelope,
+    ExponentialBound,
+    barrier,
+    barrier_partials,
 )
 from cdm_arm.errors import ScenarioError
 from cdm_arm.reference import Quintic

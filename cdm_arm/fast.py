@@ -925,7 +925,7 @@ class Engine:
         names = {type(e.controller) for e in elements}
         if len(names) != 1:
             raise ScenarioError("a batch runs one controller kind", key="controller")
-        self.controller_name = elements[0].controller.name
+        self.controller_name = elements[0].controller.label
         self.uses_envelope = elements[0].controller.uses_envelope
         self.duration, self.dt = float(duration), float(dt)
         K = self.K = int(round(duration / dt))
@@ -1288,6 +1288,7 @@ def simulate_fast(
     faults = faults or Faults()
     q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
     check_feasible(arm, reference, envelope, q0, duration, dt)
+    _ensure_compiled(arm, dt, announce=progress is None or bool(progress))
     method, substeps = ("rodas4", 1) if plant is None else (plant.tableau.name, plant.substeps)
     K = int(round(duration / dt))
     dtab = None
@@ -1316,7 +1317,7 @@ def simulate_fast(
     if progress is None or progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=K, desc=f"{controller.name} on {arm.name} (fast)", unit="step",
+        bar = tqdm(total=K, desc=f"{controller.label} on {arm.name} (fast)", unit="step",
                    delay=1.0, leave=False, mininterval=0.5)
     try:
         wall = eng.run(progress=None if bar is None else bar.update, switches=switches)
@@ -1332,6 +1333,33 @@ def simulate_fast(
         div.partial_result = result
         raise div
     return result
+
+
+_COMPILED = False
+
+
+def _ensure_compiled(arm: Arm, dt: float, announce: bool) -> None:
+    """Compile (or load from numba's cache) every kernel once per process, before a timed run,
+    so that no run's wall time and real-time factor include the compilation: a 20-sample run
+    on the same arm (the kernels' types do not depend on the arm or the law)."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    _COMPILED = True
+    import sys
+
+    from .control import make_controller
+
+    if announce:
+        print("cdm-arm: loading the fast engine (numba compiles it once, then caches it)",
+              file=sys.stderr)
+    n = arm.n_joints
+    q0 = np.clip(np.zeros(n), arm.lower_limits, arm.upper_limits)
+    try:
+        simulate_fast(arm, make_controller("tdc", n, dt), Quintic(q0, q0, 0.0, 1.0, n=n),
+                      None, 20 * dt, dt, progress=False)
+    except (SimulationDiverged, ScenarioError):
+        pass  # the warm-up only needs the kernels compiled, not a good run
 
 
 def warmup() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from .errors import ScenarioError
@@ -9,13 +11,14 @@ from .errors import ScenarioError
 __all__ = ["Disturbance", "NoDisturbance", "CosineDisturbance"]
 
 
-class Disturbance:
+class Disturbance(ABC):
     """τ_d(t) [N·m], shape ``(n,)``."""
 
     n: int
 
+    @abstractmethod
     def __call__(self, t: float) -> np.ndarray:
-        raise NotImplementedError
+        """τ_d at time ``t`` [s]."""
 
     def describe(self) -> dict[str, object]:
         return {"kind": type(self).__name__}

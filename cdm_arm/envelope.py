@@ -11,6 +11,7 @@ the envelope (:meth:`Envelope.inside`), where they are defined.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -36,14 +37,15 @@ def _per_joint(value: object, n: int, key: str) -> np.ndarray:
     return arr
 
 
-class Bound:
+class Bound(ABC):
     """One side of the envelope: ``values(t) -> (Ω(t), Ω̇(t))``, each of shape ``(n,)``,
     with Ω > 0 (``inf`` for an unconstrained joint)."""
 
     n: int
 
+    @abstractmethod
     def values(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Ω(t) [rad] and Ω̇(t) [rad/s] per joint."""
 
     def describe(self) -> dict[str, object]:
         return {"kind": type(self).__name__}

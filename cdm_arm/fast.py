@@ -52,7 +52,7 @@ from .envelope import Envelope, ExponentialBound
 from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
 from .plant import DIVERGENCE_LIMIT, FlexiblePlant, RosenbrockTableau
 from .reference import Quintic
-from .simulate import Faults, SimulationResult, check_feasible
+from .simulate import Faults, SimulationResult, check_feasible, check_run_inputs
 
 __all__ = ["simulate_fast", "Engine", "sample_reference", "sample_envelope",
            "controller_params", "CONTROLLER_CODES", "warmup"]
@@ -1272,17 +1272,7 @@ def simulate_fast(
     The controller must be one of the package's (AST-MFTSM, AST-NFTSM, TDC); it is not
     stepped itself (its gains are read), so its own state is left untouched.
     """
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
-        raise ScenarioError(f"duration must be > 0 [s], got {duration!r}", key="duration",
-                            value=duration)
-    if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= duration):
-        raise ScenarioError(
-            f"control period must satisfy 0 < dt <= duration ({duration} s), got {dt!r}",
-            key="control_period", value=dt,
-        )
-    if controller.n != arm.n_joints:
-        raise ScenarioError(f"controller is for {controller.n} joints, the arm has "
-                            f"{arm.n_joints}", key="controller", value=controller.n)
+    check_run_inputs(arm, controller, duration, dt)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     faults = faults or Faults()
@@ -1300,19 +1290,8 @@ def simulate_fast(
     eng = Engine([el], reference, envelope, duration, dt, q0, record=True, parallel=False,
                  method=method, substeps=substeps, dtab=dtab,
                  delayed=faults.delayed_samples, dropped=faults.dropped_samples)
-    switches = []
-    if faults.payload_change is not None or faults.stiffness_drop is not None:
-        events = ([(faults.payload_change[0], "payload")] if faults.payload_change else []) + (
-            [(faults.stiffness_drop[0], "stiffness")] if faults.stiffness_drop else [])
-        current = arm
-        for t_event, kind in sorted(events):
-            if kind == "payload":
-                current = current.with_payload(faults.payload_change[1])
-            else:
-                tr = current.transmission
-                current = current.with_transmission(tr.replace(
-                    cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1]))
-            switches.append((t_event, [FlexiblePlant(current, method, substeps)]))
+    switches = [(t_event, [FlexiblePlant(a, method, substeps)])
+                for t_event, a in faults.arm_schedule(arm)]
     bar = None
     if progress is None or progress:
         from tqdm import tqdm

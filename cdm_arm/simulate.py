@@ -212,6 +212,26 @@ class SimulationResult:
         )
 
 
+def check_run_inputs(arm: Arm, controller: Controller, duration: object, dt: object) -> None:
+    """Duration > 0, 0 < dt <= duration, and a controller for the arm's joint count."""
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
+        raise ScenarioError(
+            f"duration must be > 0 [s], got {duration!r}", key="duration", value=duration
+        )
+    if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= duration):
+        raise ScenarioError(
+            f"control period must satisfy 0 < dt <= duration ({duration} s), got {dt!r}",
+            key="control_period",
+            value=dt,
+        )
+    if controller.n != arm.n_joints:
+        raise ScenarioError(
+            f"controller is for {controller.n} joints, the arm has {arm.n_joints}",
+            key="controller",
+            value=controller.n,
+        )
+
+
 def check_feasible(
     arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndarray, duration: float, dt: float
 ) -> None:
@@ -321,6 +341,26 @@ class Faults:
                     value=v,
                 )
 
+    def arm_schedule(self, arm: Arm) -> list[tuple[float, Arm]]:
+        """The arms the plant switches to, in time order: ``[(t [s], arm from t on), ...]``
+        (payload change and stiffness drop compose when both happen)."""
+        events = []
+        if self.payload_change is not None:
+            events.append((float(self.payload_change[0]), "payload"))
+        if self.stiffness_drop is not None:
+            events.append((float(self.stiffness_drop[0]), "stiffness"))
+        schedule, current = [], arm
+        for t_event, kind in sorted(events):
+            if kind == "payload":
+                current = current.with_payload(self.payload_change[1])  # type: ignore[index]
+            else:
+                tr = current.transmission
+                factor = self.stiffness_drop[1]  # type: ignore[index]
+                current = current.with_transmission(
+                    tr.replace(cable_stiffness=tr.cable_stiffness * factor))
+            schedule.append((t_event, current))
+        return schedule
+
     @property
     def active(self) -> bool:
         return bool(
@@ -388,22 +428,7 @@ def simulate(
         error left the envelope; a controller that uses the envelope (its barrier is undefined
         outside) stops there, the others run on and the envelope is only measured.
     """
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0):
-        raise ScenarioError(
-            f"duration must be > 0 [s], got {duration!r}", key="duration", value=duration
-        )
-    if not (isinstance(dt, int | float) and math.isfinite(dt) and 0 < dt <= duration):
-        raise ScenarioError(
-            f"control period must satisfy 0 < dt <= duration ({duration} s), got {dt!r}",
-            key="control_period",
-            value=dt,
-        )
-    if controller.n != arm.n_joints:
-        raise ScenarioError(
-            f"controller is for {controller.n} joints, the arm has {arm.n_joints}",
-            key="controller",
-            value=controller.n,
-        )
+    check_run_inputs(arm, controller, duration, dt)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     disturbance = disturbance or NoDisturbance(n)
@@ -421,21 +446,8 @@ def simulate(
     controller.reset(q0, tau_hold)
 
     # Faults: the plant may switch at given times; noise and sample faults are precomputed.
-    switches: list[tuple[float, FlexiblePlant]] = []
-    if faults.payload_change is not None or faults.stiffness_drop is not None:
-        events = sorted(
-            [(faults.payload_change[0], "payload")] if faults.payload_change else []
-        ) + ([(faults.stiffness_drop[0], "stiffness")] if faults.stiffness_drop else [])
-        current = arm
-        for t_event, kind in sorted(events):
-            if kind == "payload":
-                current = current.with_payload(faults.payload_change[1])  # type: ignore[index]
-            else:
-                tr = current.transmission
-                current = current.with_transmission(
-                    tr.replace(cable_stiffness=tr.cable_stiffness * faults.stiffness_drop[1])
-                )  # type: ignore[index]
-            switches.append((t_event, FlexiblePlant(current, plant.tableau.name, plant.substeps)))
+    switches = [(t_event, FlexiblePlant(a, plant.tableau.name, plant.substeps))
+                for t_event, a in faults.arm_schedule(arm)]
     noise_std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
     noise = (
         np.random.default_rng(faults.seed).normal(size=(N, n)) * noise_std

@@ -34,11 +34,12 @@ from cdm_arm.control.base import Observation
 from cdm_arm.fast import simulate_fast, warmup
 from cdm_arm.plant import FlexiblePlant
 from cdm_arm.plant_reference import sub_stepped_rk4
-from cdm_arm.scenario import load_scenario, scenario_from_mapping
+from cdm_arm.scenario import load_scenario
 from cdm_arm.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
+PANDA = ROOT / "benchmarks" / "panda_envelope.toml"
 UR5 = ROOT / "benchmarks" / "ur5_envelope.toml"
 
 
@@ -65,20 +66,6 @@ def _best(fn, repeats=3):
             out = exc.partial_result
         times.append(time.perf_counter() - t0)
     return min(times), out
-
-
-def panda_scenario():
-    """Panda (7 joints, default transmission): a small quintic move, loose envelope."""
-    return scenario_from_mapping({
-        "name": "panda_speed", "arm": "panda", "duration": 8.0, "control_period": 0.001,
-        "trajectory": {"units": "deg", "t1": 4.0, "q0": [0, -30, 0, -120, 0, 90, 45],
-                       "q1": [20, -10, 10, -100, 10, 110, 60]},
-        "envelope": {"low": {"kind": "constant", "value": 0.2},
-                     "high": {"kind": "constant", "value": 0.2}},
-        "disturbance": {"kind": "cosine", "amplitude": 0.1, "omega": 5.0},
-        "controllers": {name: {"M_bar": [0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.01]}
-                        for name in ("astmftsm", "nftsm", "tdc")},
-    })
 
 
 def per_call(sc, name, steps=2000):
@@ -118,7 +105,7 @@ def main() -> None:
     paper = load_scenario(PAPER)
     ur5 = load_scenario(UR5)
     cases = [("cable_arm_2dof", paper, paper.duration), ("ur5", ur5, ur5.duration),
-             ("panda", panda_scenario(), 8.0)]
+             ("panda", load_scenario(PANDA), 8.0)]
     print("\n## single run (fast = cdm_arm.fast.simulate_fast, whole call; ref = simulate)")
     print(f"{'arm':15s} {'ctrl':9s} {'sim s':>6s} {'fast s':>8s} {'fast RTF':>9s} "
           f"{'µs/step':>8s} {'ref RTF':>8s} {'speed-up':>8s}")

@@ -166,3 +166,11 @@ def test_bad_timing(duration: float, dt: float, match: str) -> None:
     with pytest.raises(ScenarioError, match=match):
         simulate(arm, make_controller("tdc", 2, 1e-3), Quintic(0, 1, 0, 1, n=2),
                  duration=duration, dt=dt, progress=False)
+
+
+def test_panda_scenario_runs_clean() -> None:
+    """Seven joints (Panda, fingers locked) with per-joint envelopes, on the fast engine."""
+    sc = load_scenario(ROOT / "benchmarks" / "panda_envelope.toml")
+    for ctrl in ("astmftsm", "nftsm", "tdc"):
+        r = run_scenario(sc, ctrl, progress=False, engine="fast")
+        assert r.completed and r.e.shape == (8001, 7), (ctrl, r.violation)

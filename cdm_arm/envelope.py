@@ -161,6 +161,20 @@ class Envelope:
         hi, dhi = self.high.values(t)
         return EnvelopeSample(lo, hi, dlo, dhi)
 
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Ω_L, Ω_H, Ω̇_L, Ω̇_H at every time of ``t`` at once, shape ``(len(t), 4, n)``
+        (vectorised for exponential and constant bounds, one call per time otherwise)."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((len(t), 4, self.n))
+        for side, (iv, idv) in ((self.low, (0, 2)), (self.high, (1, 3))):
+            if isinstance(side, ExponentialBound):
+                decay = side.a * np.exp(-side.b * t[:, None])
+                out[:, iv], out[:, idv] = decay + side.c, -side.b * decay
+            else:
+                for i, ti in enumerate(t):
+                    out[i, iv], out[i, idv] = side.values(float(ti))
+        return out
+
     @staticmethod
     def inside(e: np.ndarray, env: EnvelopeSample) -> np.ndarray:
         """Boolean per joint: −Ω_L < e < Ω_H (strictly)."""

@@ -48,7 +48,7 @@ from .control.base import Controller
 from .control.nftsm import Nftsm
 from .control.tdc import Tdc
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
-from .envelope import Envelope, ExponentialBound
+from .envelope import Envelope
 from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
 from .plant import DIVERGENCE_LIMIT, FlexiblePlant, RosenbrockTableau
 from .reference import Quintic
@@ -800,40 +800,20 @@ def _k_final(wf, wi, off, i, k, control_next):
 
 # ---------------------------------------------------------------------- sampling
 def sample_reference(reference: Quintic, t: np.ndarray) -> np.ndarray:
-    """(N, 3, n): q_d, q̇_d, q̈_d at the times ``t``, the expressions of Quintic.__call__."""
-    n = reference.n
-    out = np.zeros((len(t), 3, n))
-    if type(reference) is not Quintic:
-        for i, ti in enumerate(t):
-            r = reference(float(ti))
-            out[i, 0], out[i, 1], out[i, 2] = r.q, r.dq, r.ddq
-        return out
-    k = reference.coefficients
-    moving = t < reference.t1
-    s = (np.maximum(t[moving], reference.t0) - reference.t0)[:, None]
-    out[moving, 0] = k[0] + s * (k[1] + s * (k[2] + s * (k[3] + s * (k[4] + s * k[5]))))
-    dq = k[1] + s * (2 * k[2] + s * (3 * k[3] + s * (4 * k[4] + s * 5 * k[5])))
-    ddq = 2 * k[2] + s * (6 * k[3] + s * (12 * k[4] + s * 20 * k[5]))
-    before = t[moving] < reference.t0
-    dq[before] = 0.0
-    ddq[before] = 0.0
-    out[moving, 1], out[moving, 2] = dq, ddq
-    out[~moving, 0] = reference.q1
+    """(N, 3, n): q_d, q̇_d, q̈_d at the times ``t`` (:meth:`Quintic.sample`; any other
+    reference object is called once per time)."""
+    if isinstance(reference, Quintic):
+        return reference.sample(t)
+    out = np.zeros((len(t), 3, reference.n))
+    for i, ti in enumerate(t):
+        r = reference(float(ti))
+        out[i, 0], out[i, 1], out[i, 2] = r.q, r.dq, r.ddq
     return out
 
 
 def sample_envelope(envelope: Envelope, t: np.ndarray) -> np.ndarray:
-    """(N, 4, n): Ω_L, Ω_H, Ω̇_L, Ω̇_H at the times ``t``."""
-    n = envelope.n
-    out = np.zeros((len(t), 4, n))
-    for side, (iv, idv) in ((envelope.low, (0, 2)), (envelope.high, (1, 3))):
-        if isinstance(side, ExponentialBound):
-            decay = side.a * np.exp(-side.b * t[:, None])
-            out[:, iv], out[:, idv] = decay + side.c, -side.b * decay
-        else:
-            for i, ti in enumerate(t):
-                out[i, iv], out[i, idv] = side.values(float(ti))
-    return out
+    """(N, 4, n): Ω_L, Ω_H, Ω̇_L, Ω̇_H at the times ``t`` (:meth:`Envelope.sample`)."""
+    return envelope.sample(t)
 
 
 def _disturbance_params(disturbance: Disturbance | Callable | None, n: int

@@ -73,6 +73,24 @@ class Quintic:
         self.coefficients = k
         self._zeros = np.zeros(n)
 
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """q_d, q̇_d, q̈_d at every time of ``t`` at once, shape ``(len(t), 3, n)``: the
+        expressions of :meth:`__call__`, vectorised."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((len(t), 3, self.n))
+        k = self.coefficients
+        moving = t < self.t1
+        s = (np.maximum(t[moving], self.t0) - self.t0)[:, None]
+        out[moving, 0] = k[0] + s * (k[1] + s * (k[2] + s * (k[3] + s * (k[4] + s * k[5]))))
+        dq = k[1] + s * (2 * k[2] + s * (3 * k[3] + s * (4 * k[4] + s * 5 * k[5])))
+        ddq = 2 * k[2] + s * (6 * k[3] + s * (12 * k[4] + s * 20 * k[5]))
+        before = t[moving] < self.t0
+        dq[before] = 0.0
+        ddq[before] = 0.0
+        out[moving, 1], out[moving, 2] = dq, ddq
+        out[~moving, 0] = self.q1
+        return out
+
     def __call__(self, t: float) -> ReferenceSample:
         """q_d, q̇_d, q̈_d at time ``t`` [s]."""
         if t >= self.t1:

@@ -249,21 +249,23 @@ def check_feasible(
             value=float(e0[j]),
         )
     times = np.linspace(0.0, duration, max(2, min(2001, round(duration / dt) + 1)))
-    for t in times:
-        qd = reference(t).q
-        env = envelope(t)
-        low_edge = np.where(envelope.constrained, qd - env.low, qd)
-        high_edge = np.where(envelope.constrained, qd + env.high, qd)
-        bad = (low_edge < arm.lower_limits) | (high_edge > arm.upper_limits)
-        if np.any(bad):
-            j = int(np.flatnonzero(bad)[0])
-            raise ScenarioError(
-                f"envelope infeasible for the joint limits of '{arm.joint_names[j]}' at "
-                f"t = {t:.6g} s: [q_d − Ω_L, q_d + Ω_H] = [{low_edge[j]:.6g}, {high_edge[j]:.6g}]"
-                f" rad, limits [{arm.lower_limits[j]:.6g}, {arm.upper_limits[j]:.6g}] rad",
-                key="envelope",
-                value=[float(low_edge[j]), float(high_edge[j])],
-            )
+    qd = reference.sample(times)[:, 0] if isinstance(reference, Quintic) else np.array(
+        [reference(float(t)).q for t in times])
+    env = envelope.sample(times)
+    with np.errstate(invalid="ignore"):  # inf bounds of unconstrained joints
+        low_edge = np.where(envelope.constrained, qd - env[:, 0], qd)
+        high_edge = np.where(envelope.constrained, qd + env[:, 1], qd)
+    bad = (low_edge < arm.lower_limits) | (high_edge > arm.upper_limits)
+    if np.any(bad):
+        k, j = (int(i) for i in np.argwhere(bad)[0])
+        raise ScenarioError(
+            f"envelope infeasible for the joint limits of '{arm.joint_names[j]}' at "
+            f"t = {times[k]:.6g} s: [q_d − Ω_L, q_d + Ω_H] = [{low_edge[k, j]:.6g}, "
+            f"{high_edge[k, j]:.6g}] rad, limits [{arm.lower_limits[j]:.6g}, "
+            f"{arm.upper_limits[j]:.6g}] rad",
+            key="envelope",
+            value=[float(low_edge[k, j]), float(high_edge[k, j])],
+        )
 
 
 @dataclass(frozen=True)

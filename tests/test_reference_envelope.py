@@ -159,3 +159,15 @@ def test_bad_bounds(kwargs: dict, match: str) -> None:
 def test_one_sided_joint_is_refused() -> None:
     with pytest.raises(ScenarioError, match="one side"):
         Envelope(ConstantBound([0.1, np.inf], 2), ConstantBound([0.1, 0.2], 2))
+
+
+def test_vectorised_samples_match_calls() -> None:
+    ref = Quintic([0.0, 0.3], [0.7, -0.2], 1.0, 4.0, v0=[0.1, -0.2], a0=[0.5, 0.0], n=2)
+    env = Envelope(ExponentialBound([0.1, 0.2], 0.04, 1e-4, 2),
+                   CallableBound(lambda t: ([0.2 + t, 0.3], [1.0, 0.0]), 2))
+    times = np.linspace(0.0, 6.0, 61)
+    r, s = ref.sample(times), env.sample(times)
+    for i, t in enumerate(times):
+        one, e = ref(float(t)), env(float(t))
+        np.testing.assert_array_equal(r[i], [one.q, one.dq, one.ddq])
+        np.testing.assert_array_equal(s[i], [e.low, e.high, e.dlow, e.dhigh])

@@ -44,12 +44,7 @@ UR5 = ROOT / "benchmarks" / "ur5_envelope.toml"
 
 
 def _inputs(sc, name):
-    arm = sc.build_arm()
-    n = arm.n_joints
-    return dict(arm=arm, controller=sc.build_controller(name, n),
-                reference=sc.build_reference(n), envelope=sc.build_envelope(n),
-                duration=sc.duration, dt=sc.control_period,
-                disturbance=sc.build_disturbance(n), q0=sc.initial_position(n), progress=False)
+    return {**sc.simulation_inputs(name), "progress": False}
 
 
 def _best(fn, repeats=3):

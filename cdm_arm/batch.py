@@ -145,12 +145,8 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
         dist = CosineDisturbance(amp, om, n, phase=ph, offset=off)
     elif isinstance(dist, NoDisturbance):
         dist = NoDisturbance(n)
-    return {
-        "arm": arm, "controller": ctrl, "reference": scenario.build_reference(n),
-        "envelope": scenario.build_envelope(n), "duration": scenario.duration,
-        "dt": scenario.control_period, "disturbance": dist, "q0": scenario.initial_position(n),
-        "faults": Faults(noise_std=v.noise_std, seed=v.seed),
-    }
+    return {**scenario.simulation_inputs(controller), "arm": arm, "controller": ctrl,
+            "disturbance": dist, "faults": Faults(noise_std=v.noise_std, seed=v.seed)}
 
 
 def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variation],

@@ -305,6 +305,20 @@ class Scenario:
         s = _units(self.data["trajectory"], "trajectory.", self.source)
         return self._vec(self.data["q0"], n, "q0", s)
 
+    def simulation_inputs(self, controller: str) -> dict[str, Any]:
+        """The keyword arguments of :func:`~cdm_arm.simulate.simulate` (and of
+        ``simulate_fast``) for ``controller`` on this scenario: ``arm``, ``controller``,
+        ``reference``, ``envelope``, ``duration``, ``dt``, ``disturbance``, ``q0``, ``faults``."""
+        arm = self.build_arm()
+        n = arm.n_joints
+        return {
+            "arm": arm, "controller": self.build_controller(controller, n),
+            "reference": self.build_reference(n), "envelope": self.build_envelope(n),
+            "duration": self.duration, "dt": self.control_period,
+            "disturbance": self.build_disturbance(n), "q0": self.initial_position(n),
+            "faults": self.build_faults(),
+        }
+
     def validate(self) -> None:
         """Build every piece once (arm, reference, envelope, disturbance, controllers) so that
         a bad scenario fails before any run."""
@@ -407,26 +421,19 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
                             key="engine", value=engine)
-    arm = scenario.build_arm()
-    n = arm.n_joints
-    reference = scenario.build_reference(n)
-    envelope = scenario.build_envelope(n)
-    disturbance = scenario.build_disturbance(n)
-    ctrl = scenario.build_controller(controller, n)
-    faults = scenario.build_faults()
+    inputs = scenario.simulation_inputs(controller)
     if engine == "fast":
         from .fast import simulate_fast as run
     else:
         run = simulate
     try:
         return run(
-            arm, ctrl, reference, envelope, duration=scenario.duration,
-            dt=scenario.control_period, disturbance=disturbance,
-            q0=scenario.initial_position(n), progress=progress, faults=faults,
+            **inputs, progress=progress,
             meta={"scenario": scenario.name,
                   "scenario_file": str(scenario.source) if scenario.source else None,
-                  "arm_source": scenario.arm, "gains": ctrl_gains(ctrl),
-                  "envelope": envelope.describe(), "disturbance": disturbance.describe()},
+                  "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
+                  "envelope": inputs["envelope"].describe(),
+                  "disturbance": inputs["disturbance"].describe()},
         )
     except ScenarioError as exc:
         if exc.source is None:

@@ -23,13 +23,7 @@ CLOSE = ("rms_error", "max_abs_error", "final_abs_error", "rms_torque", "peak_to
 
 
 def _inputs(scenario, name):
-    arm = scenario.build_arm()
-    n = arm.n_joints
-    return dict(arm=arm, controller=scenario.build_controller(name, n),
-                reference=scenario.build_reference(n), envelope=scenario.build_envelope(n),
-                duration=scenario.duration, dt=scenario.control_period,
-                disturbance=scenario.build_disturbance(n), q0=scenario.initial_position(n),
-                progress=False)
+    return {**scenario.simulation_inputs(name), "progress": False}
 
 
 def _same_metrics(a, b, threshold, rtol=1e-6):
@@ -90,9 +84,9 @@ def test_faults_and_delay_match_simulate(arm2):
     for name in ("astmftsm", "nftsm", "tdc"):
         gains = dict(sc.data["controllers"][name], tde_delay_steps=2)
         inp["controller"] = make_controller(name, 2, sc.control_period, gains)
-        fast = simulate_fast(**inp, faults=faults)
+        fast = simulate_fast(**{**inp, "faults": faults})
         inp["controller"] = make_controller(name, 2, sc.control_period, gains)
-        ref = simulate(**inp, faults=faults)
+        ref = simulate(**{**inp, "faults": faults})
         assert len(fast.t) == len(ref.t)
         assert np.abs(fast.q - ref.q).max() < 1e-9, name
         assert fast.meta == ref.meta

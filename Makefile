@@ -12,6 +12,9 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,viewer]'
+	@# The fast engine's compiled Pinocchio calls (needs a C++ compiler; without one the
+	@# engine calls Pinocchio from Python, same results, slower).
+	-$(PY) -m cdm_arm.native
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -39,9 +40,11 @@ from typing import Any
 import numba as nb
 import numpy as np
 import pinocchio as pin
+from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from . import native as _native
 from .arm import Arm
 from .control.astmftsm import BARRIER_CLAMP, AstMftsm
 from .control.base import Controller
@@ -78,6 +81,22 @@ _NPP = 7
 
 
 # ---------------------------------------------------------------------- pointer access
+@intrinsic
+def _c_call6(typingctx, fn, a0, a1, a2, a3, a4, a5):  # noqa: ARG001 - intrinsic signature
+    """Call the C function at address ``fn`` with six intptr_t arguments (the ABI of
+    ``cdm_arm/native/pinocchio_calls.cpp``); the address is data, so kernels stay cacheable."""
+    sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64,
+                     types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):  # noqa: ARG001
+        i64 = ir.IntType(64)
+        fnty = ir.FunctionType(ir.VoidType(), [i64] * 6)
+        builder.call(builder.inttoptr(args[0], fnty.as_pointer()), list(args[1:]))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @intrinsic
 def _as_ptr(typingctx, addr):  # noqa: ARG001 - numba intrinsic signature
     """int64 address -> float64* (to read Pinocchio's Data buffers in place)."""
@@ -649,19 +668,22 @@ def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
 # (wf, wi, off, ...) only, since numba's dispatch costs grow with the number of arguments.
 F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
            "ACCA", "DFR", "PREV", "PIN", "CP", "CSC", "CST", "QH", "TH", "TTHR", "ALF", "DIST",
-           "DTAB", "LIMIT", "NOISE", "REC", "ACC", "STATF", "TA", "TC", "TM")
+           "DTAB", "LIMIT", "NOISE", "REC", "ACC", "STATF", "TA", "TC", "TM", "OUT")
 I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LS", "NIDX", "DELAYED", "DROPPED",
-           "STAT", "LAB", "NEWEVAL", "ACCSEL")
+           "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN")
 (_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
  _CP, _CSC, _CST, _QH, _TH, _TTHR, _ALF, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF,
- _TA, _TC, _TM) = range(len(F_NAMES))
+ _TA, _TC, _TM, _OUT) = range(len(F_NAMES))
 _NF = len(F_NAMES)
 (_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LS, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
- _NEWEVAL, _ACCSEL) = range(_NF, _NF + len(I_NAMES))
+ _NEWEVAL, _ACCSEL, _NAT, _NFN) = range(_NF, _NF + len(I_NAMES))
+# Columns of NAT (per element, for the native calls): C++ model, C++ data, addresses of the
+# inputs q, v, tau (PIN rows), of the derivatives' output (OUT row) and of q̈ in it.
+(_N_MODEL, _N_DATA, _N_Q, _N_V, _N_TAU, _N_OUT, _N_DDQ) = range(7)
 # float header: dt, h, gamma, threshold, divergence limit
 # int header:
 (_H_B, _H_N, _H_NS, _H_S, _H_LMAX, _H_ND, _H_BN, _H_NN, _H_BR, _H_NR, _H_CODE, _H_USEENV,
- _H_USEDTAB, _H_HASLIM, _H_RECORD, _H_ACCPTR, _H_K) = range(17)
+ _H_USEDTAB, _H_HASLIM, _H_RECORD, _H_ACCPTR, _H_K, _H_SUB) = range(18)
 _NIHDR = 24
 
 
@@ -675,14 +697,15 @@ def _f_shapes(B, n, N, s, Lmax, Nd, Bn, Nn, Br, Nr):
         "QH": (B, Lmax + 1, n), "TH": (B, Lmax, n), "TTHR": (B,), "ALF": (B,),
         "DIST": (B, 4, n), "DTAB": (Nd, n), "LIMIT": (B, n), "NOISE": (Bn, Nn, n),
         "REC": (Br, _NREC, Nr, n), "ACC": (B, _NACC, n), "STATF": (B, _NSTATF),
-        "TA": (s, s), "TC": (s, s), "TM": (s,),
+        "TA": (s, s), "TC": (s, s), "TM": (s,), "OUT": (B, n + 3 * n * n),
     }
 
 
 def _i_shapes(B, n, N, s):
     return {"IHDR": (_NIHDR,), "ACTIVE": (B,), "PIV": (B, 4 * n), "PTRS": (B, 4),
             "STRD": (B, 2), "LS": (B,), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
-            "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,)}
+            "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,),
+            "NAT": (B, 7), "NFN": (2,)}
 
 
 @nb.njit(cache=True, inline="always")
@@ -798,6 +821,92 @@ def _k_final(wf, wi, off, i, k, control_next):
     return stopped
 
 
+@nb.njit(cache=True)
+def _k_run(wf, wi, off, k0, k1, fuse_last):
+    """Steps k0 .. k1-1 of every active element in one call, Pinocchio called through the
+    native shim (``cdm_arm.native``): per step and element one ``computeABADerivatives`` and
+    one ``aba`` per further stage evaluation, between the same kernels as
+    :meth:`Engine.run`'s Python loop (the workspace views are made once per call, not per
+    kernel). The controller of sample k1 runs when ``fuse_last``. Returns the first step not
+    taken (k1, or earlier once no element is active)."""
+    ih = _v1(wi, off, _IHDR, _NIHDR)
+    B, n, N, s, substeps = ih[_H_B], ih[_H_N], ih[_H_NS], ih[_H_S], ih[_H_SUB]
+    m = 4 * n
+    Lmax = ih[_H_LMAX]
+    hdr = _v1(wf, off, _HDR, 16)
+    dt, h, gamma, thr, limit = hdr[0], hdr[1], hdr[2], hdr[3], hdr[4]
+    active = _v1(wi, off, _ACTIVE, B)
+    nat = _v2(wi, off, _NAT, B, 7)
+    fn = _v1(wi, off, _NFN, 2)
+    ne = _v1(wi, off, _NEWEVAL, s)
+    X, XN, XI = _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m)
+    KS, F = _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m)
+    LU, PIV = _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m)
+    PP, TAUM, TD = _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD,
+                                                                                  B, n)
+    PIN, PTRS = _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4)
+    STRD, DFR = _v2(wi, off, _STRD, B, 2), _v2(wf, off, _DFR, B, n)
+    ACCA, ACCSEL = _v2(wf, off, _ACCA, B, n), _v1(wi, off, _ACCSEL, B)
+    TA, TC, TM = _v2(wf, off, _TA, s, s), _v2(wf, off, _TC, s, s), _v1(wf, off, _TM, s)
+    T = _v1(wf, off, _T, N)
+    STAT, STATF = _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF)
+    REF, ENV = _v3(wf, off, _REF, N, 3, n), _v3(wf, off, _ENV, N, 4, n)
+    CP, CSC, CST = _v3(wf, off, _CP, B, 12, n), _v2(wf, off, _CSC, B, 8), _v3(wf, off, _CST,
+                                                                               B, 3, n)
+    QH, TH = _v3(wf, off, _QH, B, Lmax + 1, n), _v3(wf, off, _TH, B, Lmax, n)
+    LS, TTHR, ALF = _v1(wi, off, _LS, B), _v1(wf, off, _TTHR, B), _v1(wf, off, _ALF, B)
+    DIST, DTAB = _v3(wf, off, _DIST, B, 4, n), _v2(wf, off, _DTAB, ih[_H_ND], n)
+    NOISE, NIDX = _v3(wf, off, _NOISE, ih[_H_BN], ih[_H_NN], n), _v1(wi, off, _NIDX, B)
+    DELAYED, DROPPED = _v1(wi, off, _DELAYED, N), _v1(wi, off, _DROPPED, N)
+    LIMIT, PREV = _v2(wf, off, _LIMIT, B, n), _v3(wf, off, _PREV, B, 2, n)
+    REC = _v4(wf, off, _REC, ih[_H_BR], _NREC, ih[_H_NR], n)
+    ACC, LAB = _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n)
+    code, uses_env, use_dtab = ih[_H_CODE], ih[_H_USEENV] != 0, ih[_H_USEDTAB] != 0
+    has_limit, record, K = ih[_H_HASLIM] != 0, ih[_H_RECORD] != 0, ih[_H_K]
+    for k in range(k0, k1):
+        for sub in range(substeps):
+            if sub > 0:
+                _substep_inputs(active, X, PP, TAUM, TD, PIN, n)
+            for b in range(B):
+                if active[b] != 0:
+                    _c_call6(fn[1], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q],
+                             nat[b, _N_V], nat[b, _N_TAU], nat[b, _N_OUT])
+            _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, TA,
+                    TM, gamma, h, n)
+            for i in range(1, s):
+                new_eval = ne[i] != 0
+                if new_eval:
+                    for b in range(B):
+                        if active[b] != 0:
+                            _c_call6(fn[0], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q],
+                                     nat[b, _N_V], nat[b, _N_TAU], nat[b, _N_DDQ])
+                last = i == s - 1
+                if last and sub == substeps - 1:
+                    break  # the step's last stage: below, with the divergence check
+                next_eval = (ne[i + 1] != 0) if i + 1 < s else False
+                _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP,
+                       TAUM, TD, PIN, PTRS, ACCA, ACCSEL, TA, TC, TM, h, n)
+        # As _k_final: last stage, divergence check, then the controller of sample k+1.
+        _stage(s - 1, ne[s - 1] != 0, False, True, active, X, XN, XI, KS, F, LU, PIV, PP,
+               TAUM, TD, PIN, PTRS, ACCA, ACCSEL, TA, TC, TM, h, n)
+        stopped = _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, limit,
+                              n)
+        if k < k1 - 1 or fuse_last:
+            stopped += _control(k + 1, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST,
+                                QH, TH, LS, TTHR, ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX,
+                                DELAYED, DROPPED, LIMIT, has_limit, TAUM, TD, PREV, PP, PIN,
+                                REC, record, ACC, LAB, thr, STAT, STATF, limit)
+        if stopped > 0:
+            alive = False
+            for b in range(B):
+                if active[b] != 0:
+                    alive = True
+                    break
+            if not alive:
+                return k + 1
+    return k1
+
+
 # ---------------------------------------------------------------------- sampling
 def sample_reference(reference: Quintic, t: np.ndarray) -> np.ndarray:
     """(N, 3, n): q_d, q̇_d, q̈_d at the times ``t`` (:meth:`Quintic.sample`; any other
@@ -897,7 +1006,8 @@ class Engine:
                  duration: float, dt: float, q0: np.ndarray, record: bool = False,
                  parallel: bool = True, threads: int = 1, method: str = "rodas4",
                  substeps: int = 1, threshold: float = 1e-3, dtab: np.ndarray | None = None,
-                 delayed: tuple[int, ...] = (), dropped: tuple[int, ...] = ()) -> None:
+                 delayed: tuple[int, ...] = (), dropped: tuple[int, ...] = (),
+                 native: bool | None = None) -> None:
         self.elements = elements
         B = self.B = len(elements)
         arm0 = elements[0].arm
@@ -915,6 +1025,11 @@ class Engine:
         self.parallel = parallel and B > 1
         self.threads = threads
         self.plants = [FlexiblePlant(e.arm, method, substeps) for e in elements]
+        self._native_models: dict[int, tuple[Any, Any]] = {}
+        self.native = None if native is False else _native_library(self.plants, self)
+        if native and self.native is None:
+            raise RuntimeError(f"native Pinocchio calls requested but unavailable: "
+                               f"{_native.status()}")
         tab: RosenbrockTableau = self.plants[0].tableau
         self.tab = tab
         self.new_eval = [tab.new_evaluation(i) for i in range(tab.stages)]
@@ -965,6 +1080,9 @@ class Engine:
         self.has_limit = any(e.torque_limit is not None for e in elements)
         ih[_H_HASLIM], ih[_H_RECORD] = int(self.has_limit), int(record)
         ih[_H_K] = K
+        ih[_H_SUB] = substeps
+        if self.native is not None:
+            self.NFN[:] = [self.native.aba_address, self.native.derivatives_address]
         self.T[:] = np.arange(N) * dt
         self.REF[:] = sample_reference(reference, self.T)
         self.ENV[:] = sample_envelope(envelope, self.T)
@@ -1006,7 +1124,7 @@ class Engine:
         # one model); singletons call pinocchio.aba (read through Data.ddq).
         self.groups: list[tuple[int, int, Any]] = []
         self.singles: list[int] = list(range(B))
-        if self.parallel:
+        if self.parallel and self.native is None:
             self.singles = []
             b = 0
             while b < B:
@@ -1028,6 +1146,9 @@ class Engine:
         self.datas[b] = plant._data
         self.PP[b] = np.stack([plant._J, plant._dm, plant._ds, plant._ks, plant._Fv,
                                plant._Fc, plant._vs])
+        if self.native is not None:
+            self._set_native(b, plant)
+            return
         d = plant._data
         arrs = [d.ddq_dq, d.ddq_dv, d.Minv, d.ddq]
         for i, a in enumerate(arrs):
@@ -1039,6 +1160,22 @@ class Engine:
                 raise RuntimeError("unexpected layout of Pinocchio's derivative matrices")
         self._keep = getattr(self, "_keep", {})
         self._keep[b] = arrs  # keep the views (and so the Data buffers) referenced
+
+    def _set_native(self, b: int, plant: FlexiblePlant) -> None:
+        """Element b calls the C++ copy of its plant's model (one per distinct model, one
+        Data per element); Pinocchio's outputs land in OUT[b] = [q̈, ∂q̈/∂q, ∂q̈/∂q̇, M⁻¹]."""
+        key = id(plant._model)
+        if key not in self._native_models:
+            self._native_models[key] = (plant._model, self.native.model(plant._model))
+        nmodel = self._native_models[key][1]
+        n, B = self.n, self.B
+        base, ptr = self.wf.ctypes.data, lambda i: base + 8 * int(i)
+        out = self.off[_OUT] + b * (n + 3 * n * n)
+        self.PTRS[b] = [ptr(out + n), ptr(out + n + n * n), ptr(out + n + 2 * n * n), ptr(out)]
+        self.STRD[b] = [n, 1]
+        pin_rows = [self.off[_PIN] + (r * B + b) * n for r in range(3)]
+        self.NAT[b] = [nmodel.handle, nmodel.new_data(), *map(ptr, pin_rows), ptr(out),
+                       ptr(out)]
 
     def reset(self) -> None:
         n = self.n
@@ -1079,6 +1216,8 @@ class Engine:
         ``aba`` (per element, or ``abaInParallel`` on the pool) before each stage that needs
         a new evaluation; the last stage's kernel also checks divergence and runs the
         controller of the next sample."""
+        if self.native is not None:
+            return self._run_native(progress, switches)
         K, T, dt = self.K, self.T, self.dt
         wf, wi, off = self.wf, self.wi, self.off
         active = self.ACTIVE
@@ -1133,6 +1272,36 @@ class Engine:
                 sidx = [b for b in idx if b in singles_all]
             if progress is not None and k % 200 == 0:
                 progress(min(200, K - k))
+        return time.perf_counter() - wall0
+
+    def _run_native(self, progress: Any, switches: list[tuple[float, list[FlexiblePlant]]]
+                    | None, chunk: int = 1000) -> float:
+        """:meth:`run` with the whole time loop compiled (:func:`_k_run`), in chunks of
+        ``chunk`` steps for the progress bar; a chunk ends at each scheduled plant switch."""
+        K, T, dt = self.K, self.T, self.dt
+        wf, wi, off = self.wf, self.wi, self.off
+        switches = list(switches or [])
+        wall0 = time.perf_counter()
+        _k_control(wf, wi, off, 0)
+        k = 0
+        while k < K and self.ACTIVE.any():
+            k1 = min(K, k + chunk)
+            switch = False
+            if switches:
+                # The switch applies after the first step whose end time reaches it.
+                t_sw = switches[0][0] - 1e-12 * dt
+                k_sw = max(k, int(np.searchsorted(T[1:], t_sw, side="left")))
+                if k_sw < k1:
+                    k1, switch = k_sw + 1, True
+            done = int(_k_run(wf, wi, off, k, k1, not switch))
+            if switch and done == k1:
+                while switches and T[k1] >= switches[0][0] - 1e-12 * dt:
+                    for b, plant in enumerate(switches.pop(0)[1]):
+                        self._set_plant(b, plant)
+                _k_control(wf, wi, off, k1)
+            if progress is not None:
+                progress(done - k)
+            k = done
         return time.perf_counter() - wall0
 
     # ------------------------------------------------------------------ results
@@ -1228,6 +1397,24 @@ class Engine:
             "envelope_violation": None if viol is None else viol.as_dict(),
             "diverged": None if div is None else str(div),
         }
+
+
+def _native_library(plants: list[FlexiblePlant], owner: Engine) -> Any:
+    """The native shim if it loads and takes every plant's model, else None (the engine
+    then calls Pinocchio from Python)."""
+    lib = _native.load()
+    if lib is None:
+        return None
+    try:
+        for p in plants:
+            key = id(p._model)
+            if key not in owner._native_models:
+                owner._native_models[key] = (p._model, lib.model(p._model))
+    except _native.NativeUnavailable as exc:
+        owner._native_models.clear()
+        warnings.warn(f"fast engine: Pinocchio called from Python ({exc})", stacklevel=3)
+        return None
+    return lib
 
 
 # ---------------------------------------------------------------------- single run

@@ -8,11 +8,13 @@ and controller gains. Each variation's numbers are those of running it alone wit
 :func:`cdm_arm.fast.simulate_fast` (or :func:`cdm_arm.simulate.simulate`), to round-off:
 ``tests/test_batch.py`` checks it.
 
-With ``parallel=True``, variations of a chunk that share the link model (same payload and
-mass scale) are grouped and their stage ABAs go to one ``pinocchio.abaInParallel`` call
-(a ModelPool holds one model per thread, not per batch column). The Jacobian
-(``pinocchio.computeABADerivatives``) is one Python-level call per element and step, which is
-the bottleneck of a batch (about 2 µs per element and step on the paper's arm).
+Each chunk is one :class:`~cdm_arm.fast.Engine`: with the native Pinocchio calls
+(:mod:`cdm_arm.native`, the default where a C++ compiler is present) its whole time loop is
+one compiled call, Pinocchio's ``aba`` / ``computeABADerivatives`` called per element and
+stage from compiled code. Without them, ``parallel=True`` groups the variations of a chunk that
+share the link model (same payload and mass scale) and sends their stage ABAs to one
+``pinocchio.abaInParallel`` call; the Jacobian is then one Python-level call per element and
+step, the bottleneck of that path.
 
 Cluster (optional extra ``cluster`` = ``dask[distributed]``)::
 
@@ -210,8 +212,8 @@ def simulate_batch(
             a :class:`~concurrent.futures.ProcessPoolExecutor` on every core; or any object
             with ``submit(fn, *args) -> future`` (a concurrent.futures executor, a
             ``distributed.Client``).
-        chunk_size: Variations per chunk (default: B split evenly over the executor's
-            workers, at most 250).
+        chunk_size: Variations per chunk (default: at least four chunks per worker of the
+            executor, at most 100 variations each).
         record: Return full :class:`~cdm_arm.simulate.SimulationResult` objects (memory:
             about 3.5 MB per 20 s run) instead of metric summaries.
         threads: Threads of ``abaInParallel`` inside a chunk.
@@ -244,7 +246,9 @@ def simulate_batch(
         own = True
     workers = _workers(executor)
     if chunk_size is None:
-        chunk_size = max(1, min(250, math.ceil(B / workers)))
+        # Four chunks per worker at least: runs that stop early (envelope left) make chunks
+        # uneven, and one chunk per worker left a core idle (B = 1000: 229x vs 336x).
+        chunk_size = max(1, min(100, math.ceil(B / (4 * workers))))
     chunks = [variations[i:i + chunk_size] for i in range(0, B, chunk_size)]
     bar = None
     if progress is None or progress:

@@ -3,12 +3,13 @@ fast (issue 5, part 1) and batched over a leading axis (the engine of :mod:`cdm_
 
 What is fused and what is not:
 
-* The rigid-body dynamics stay in Pinocchio: one ``pinocchio.computeABADerivatives`` per
-  Rosenbrock step (∂q̈/∂q, ∂q̈/∂q̇, M⁻¹, q̈) and one ``pinocchio.aba`` per further stage
-  (``pinocchio.abaInParallel`` over a :class:`pinocchio.ModelPool` in batch mode), called from
-  Python on preallocated arrays. Their outputs are read in place: Pinocchio keeps them in its
-  ``Data`` (``ddq_dq``, ``ddq_dv``, ``Minv``, ``ddq``) at fixed addresses, which the kernels
-  read through pointers, so nothing is copied or allocated per step.
+* The rigid-body dynamics stay in Pinocchio: one ``computeABADerivatives`` per Rosenbrock
+  step (∂q̈/∂q, ∂q̈/∂q̇, M⁻¹, q̈) and one ``aba`` per further stage evaluation. By default they
+  are called from compiled code through :mod:`cdm_arm.native` (a C ABI over
+  ``libpinocchio_default``, the library of the Python bindings; bit for bit the same
+  numbers), so the whole time loop is one numba call (:func:`_k_run`). Without a C++ compiler
+  the engine falls back to calling ``pinocchio.aba`` / ``abaInParallel`` from Python between
+  the kernels (:meth:`Engine.run`'s loop), reading Pinocchio's ``Data`` buffers in place.
 * Everything else of a control sample is a numba kernel working on preallocated buffers with a
   leading batch axis: the cable / motor / friction terms and the 4n×4n Jacobian, its LU
   factorisation (partial pivoting) and the stage solves of the Rosenbrock method (the
@@ -17,7 +18,8 @@ What is fused and what is not:
   envelope check, faults (noise, delay, dropped samples, torque limit), recording and the
   running metrics.
 
-Per control sample on the paper's arm that is 6 Pinocchio calls and 6 kernel calls.
+Per control sample on the paper's arm that is 6 Pinocchio calls (5 ``aba``, 1 derivatives);
+their cost (about 3.8 µs on this machine) is the floor of a step.
 
 The reference, envelope and (non-cosine) disturbance are sampled once for all sample times
 with the same NumPy expressions as their ``__call__``; a :class:`~cdm_arm.envelope.CallableBound`
@@ -389,7 +391,7 @@ def _tde_record(tau, TH, L, n):
 
 @nb.njit(cache=True)
 def _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, cp, csc, cst, QH, TH, L, t_thr,
-         alpha_f, dt, tau, S_out, k1_out, fhat, n):
+         alpha_f, dt, tau, S_out, k1_out, fhat, scr, n):
     """One controller sample (same equations and order as cdm_arm/control/*.py)."""
     if code == 0:  # AST-MFTSM
         M_bar = cp[0]
@@ -403,9 +405,9 @@ def _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, cp, csc, cst, QH, TH
         decoupled = csc[5] != 0.0
         z = cst[0]
         k1 = cst[1]
-        eta_om = np.empty(n)
-        gam = np.empty(n)
-        ew = np.empty(n)
+        eta_om = scr[0]
+        gam = scr[1]
+        ew = scr[2]
         S = S_out
         for j in range(n):
             e = qm[j] - qr[j]
@@ -476,8 +478,8 @@ def _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, cp, csc, cst, QH, TH
         c4 = csc[7]
         vv = cst[0]
         rho1 = cst[1]
-        de_a = np.empty(n)
-        db_a = np.empty(n)
+        de_a = scr[0]
+        db_a = scr[1]
         s_a = S_out
         for j in range(n):
             e = qm[j] - qr[j]
@@ -528,7 +530,7 @@ def _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, cp, csc, cst, QH, TH
 @nb.njit(cache=True)
 def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH, LS, TTHR,
              ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX, delayed, dropped, LIMIT, has_limit,
-             TAUM, TD, PREV, PP, PIN, REC, record, ACC, LASTABOVE, thr, STAT, STATF, limit):
+             TAUM, TD, PREV, PP, PIN, REC, record, ACC, LASTABOVE, thr, STAT, STATF, limit, SCR):
     """Sample k of simulate's loop for every active element: record, envelope check,
     measurement faults, the law, the torque check, the applied torque, the running metrics,
     and the Pinocchio inputs of the step. Returns the number of elements that stopped."""
@@ -542,12 +544,13 @@ def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
     hi = ENV[k, 1]
     dlo = ENV[k, 2]
     dhi = ENV[k, 3]
-    qm = np.empty(n)
-    dqm = np.empty(n)
-    tau = np.empty(n)
-    S = np.empty(n)
-    k1d = np.empty(n)
-    fhat = np.empty(n)
+    qm = SCR[0]
+    dqm = SCR[1]
+    tau = SCR[2]
+    S = SCR[3]
+    k1d = SCR[4]
+    fhat = SCR[5]
+    law_scr = SCR[6:]
     stopped = 0
     for b in range(B):
         if active[b] == 0:
@@ -601,7 +604,7 @@ def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
                     PREV[b, 0, j] = qm[j]
                     PREV[b, 1, j] = dqm[j]
             _law(code, t, qm, dqm, qr, dqr, ddqr, lo, hi, dlo, dhi, CP[b], CSC[b], CST[b],
-                 QH[b], TH[b], LS[b], TTHR[b], ALF[b], dt, tau, S, k1d, fhat, n)
+                 QH[b], TH[b], LS[b], TTHR[b], ALF[b], dt, tau, S, k1d, fhat, law_scr, n)
             bad = -1
             for j in range(n):
                 if not (abs(tau[j]) <= limit):
@@ -668,12 +671,12 @@ def _control(k, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST, QH, TH,
 # (wf, wi, off, ...) only, since numba's dispatch costs grow with the number of arguments.
 F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
            "ACCA", "DFR", "PREV", "PIN", "CP", "CSC", "CST", "QH", "TH", "TTHR", "ALF", "DIST",
-           "DTAB", "LIMIT", "NOISE", "REC", "ACC", "STATF", "TA", "TC", "TM", "OUT")
+           "DTAB", "LIMIT", "NOISE", "REC", "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR")
 I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LS", "NIDX", "DELAYED", "DROPPED",
            "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN")
 (_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
  _CP, _CSC, _CST, _QH, _TH, _TTHR, _ALF, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF,
- _TA, _TC, _TM, _OUT) = range(len(F_NAMES))
+ _TA, _TC, _TM, _OUT, _SCR) = range(len(F_NAMES))
 _NF = len(F_NAMES)
 (_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LS, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
  _NEWEVAL, _ACCSEL, _NAT, _NFN) = range(_NF, _NF + len(I_NAMES))
@@ -698,6 +701,7 @@ def _f_shapes(B, n, N, s, Lmax, Nd, Bn, Nn, Br, Nr):
         "DIST": (B, 4, n), "DTAB": (Nd, n), "LIMIT": (B, n), "NOISE": (Bn, Nn, n),
         "REC": (Br, _NREC, Nr, n), "ACC": (B, _NACC, n), "STATF": (B, _NSTATF),
         "TA": (s, s), "TC": (s, s), "TM": (s,), "OUT": (B, n + 3 * n * n),
+        "SCR": (9, n),  # scratch rows of the controller kernel (no allocation per sample)
     }
 
 
@@ -708,28 +712,40 @@ def _i_shapes(B, n, N, s):
             "NAT": (B, 7), "NFN": (2,)}
 
 
+# The views are made from raw addresses (nb.carray), not by slicing the workspace: such arrays
+# carry no reference count, so passing them between kernels costs no atomic inc/decrements
+# (measured: about a third of a stage kernel's time). The Engine keeps the workspace alive.
+@intrinsic
+def _ptr_at(typingctx, w, k):  # noqa: ARG001 - numba intrinsic signature
+    """Pointer to element k of the 1-D array w (typed by w's dtype)."""
+    ptr_t = types.CPointer(w.dtype)
+    sig = ptr_t(w, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        return builder.gep(ary.data, [args[1]])
+
+    return sig, codegen
+
+
 @nb.njit(cache=True, inline="always")
 def _v1(w, off, i, d0):
-    o = off[i]
-    return w[o:o + d0]
+    return nb.carray(_ptr_at(w, off[i]), (d0,))
 
 
 @nb.njit(cache=True, inline="always")
 def _v2(w, off, i, d0, d1):
-    o = off[i]
-    return w[o:o + d0 * d1].reshape((d0, d1))
+    return nb.carray(_ptr_at(w, off[i]), (d0, d1))
 
 
 @nb.njit(cache=True, inline="always")
 def _v3(w, off, i, d0, d1, d2):
-    o = off[i]
-    return w[o:o + d0 * d1 * d2].reshape((d0, d1, d2))
+    return nb.carray(_ptr_at(w, off[i]), (d0, d1, d2))
 
 
 @nb.njit(cache=True, inline="always")
 def _v4(w, off, i, d0, d1, d2, d3):
-    o = off[i]
-    return w[o:o + d0 * d1 * d2 * d3].reshape((d0, d1, d2, d3))
+    return nb.carray(_ptr_at(w, off[i]), (d0, d1, d2, d3))
 
 
 @nb.njit(cache=True)
@@ -794,7 +810,8 @@ def _k_control(wf, wi, off, k):
         _v3(wf, off, _PREV, B, 2, n), _v3(wf, off, _PP, B, _NPP, n),
         _v3(wf, off, _PIN, 3, B, n), _v4(wf, off, _REC, ih[_H_BR], _NREC, ih[_H_NR], n),
         ih[_H_RECORD] != 0, _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n),
-        hdr[3], _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF), hdr[4])
+        hdr[3], _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF), hdr[4],
+        _v2(wf, off, _SCR, 9, n))
 
 
 @nb.njit(cache=True)
@@ -861,6 +878,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     LIMIT, PREV = _v2(wf, off, _LIMIT, B, n), _v3(wf, off, _PREV, B, 2, n)
     REC = _v4(wf, off, _REC, ih[_H_BR], _NREC, ih[_H_NR], n)
     ACC, LAB = _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n)
+    SCR = _v2(wf, off, _SCR, 9, n)
     code, uses_env, use_dtab = ih[_H_CODE], ih[_H_USEENV] != 0, ih[_H_USEDTAB] != 0
     has_limit, record, K = ih[_H_HASLIM] != 0, ih[_H_RECORD] != 0, ih[_H_K]
     for k in range(k0, k1):
@@ -895,7 +913,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
             stopped += _control(k + 1, K, active, X, T, REF, ENV, code, uses_env, CP, CSC, CST,
                                 QH, TH, LS, TTHR, ALF, dt, DIST, DTAB, use_dtab, NOISE, NIDX,
                                 DELAYED, DROPPED, LIMIT, has_limit, TAUM, TD, PREV, PP, PIN,
-                                REC, record, ACC, LAB, thr, STAT, STATF, limit)
+                                REC, record, ACC, LAB, thr, STAT, STATF, limit, SCR)
         if stopped > 0:
             alive = False
             for b in range(B):

@@ -10,9 +10,12 @@ Rows, all measured in this run (shared machine: compare rows of one run):
   time per control step (plant + controller + recording);
 * the plain reference point: `plant_reference.sub_stepped_rk4` of the same plant, with the
   sub-steps an explicit method needs to be stable (20 per ms on the paper's arm);
-* batch aggregate RTF = B × simulated duration / wall, for B in {1, 10, 100, 1000} on a
-  process pool over every core (chunks of ceil(B / cores)), variations sampled like
-  benchmarks/robustness_2dof.toml.
+* the floor: the Pinocchio calls of one step alone (5 ``aba`` + 1 ``computeABADerivatives``
+  through cdm_arm.native, in a compiled loop) and the real-time factors they allow at best,
+  single and on every core;
+* batch aggregate RTF = simulated time actually run (runs that leave the envelope stop
+  there) / wall, for B in {1, 10, 100, 1000} on a process pool over every core, variations
+  sampled like benchmarks/robustness_2dof.toml, on the paper case (20 s per run).
 """
 
 from __future__ import annotations
@@ -85,10 +88,44 @@ def per_call(sc, name, steps=2000):
     return step_us, ctrl_us, plant, tau
 
 
+def pinocchio_floor(arm, reps=20000):
+    """µs per step of the Pinocchio calls alone (the fused engine's per-step floor)."""
+    import numba as nb
+
+    from cdm_arm import native
+    from cdm_arm.fast import _c_call6
+
+    lib = native.load()
+    if lib is None:
+        return None
+    nm = lib.model(arm.model)
+    d = nm.new_data()
+    n = arm.n_joints
+    q, v, tau = np.full(n, 0.1), np.full(n, 0.2), np.full(n, 0.3)
+    out = np.zeros(n + 3 * n * n)
+
+    @nb.njit
+    def loop(fa, fd, m, d, q, v, t, o, reps):
+        for _ in range(reps):
+            _c_call6(fd, m, d, q, v, t, o)
+            for _ in range(5):
+                _c_call6(fa, m, d, q, v, t, o)
+
+    args = (lib.aba_address, lib.derivatives_address, nm.handle, d, q.ctypes.data,
+            v.ctypes.data, tau.ctypes.data, out.ctypes.data)
+    loop(*args, 10)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        loop(*args, reps)
+        best = min(best, (time.perf_counter() - t0) / reps * 1e6)
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--batch-duration", type=float, default=1.0,
-                    help="simulated seconds per batch run (aggregate RTF barely depends on it)")
+    ap.add_argument("--batch-duration", type=float, default=None,
+                    help="simulated seconds per batch run (default: the paper case's 20 s)")
     ap.add_argument("--skip-batch", action="store_true")
     ap.add_argument("--sizes", default="1,10,100,1000")
     args = ap.parse_args()
@@ -133,13 +170,24 @@ def main() -> None:
           f"({(step_us + ctrl_us) / fused_us:.1f}x less than step + compute)")
     print(f"{'sub_stepped_rk4, 20 RK4 steps per 1 ms':42s} {rk4_us:9.1f} µs "
           f"({rk4_us / fused_us:.1f}x the fused step; plant only)")
+    print("\n## floor: Pinocchio's calls of one step alone (5 aba + 1 computeABADerivatives)")
+    cores = os.cpu_count() or 1
+    for arm_name, sc, _ in cases:
+        floor = pinocchio_floor(sc.build_arm())
+        if floor is None:
+            print("native calls unavailable: no floor measured")
+            break
+        print(f"{arm_name:15s} {floor:6.2f} µs/step  -> at best {1e3 / floor:6.0f}x single, "
+              f"{cores * 1e3 / floor:6.0f}x aggregate on {cores} cores")
     if args.skip_batch:
         return
-    print(f"\n## batch aggregate RTF (paper case, {args.batch_duration:g} s per run, "
+    duration = paper.duration if args.batch_duration is None else args.batch_duration
+    print(f"\n## batch aggregate RTF (paper case, {duration:g} s per run, "
           f"robustness_2dof variations, process pool of {os.cpu_count()})")
-    print(f"{'B':>6s} {'ctrl':9s} {'wall s':>8s} {'aggregate RTF':>14s} {'µs/run-step':>12s}")
+    print(f"{'B':>6s} {'ctrl':9s} {'wall s':>8s} {'sim s run':>10s} {'full runs':>9s} "
+          f"{'aggregate RTF':>14s} {'µs/run-step':>12s}")
     sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof.toml")
-    sc_b = replace(paper, duration=args.batch_duration)
+    sc_b = replace(paper, duration=duration)
     sizes = [int(s) for s in args.sizes.split(",")]
     with ProcessPoolExecutor(max_workers=os.cpu_count()) as pool:
         simulate_batch(sc_b, "astmftsm", replace(sweep, runs=4).variations("astmftsm"),
@@ -148,11 +196,13 @@ def main() -> None:
             vs = replace(sweep, runs=B).variations("astmftsm")
             ex = None if B == 1 else pool
             t0 = time.perf_counter()
-            simulate_batch(sc_b, "astmftsm", vs, executor=ex, progress=False)
+            res = simulate_batch(sc_b, "astmftsm", vs, executor=ex, progress=False)
             wall = time.perf_counter() - t0
-            agg = B * sc_b.duration / wall
-            print(f"{B:6d} {'astmftsm':9s} {wall:8.2f} {agg:13.0f}x "
-                  f"{wall / (B * sc_b.duration / 1e-3) * 1e6:12.2f}")
+            simulated = sum(r["simulated_time_s"] for r in res)
+            full = sum(bool(r["reached_end"]) for r in res)
+            agg = simulated / wall
+            print(f"{B:6d} {'astmftsm':9s} {wall:8.2f} {simulated:10.0f} {full:5d}/{B:<4d}"
+                  f"{agg:13.0f}x {wall / (simulated / 1e-3) * 1e6:12.2f}")
 
 
 if __name__ == "__main__":

@@ -49,6 +49,19 @@ pinocchio::JointModel joint_of_kind(int kind, const double* axis) {
   }
 }
 
+// The arguments of one call: the model, its data and the input vectors, mapped in place.
+struct Call {
+  const Model& model;
+  Data& data;
+  const ConstMap q, v, tau;
+  Call(std::intptr_t m, std::intptr_t d, std::intptr_t q_, std::intptr_t v_, std::intptr_t t_)
+      : model(*reinterpret_cast<const Model*>(m)),
+        data(*reinterpret_cast<Data*>(d)),
+        q(reinterpret_cast<const double*>(q_), model.nq),
+        v(reinterpret_cast<const double*>(v_), model.nv),
+        tau(reinterpret_cast<const double*>(t_), model.nv) {}
+};
+
 }  // namespace
 
 extern "C" {
@@ -103,37 +116,30 @@ std::intptr_t cdm_data_new(std::intptr_t model) {
 void cdm_data_free(std::intptr_t data) { delete reinterpret_cast<Data*>(data); }
 
 // ddq = ABA(q, v, tau)  (pinocchio.aba, LOCAL convention).
-void cdm_aba(std::intptr_t model_, std::intptr_t data_, std::intptr_t q, std::intptr_t v,
+void cdm_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
              std::intptr_t tau, std::intptr_t ddq) {
-  const Model& model = *reinterpret_cast<Model*>(model_);
-  Data& data = *reinterpret_cast<Data*>(data_);
-  const int nv = model.nv;
-  const ConstMap qm(reinterpret_cast<const double*>(q), model.nq);
-  const ConstMap vm(reinterpret_cast<const double*>(v), nv);
-  const ConstMap tm(reinterpret_cast<const double*>(tau), nv);
-  pinocchio::aba(model, data, ConstRef(qm), ConstRef(vm), ConstRef(tm),
+  const Call c(model, data, q, v, tau);
+  pinocchio::aba(c.model, c.data, ConstRef(c.q), ConstRef(c.v), ConstRef(c.tau),
                  pinocchio::Convention::LOCAL);
-  Eigen::Map<Vec>(reinterpret_cast<double*>(ddq), nv) = data.ddq;
+  Eigen::Map<Vec>(reinterpret_cast<double*>(ddq), c.model.nv) = c.data.ddq;
 }
 
 // out = [ddq (nv), ddq_dq (nv x nv), ddq_dv (nv x nv), Minv (nv x nv)], matrices row-major
 // (pinocchio.computeABADerivatives; Minv filled symmetric as the Python binding returns it).
-void cdm_aba_derivatives(std::intptr_t model_, std::intptr_t data_, std::intptr_t q,
+void cdm_aba_derivatives(std::intptr_t model, std::intptr_t data, std::intptr_t q,
                          std::intptr_t v, std::intptr_t tau, std::intptr_t out_) {
-  const Model& model = *reinterpret_cast<Model*>(model_);
-  Data& data = *reinterpret_cast<Data*>(data_);
-  const int nv = model.nv;
-  const ConstMap qm(reinterpret_cast<const double*>(q), model.nq);
-  const ConstMap vm(reinterpret_cast<const double*>(v), nv);
-  const ConstMap tm(reinterpret_cast<const double*>(tau), nv);
-  pinocchio::computeABADerivatives(model, data, ConstRef(qm), ConstRef(vm), ConstRef(tm));
-  data.Minv.triangularView<Eigen::StrictlyLower>() =
-      data.Minv.transpose().triangularView<Eigen::StrictlyLower>();
+  const Call c(model, data, q, v, tau);
+  pinocchio::computeABADerivatives(c.model, c.data, ConstRef(c.q), ConstRef(c.v),
+                                   ConstRef(c.tau));
+  Data& d = c.data;
+  d.Minv.triangularView<Eigen::StrictlyLower>() =
+      d.Minv.transpose().triangularView<Eigen::StrictlyLower>();
+  const int nv = c.model.nv;
   double* out = reinterpret_cast<double*>(out_);
-  Eigen::Map<Vec>(out, nv) = data.ddq;
-  RowMajorMap(out + nv, nv, nv) = data.ddq_dq;
-  RowMajorMap(out + nv + nv * nv, nv, nv) = data.ddq_dv;
-  RowMajorMap(out + nv + 2 * nv * nv, nv, nv) = data.Minv;
+  Eigen::Map<Vec>(out, nv) = d.ddq;
+  RowMajorMap(out + nv, nv, nv) = d.ddq_dq;
+  RowMajorMap(out + nv + nv * nv, nv, nv) = d.ddq_dv;
+  RowMajorMap(out + nv + 2 * nv * nv, nv, nv) = d.Minv;
 }
 
 }  // extern "C"

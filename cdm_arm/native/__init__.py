@@ -6,7 +6,7 @@ The fused engine (:mod:`cdm_arm.fast`) spends most of a step calling Pinocchio f
 whole time loop can run in one numba call. The dynamics are still Pinocchio's: the shim links
 ``libpinocchio_default`` from the installed ``pin`` wheel and calls its compiled algorithms.
 
-The shim is built once per machine with the system C++ compiler (about a minute), against the
+The shim is built once per machine with the system C++ compiler (about 10 s), against the
 headers shipped by the ``pin`` and ``cmeel-eigen`` wheels, and cached in
 ``$CDM_ARM_CACHE`` (default ``~/.cache/cdm_arm``) under a name that hashes the source, the
 flags, the compiler and the Pinocchio version. ``python -m cdm_arm.native`` builds it ahead of
@@ -112,7 +112,7 @@ def build(verbose: bool = True) -> Path:
         cmd = _command(cxx, prefix, tmp)
         if verbose:
             print("cdm-arm: compiling the Pinocchio call shim for the fast engine "
-                  "(once per machine, about a minute)", file=sys.stderr)
+                  "(once per machine, about 10 s)", file=sys.stderr)
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:

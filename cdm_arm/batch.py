@@ -526,10 +526,9 @@ def _variation_value(r: dict[str, Any], key: str) -> float:
 def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                        summary: Mapping[str, Any], out_dir: str | Path) -> Path:
     """``report.md`` plus ``kept_vs_disturbance.png`` and ``kept_vs_noise.png``."""
-    import matplotlib
+    from .report import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out = Path(out_dir)
     base_amp = sweep.scenario.data.get("disturbance", {}).get("amplitude", 0.0)
@@ -560,9 +559,7 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
         ax.grid(alpha=0.3)
         ax.legend()
         ax.set_title(f"{sweep.name}: envelope kept vs {key.replace('_', ' ')}")
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=120)
-        plt.close(fig)
+        save_figure(fig, out / fname, dpi=120)
         plots.append(fname)
 
     def f(x: Any) -> str:

@@ -20,13 +20,22 @@ __all__ = ["plot_run", "plot_compare", "write_report", "paper_claims", "Claim", 
 _COLORS = {"astmftsm": "tab:red", "nftsm": "tab:blue", "tdc": "tab:green"}
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the file-only Agg backend (imported on first use)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path: Path, dpi: int = 110) -> Path:
+    """Lay out, write and close ``fig``; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+    return path
 
 
 def _band(ax, r: SimulationResult, j: int) -> None:
@@ -45,7 +54,7 @@ def _violation_marker(ax, r: SimulationResult, j: int) -> None:
 
 def plot_run(r: SimulationResult, out_dir: str | Path) -> list[Path]:
     """tracking.png, error.png, torque.png for one run; one subplot row per joint."""
-    plt = _plt()
+    plt = pyplot()
     out = Path(out_dir)
     n = len(r.joint_names)
     paths = []
@@ -72,17 +81,13 @@ def plot_run(r: SimulationResult, out_dir: str | Path) -> list[Path]:
                 ax.legend(loc="upper right", fontsize=8)
         axes[-1, 0].set_xlabel("t [s]")
         fig.suptitle(f"{r.controller}: {kind}")
-        fig.tight_layout()
-        path = out / f"{kind}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out / f"{kind}.png"))
     return paths
 
 
 def plot_compare(results: Mapping[str, SimulationResult], out_dir: str | Path) -> list[Path]:
     """The paper-layout figures (see the module docstring) with every controller overlaid."""
-    plt = _plt()
+    plt = pyplot()
     out = Path(out_dir)
     first = next(iter(results.values()))
     names = first.joint_names
@@ -114,11 +119,7 @@ def plot_compare(results: Mapping[str, SimulationResult], out_dir: str | Path) -
             ax.legend(loc="upper right", fontsize=8)
             number = 3 * j + offset + 1
             ax.set_title(f"Fig. {number}: {kind}, joint '{joint}'")
-            fig.tight_layout()
-            path = out / f"fig{number}_{kind}_{joint}.png"
-            fig.savefig(path, dpi=110)
-            plt.close(fig)
-            paths.append(path)
+            paths.append(save_figure(fig, out / f"fig{number}_{kind}_{joint}.png"))
     # Every joint's error with its envelope, two rows: full band and a zoom on the errors.
     fig, axes = plt.subplots(2, len(names), figsize=(5.5 * len(names), 6.5), squeeze=False)
     for j, joint in enumerate(names):
@@ -138,11 +139,7 @@ def plot_compare(results: Mapping[str, SimulationResult], out_dir: str | Path) -
             ax.set_ylabel("e [rad]")
             ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    path = out / "error_envelope.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(save_figure(fig, out / "error_envelope.png"))
     return paths
 
 

@@ -7,6 +7,7 @@ is installed.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -16,7 +17,7 @@ import subprocess
 import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -261,11 +262,17 @@ def test_compare_page_switches_run(run_dir: Path, tmp_path: Path) -> None:
     assert np.nanmax(marker) == pytest.approx(0.02) and np.isfinite(marker).sum() == 1
 
 
-def test_busy_port(run_dir: Path) -> None:
+@contextlib.contextmanager
+def busy_port() -> Iterator[int]:
+    """A port on 127.0.0.1 that something else is listening on."""
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        port = busy.getsockname()[1]
+        yield busy.getsockname()[1]
+
+
+def test_busy_port(run_dir: Path) -> None:
+    with busy_port() as port:
         with pytest.raises(ViewerError, match=f"^port {port} on 127.0.0.1 is already in use"):
             start_viewer([run_dir], host="127.0.0.1", port=port)
 
@@ -277,10 +284,7 @@ def test_port_moved_by_viser_is_refused(run_dir: Path, monkeypatch: pytest.Monke
     import viewer.app
 
     monkeypatch.setattr(viewer.app, "check_port_free", lambda host, port: None)
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        port = busy.getsockname()[1]
+    with busy_port() as port:
         with pytest.raises(ViewerError, match=f"port {port} on 127.0.0.1 is already in use"):
             start_viewer([run_dir], host="127.0.0.1", port=port)
     assert listening_addresses(port + 1) == []
@@ -296,10 +300,7 @@ def test_cli_one_line_errors(run_dir: Path, tmp_path: Path) -> None:
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "not a run folder" in lines[0] and str(empty) in lines[0]
 
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        port = busy.getsockname()[1]
+    with busy_port() as port:
         proc = subprocess.run([sys.executable, "-m", "cdm_arm.cli", "view", str(run_dir),
                                "--port", str(port)], capture_output=True, text=True,
                               timeout=60, cwd=ROOT)

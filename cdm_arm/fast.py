@@ -1044,7 +1044,7 @@ class Engine:
         self.threads = threads
         self.plants = [FlexiblePlant(e.arm, method, substeps) for e in elements]
         self._native_models: dict[int, tuple[Any, Any]] = {}
-        self.native = None if native is False else _native_library(self.plants, self)
+        self.native = None if native is False else self._native_library()
         if native and self.native is None:
             raise RuntimeError(f"native Pinocchio calls requested but unavailable: "
                                f"{_native.status()}")
@@ -1179,13 +1179,32 @@ class Engine:
         self._keep = getattr(self, "_keep", {})
         self._keep[b] = arrs  # keep the views (and so the Data buffers) referenced
 
+    def _native_library(self) -> Any:
+        """The native shim if it loads and takes every plant's model, else None (the engine
+        then calls Pinocchio from Python)."""
+        lib = _native.load()
+        if lib is None:
+            return None
+        try:
+            for p in self.plants:
+                self._native_model(lib, p)
+        except _native.NativeUnavailable as exc:
+            self._native_models.clear()
+            warnings.warn(f"fast engine: Pinocchio called from Python ({exc})", stacklevel=3)
+            return None
+        return lib
+
+    def _native_model(self, lib: Any, plant: FlexiblePlant) -> Any:
+        """The C++ copy of the plant's link model, one per distinct model (kept with it)."""
+        key = id(plant._model)
+        if key not in self._native_models:
+            self._native_models[key] = (plant._model, lib.model(plant._model))
+        return self._native_models[key][1]
+
     def _set_native(self, b: int, plant: FlexiblePlant) -> None:
         """Element b calls the C++ copy of its plant's model (one per distinct model, one
         Data per element); Pinocchio's outputs land in OUT[b] = [q̈, ∂q̈/∂q, ∂q̈/∂q̇, M⁻¹]."""
-        key = id(plant._model)
-        if key not in self._native_models:
-            self._native_models[key] = (plant._model, self.native.model(plant._model))
-        nmodel = self._native_models[key][1]
+        nmodel = self._native_model(self.native, plant)
         n, B = self.n, self.B
         base, ptr = self.wf.ctypes.data, lambda i: base + 8 * int(i)
         out = self.off[_OUT] + b * (n + 3 * n * n)
@@ -1415,24 +1434,6 @@ class Engine:
             "envelope_violation": None if viol is None else viol.as_dict(),
             "diverged": None if div is None else str(div),
         }
-
-
-def _native_library(plants: list[FlexiblePlant], owner: Engine) -> Any:
-    """The native shim if it loads and takes every plant's model, else None (the engine
-    then calls Pinocchio from Python)."""
-    lib = _native.load()
-    if lib is None:
-        return None
-    try:
-        for p in plants:
-            key = id(p._model)
-            if key not in owner._native_models:
-                owner._native_models[key] = (p._model, lib.model(p._model))
-    except _native.NativeUnavailable as exc:
-        owner._native_models.clear()
-        warnings.warn(f"fast engine: Pinocchio called from Python ({exc})", stacklevel=3)
-        return None
-    return lib
 
 
 # ---------------------------------------------------------------------- single run

@@ -1,4 +1,5 @@
-"""`cdm-arm`: run, compare and view scenarios. Thin: it parses arguments and calls the library.
+"""`cdm-arm`: run, compare, view and tune scenarios. Thin: it parses arguments and calls the
+library (``tune``: change gains in the browser, each change re-run in a fraction of a second).
 
 Exit codes: 0 clean run; 2 bad input (one line on stderr); 3 the envelope was violated (files
 still written); 4 the simulation diverged (partial result written); 130 / 143 interrupted by
@@ -337,6 +338,22 @@ def cmd_view(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    try:
+        from viewer.tune import serve_tune
+    except ImportError as exc:
+        raise UsageError(f"tune needs the 'viewer' extra (pip install 'cdm_arm[viewer]'): "
+                         f"{exc}") from exc
+    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
+        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: the tune page has no "
+              "authentication, anyone who can reach this address can run and save scenarios",
+              file=sys.stderr)
+    inputs_ok()
+    serve_tune(args.scenario, args.controller, host=args.host, port=args.port,
+               workers=args.workers)
+    return EXIT_OK
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     try:
@@ -419,6 +436,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--package-dir", action="append", metavar="DIR",
                    help="folder where package:// meshes are looked up (repeatable)")
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("tune", help="tune gains in the browser: every change re-runs the "
+                                    "scenario (viewer on 127.0.0.1; save, sweep around here)")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
+                   help="controllers (labels) of the page (default: the scenario's)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="port (8080); a busy port is an error")
+    p.add_argument("--workers", type=positive_int, default=2,
+                   help="worker processes that run the scenario (2)")
+    p.set_defaults(func=cmd_tune)
     return parser
 
 

@@ -226,8 +226,12 @@ class ViewerApp:
     """
 
     def __init__(self, server: viser.ViserServer, runs: list[Run], urdf: Any,
-                 host: str) -> None:
+                 host: str, client: viser.ClientHandle | None = None) -> None:
         self.server = server
+        #: Where the scene and GUI are drawn: every client (the server), or one client's
+        #: page only (``client``: a page of its own per browser tab, as ``cdm-arm tune``).
+        self.ui: viser.ViserServer | viser.ClientHandle = server if client is None else client
+        self._client = client
         self.runs = runs
         arm = runs[0].arm
         assert arm is not None
@@ -263,7 +267,7 @@ class ViewerApp:
         self._ee = [(arm.end_effector_path(r.q[self._path_rows(r)]),
                      arm.end_effector_path(r.q_ref[self._path_rows(r)])) for r in runs]
 
-        with server.atomic():
+        with self.ui.atomic():
             self._build_scene()
             self._build_gui()
         self._render(self._t, force_plots=True)
@@ -298,7 +302,7 @@ class ViewerApp:
         return allp.min(axis=0), allp.max(axis=0)
 
     def _build_scene(self) -> None:
-        server = self.server
+        server = self.ui
         lo, hi = self._bounds()
         size = float(max(np.max(hi - lo), 0.3))
         self._size = size
@@ -307,9 +311,10 @@ class ViewerApp:
         cell = 10.0 ** math.floor(math.log10(size / 4.0))
         server.scene.add_grid("/grid", width=2.5 * size, height=2.5 * size, cell_size=cell,
                               section_size=cell * 5, position=(center[0], center[1], 0.0))
-        server.initial_camera.look_at = tuple(center)
-        server.initial_camera.position = tuple(center + size * np.array([0.45, -1.2, 0.45]))
-        server.initial_camera.up = (0.0, 0.0, 1.0)
+        camera = self.server.initial_camera if self._client is None else self._client.camera
+        camera.look_at = tuple(center)
+        camera.position = tuple(center + size * np.array([0.45, -1.2, 0.45]))
+        camera.up = (0.0, 0.0, 1.0)
 
         server.scene.add_frame("/arm", show_axes=False)
         self._viser_arm = ViserUrdf(server, self._urdf, root_node_name="/arm")
@@ -318,17 +323,7 @@ class ViewerApp:
                                       root_node_name="/ghost",
                                       mesh_color_override=GHOST_COLOR)
 
-        self._paths = []
-        for r, (act, ref) in enumerate(self._ee):
-            vis = r == self._driver
-            h_act = server.scene.add_line_segments(
-                f"/paths/{r}/actual", np.stack([act[:-1], act[1:]], axis=1), PATH_COLOR,
-                thickness=3.0, thickness_units="screen", visible=vis) if len(act) > 1 else None
-            h_ref = server.scene.add_line_segments(
-                f"/paths/{r}/reference", np.stack([ref[:-1], ref[1:]], axis=1),
-                REF_PATH_COLOR, thickness=2.0, thickness_units="screen",
-                visible=vis) if len(ref) > 1 else None
-            self._paths.append((h_act, h_ref))
+        self._add_paths()
 
         self._spheres = [
             server.scene.add_icosphere(f"/usage/{name}", radius=radius,
@@ -336,6 +331,21 @@ class ViewerApp:
                                        cast_shadow=False)
             for name, radius in zip(self.arm.joint_names, self._sphere_radii(size), strict=True)
         ]
+
+    def _add_paths(self) -> None:
+        """The end-effector paths (actual, reference) of every run; the driver's shown."""
+        scene = self.ui.scene
+        self._paths = []
+        for r, (act, ref) in enumerate(self._ee):
+            vis = r == self._driver
+            h_act = scene.add_line_segments(
+                f"/paths/{r}/actual", np.stack([act[:-1], act[1:]], axis=1), PATH_COLOR,
+                thickness=3.0, thickness_units="screen", visible=vis) if len(act) > 1 else None
+            h_ref = scene.add_line_segments(
+                f"/paths/{r}/reference", np.stack([ref[:-1], ref[1:]], axis=1),
+                REF_PATH_COLOR, thickness=2.0, thickness_units="screen",
+                visible=vis) if len(ref) > 1 else None
+            self._paths.append((h_act, h_ref))
 
     def _sphere_radii(self, size: float) -> list[float]:
         """Per joint, a sphere a little thicker than the links it joins (the smallest extent of
@@ -359,7 +369,7 @@ class ViewerApp:
         return radii
 
     def _build_gui(self) -> None:
-        gui = self.server.gui
+        gui = self.ui.gui
         arm, runs = self.arm, self.runs
         gui.main_panel.dock_left()
         gui.main_panel.set_width(370)
@@ -399,9 +409,7 @@ class ViewerApp:
             with gui.add_folder("Motor torque τ_m(t)"):
                 self._tau_handles = [self._add_plot(s) for s in self._tau_specs]
         with panel.add_tab("Metrics", viser.Icon.TABLE):
-            # A scroll box: tables of many runs scroll sideways instead of being cut.
-            gui.add_markdown("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
-                             f"{metrics_markdown(runs)}\n\n</div>")
+            self._metrics_md = gui.add_markdown(self._metrics_text(runs))
         panel.dock_right()
         panel.set_width(480)
         self._panel = panel
@@ -416,8 +424,14 @@ class ViewerApp:
         self._usage_cb.on_update(lambda _: self._update_visibility())
         self._log_cb.on_update(lambda _: self._set_log_like(bool(self._log_cb.value)))
 
+    @staticmethod
+    def _metrics_text(runs: list[Run]) -> str:
+        # A scroll box: tables of many runs scroll sideways instead of being cut.
+        return ("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
+                f"{metrics_markdown(runs)}\n\n</div>")
+
     def _add_plot(self, spec: PlotSpec, log_like: bool = False) -> Any:
-        return self.server.gui.add_uplot(
+        return self.ui.gui.add_uplot(
             spec.data_at(self._t), tuple(spec.config), title=spec.title,
             bands=tuple(spec.bands) or None, scales=spec.scales(log_like),
             axes=spec.axes(log_like),
@@ -456,6 +470,50 @@ class ViewerApp:
                 self._driver_dd.value = label
             self._update_visibility()
             self._render(self._t, force_plots=True)
+
+    def set_runs(self, runs: list[Run], driver: str | None = None) -> None:
+        """Show ``runs`` (of the page's arm) instead of the page's runs: plots, metrics,
+        paths and the run list are replaced, the clock keeps its time (clamped to the new
+        runs); ``driver`` (a label) drives the arm, else the current driver's label if it
+        is still there, else the first run."""
+        labels = [r.label for r in runs]
+        with self._lock:
+            old = self.runs[self._driver].label
+            pick = driver if driver in labels else old if old in labels else labels[0]
+            self.runs = runs
+            self.t0 = float(min(r.t[0] for r in runs))
+            self.t1 = float(max(r.t[-1] for r in runs))
+            self.duration = self.t1 - self.t0
+            self._grid = TimeGrid(runs)
+            self._err_specs, self._tau_specs = build_plots(runs, self._grid)
+            self._ee = [(self.arm.end_effector_path(r.q[self._path_rows(r)]),
+                         self.arm.end_effector_path(r.q_ref[self._path_rows(r)]))
+                        for r in runs]
+            self._driver = labels.index(pick)
+            with self.ui.atomic():
+                for handles in self._paths:
+                    for h in handles:
+                        if h is not None:
+                            h.remove()
+                self._add_paths()
+                self._update_visibility()
+                for h, s, log in [(h, s, self._log_like) for h, s in
+                                  zip(self._err_handles, self._err_specs, strict=True)] + [
+                        (h, s, False) for h, s in
+                        zip(self._tau_handles, self._tau_specs, strict=True)]:
+                    # Only what changed: new options rebuild the chart in the browser,
+                    # new data only redraws it.
+                    for prop, value in (("series", tuple(s.config)),
+                                        ("bands", tuple(s.bands) or None),
+                                        ("scales", s.scales(log)), ("axes", s.axes(log))):
+                        if getattr(h, prop) != value:
+                            setattr(h, prop, value)
+                    h.data = s.data_at(min(max(self._t, self.t0), self.t1))
+                self._metrics_md.content = self._metrics_text(runs)
+                self._driver_dd.options = tuple(labels)
+                self._driver_dd.value = pick
+                self._slider.max = max(self.t1, self.t0 + float(self._slider.step))
+            self._render(float(min(max(self._t, self.t0), self.t1)), force_plots=True)
 
     @property
     def driver(self) -> Run:
@@ -549,7 +607,7 @@ class ViewerApp:
             usage = usage_of(run.e[k], run.env_low[k], run.env_high[k])
             now = time.monotonic()
             slow = force_plots or now - self._last_plot >= self._plot_period
-            with self.server.atomic():
+            with self.ui.atomic():
                 self._quiet = True
                 try:
                     self._slider.value = round(t, 3) if self.duration <= 60 else round(t, 2)
@@ -611,12 +669,13 @@ class ViewerApp:
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:
-        """Stop playback and the server."""
+        """Stop playback and the server (a page drawn for one client: its playback only)."""
         if self._stop.is_set():
             return
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.server.stop()
+        if self._client is None:
+            self.server.stop()
 
     def __enter__(self) -> ViewerApp:
         return self

@@ -1,0 +1,449 @@
+"""``cdm-arm tune``: the viewer as a workbench. Change a gain, see the whole run again.
+
+Each browser tab gets a page of its own (:class:`TunePage`, built in ``on_client_connect``
+on that client's scene and GUI): the viewer's arm, plots and metrics
+(:class:`viewer.app.ViewerApp` drawn for one client) and, on the left, a tab per controller
+with a field per gain of its gains dataclass, a tab with the envelope, disturbance and
+payload, "save" and "sweep around here". Its settings (:class:`TuneSettings`) are its own:
+two tabs never share state.
+
+Any change re-runs the controllers it affects in a warm worker process
+(:class:`viewer.tune_worker.WarmPool`; never in the server's threads), cancelling the run of
+the same page and controller that the change made stale. When the run is back, the plots,
+metrics and arm show it, the run before it overlaid as a ghost ("<label> (previous)"), and
+the page shows the latency from the change to the updated plots.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from cdm_arm.scenario import load_scenario
+
+from .app import ViewerApp, _start_server, _url, check_port_free
+from .data import Run, ViewerError, actuated_index, load_visual_urdf
+from .tune_settings import Knob, TuneError, TuneSettings
+from .tune_worker import Job, WarmPool
+
+__all__ = ["TuneServer", "TunePage", "start_tune", "serve_tune"]
+
+#: How long the server waits for the first runs before it gives up [s].
+FIRST_RUN_TIMEOUT = 300.0
+PREVIOUS = " (previous)"
+#: A comma-separated field is applied when its typing pauses this long [s].
+TEXT_PAUSE = 0.4
+
+
+def _summary(label: str, metrics: dict[str, Any], note: str | None = None) -> str:
+    """One line: kept or where it left the envelope, RMS error per joint (4 digits)."""
+    rms = ", ".join(f"{x:.4g}" for x in metrics["rms_error"])
+    v = metrics.get("envelope_violation")
+    if note or metrics.get("diverged"):
+        status = f"DIVERGED ({note or metrics['diverged']})"
+    elif v is None:
+        status = "envelope kept"
+    else:
+        status = f"ENVELOPE VIOLATED at t = {v['t']:.4f} s on {v['joint']}"
+    return f"**{label}**: {status}; RMS error [{rms}] rad"
+
+
+class TuneServer:
+    """The tune server: the scenario, its warm workers, the first runs, a page per tab.
+
+    Args:
+        scenario_path: The scenario file.
+        labels: Controllers of the page (default: the scenario's).
+        host, port: Where to serve (127.0.0.1 by default; a busy port is an error).
+        workers: Worker processes.
+        save_dir: Folder of the "save" default path (default: the current folder).
+    """
+
+    def __init__(self, scenario_path: str | Path, labels: list[str] | None = None,
+                 host: str = "127.0.0.1", port: int = 8080, workers: int = 2,
+                 save_dir: str | Path | None = None) -> None:
+        check_port_free(host, port)  # before the workers and the first runs
+        scenario = load_scenario(scenario_path)
+        scenario.validate()
+        names = scenario.controller_names() if not labels else list(dict.fromkeys(labels))
+        n = scenario.build_arm().n_joints
+        for name in names:
+            scenario.build_controller(name, n)
+        self.settings = TuneSettings(scenario, names)
+        self.scenario = scenario
+        self.labels = names
+        self.arm = self.settings.arm
+        self.save_dir = Path(save_dir) if save_dir is not None else Path.cwd()
+        self.urdf = load_visual_urdf(self.arm)
+        actuated_index(self.urdf, tuple(self.arm.joint_names), Path(self.arm.urdf_path))
+        self.host = host
+        self.pool = WarmPool(self.settings.data, names, workers)
+        self.pages: dict[int, TunePage] = {}
+        self._lock = threading.Lock()
+        self.server: viser.ViserServer | None = None
+        try:
+            self.first = self._first_runs()
+            self.server = _start_server(host, port)
+        except BaseException:
+            self.pool.close()
+            raise
+        self.port = self.server.get_port()
+        self.url = _url(host, self.port)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    def _first_runs(self) -> dict[str, Any]:
+        """The scenario's run of every controller, shown by every new page."""
+        replies: dict[str, Any] = {}
+        done = threading.Event()
+
+        def got(label: str, reply: dict[str, Any]) -> None:
+            replies[label] = reply
+            if len(replies) == len(self.labels):
+                done.set()
+
+        for label in self.labels:
+            self.pool.submit(Job(("first", label), "run", self.settings.data, label,
+                                 lambda r, label=label: got(label, r)))
+        deadline = time.monotonic() + FIRST_RUN_TIMEOUT
+        while not done.wait(0.2):
+            if self.pool.error or time.monotonic() > deadline:
+                raise ViewerError(self.pool.error or "the first runs did not finish within "
+                                  f"{FIRST_RUN_TIMEOUT:.0f} s")
+        bad = [r["error"] for r in replies.values() if not r["ok"]]
+        if bad:
+            raise ViewerError(bad[0])
+        for reply in replies.values():
+            reply["run"].arm = self.arm
+        return replies
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        try:
+            page = TunePage(self, client)
+        except Exception as exc:  # one client's page failed: say it, serve the others
+            print(f"cdm-arm tune: cannot build the page of client {client.client_id}: "
+                  f"{type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            return
+        with self._lock:
+            self.pages[client.client_id] = page
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            page = self.pages.pop(client.client_id, None)
+        if page is not None:
+            page.close()
+
+    def stop(self) -> None:
+        """Stop every page, the workers and the server."""
+        with self._lock:
+            pages = list(self.pages.values())
+            self.pages.clear()
+        for page in pages:
+            page.close()
+        self.pool.close()
+        if self.server is not None:
+            self.server.stop()
+
+    def __enter__(self) -> TuneServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class TunePage:
+    """One tab's page: its settings, its runs, its fields.
+
+    Attributes:
+        settings: This page's :class:`TuneSettings` (a copy of the server's).
+        current: Per controller label, the run shown. previous: the runs before the last
+            change, overlaid as ghosts.
+        latency: Seconds from the last change to its updated plots (``None`` before one).
+        runs_done: Runs shown since the page opened (the first runs excluded).
+    """
+
+    def __init__(self, tune: TuneServer, client: viser.ClientHandle) -> None:
+        self.tune, self.client = tune, client
+        self.settings = copy.copy(tune.settings)
+        self.settings.data = copy.deepcopy(tune.settings.data)
+        self.settings.original = copy.deepcopy(tune.settings.original)
+        self.settings.windows = dict(tune.settings.windows)
+        self._good = copy.deepcopy(self.settings.data)
+        self.current: dict[str, Run] = {k: tune.first[k]["run"] for k in tune.labels}
+        self.metrics: dict[str, dict[str, Any]] = {k: tune.first[k]["metrics"]
+                                                   for k in tune.labels}
+        self.previous: dict[str, Run] = {}
+        self.version: dict[str, int] = dict.fromkeys(tune.labels, 0)
+        self.pending: dict[str, int] = {}
+        self.latency: float | None = None
+        self.worker_s: float | None = None
+        self.runs_done = 0
+        self.cancelled = 0
+        self.message = ""
+        self.sweep_text = ""
+        self._change_t = 0.0
+        self._change_labels: list[str] = []
+        self._lock = threading.RLock()
+        self._closed = False
+        self.view = ViewerApp(tune.server, list(self.current.values()), tune.urdf, tune.host,
+                              client=client)
+        self._fields: list[tuple[Knob, Any]] = []
+        self._timers: dict[str, threading.Timer] = {}
+        with client.atomic():
+            self._build()
+
+    # ------------------------------------------------------------------ GUI
+    def _build(self) -> None:
+        gui = self.client.gui
+        with gui.add_folder("Tune", order=-1000.0):
+            self._status_md = gui.add_markdown(self._status_text())
+            self._message_md = gui.add_markdown("")
+            tabs = gui.add_tab_group()
+            for label in self.tune.labels:
+                with tabs.add_tab(label):
+                    for knob in self.settings.controller_knobs(label):
+                        self._add_field(knob)
+            with tabs.add_tab("scenario"):
+                for knob in self.settings.scenario_knobs():
+                    self._add_field(knob)
+            default = self.tune.save_dir / f"{self.tune.scenario.name}_tuned.toml"
+            self._save_path = gui.add_text("Save as", initial_value=str(default))
+            self._save_btn = gui.add_button("Save scenario", icon=viser.Icon.DEVICE_FLOPPY)
+            self._save_btn.on_click(lambda _: self.save(self._save_path.value))
+            self._sweep_runs = gui.add_number("Sweep runs", initial_value=16, min=2, max=200,
+                                              step=1)
+            self._sweep_btn = gui.add_button("Sweep around here",
+                                             icon=viser.Icon.ARROWS_SHUFFLE)
+            self._sweep_btn.on_click(lambda _: self.sweep(int(self._sweep_runs.value)))
+            self._sweep_md = gui.add_markdown("")
+
+    def _add_field(self, knob: Knob) -> None:
+        gui = self.client.gui
+        value = self.settings.value(knob)
+        if knob.kind == "bool":
+            h = gui.add_checkbox(knob.label, initial_value=bool(value), hint=knob.hint)
+        elif knob.kind == "vector":
+            h = gui.add_text(knob.label, initial_value=str(value), hint=knob.hint)
+        else:
+            v = float(value)
+            step = 1.0 if knob.key[-1] == "tde_delay_steps" else 1e-7
+            h = gui.add_number(knob.label, initial_value=int(v) if step == 1.0 else v,
+                               step=step, hint=knob.hint)
+        h.on_update(lambda event, knob=knob, h=h: self._on_field(event, knob, h))
+        self._fields.append((knob, h))
+
+    def _on_field(self, event: Any, knob: Knob, handle: Any) -> None:
+        if event.client is None or self._closed:  # set by the server: no run
+            return
+        if knob.kind != "vector":
+            self.change(knob, handle.value)
+            return
+        # A list is typed over several keystrokes ("0.1, 0.0" is on its way to "0.1, 0.05"):
+        # applied once the typing pauses.
+        with self._lock:
+            timer = self._timers.pop(knob.name, None)
+            if timer is not None:
+                timer.cancel()
+            timer = threading.Timer(TEXT_PAUSE, self.change, args=(knob, handle.value))
+            timer.daemon = True
+            self._timers[knob.name] = timer
+            timer.start()
+
+    # ------------------------------------------------------------------ changes
+    def knob(self, name: str) -> Knob:
+        """The knob of dotted name ``name`` (``controllers.tdc.M_bar[1]``)."""
+        for knob, _ in self._fields:
+            if knob.name == name:
+                return knob
+        raise TuneError(f"no field {name!r} on this page")
+
+    def change(self, knob: Knob, raw: Any) -> None:
+        """Take a new value for ``knob`` (from the page or a test) and re-run what it
+        affects; a refused value is a message in the page and the field goes back."""
+        t_change = time.monotonic()
+        with self._lock:
+            try:
+                labels = self.settings.set(knob, raw)
+            except TuneError as exc:  # the field keeps what is typed (typing goes on)
+                self._say(f"⚠ {exc} (not applied: the runs shown keep the last accepted "
+                          "value)")
+                return
+            self._say("")
+            self._change_t, self._change_labels = t_change, labels
+            self._submit(labels)
+
+    def _submit(self, labels: list[str]) -> None:
+        for label in labels:
+            self.version[label] += 1
+            if label in self.pending:
+                self.cancelled += 1
+            self.pending[label] = self.version[label]
+            version = self.version[label]
+            self.tune.pool.submit(Job(
+                (id(self), label), "run", self.settings.data, label,
+                lambda r, label=label, v=version: self._done(label, v, r),
+                after=lambda r, label=label, v=version: self._windows(label, v, r)))
+        self._status_md.content = self._status_text(running=True)
+
+    def _done(self, label: str, version: int, reply: dict[str, Any]) -> None:
+        with self._lock:
+            if self._closed or self.version[label] != version:
+                return  # a newer change made this run stale
+            self.pending.pop(label, None)
+            if not reply["ok"]:
+                self._say(f"⚠ {reply['error']} (not applied: the runs shown keep the last "
+                          "accepted settings)")
+                self.settings.data = copy.deepcopy(self._good)
+            else:
+                run: Run = reply["run"]
+                run.arm = self.tune.arm
+                old = self.current[label]
+                self.previous[label] = dataclasses.replace(old, label=label + PREVIOUS)
+                self.current[label] = run
+                self.metrics[label] = reply["metrics"]
+                self.worker_s = reply.get("worker_s")
+                self.runs_done += 1
+                if reply.get("diverged"):
+                    self._say(f"⚠ {label}: {reply['diverged']}")
+            if self.pending:
+                self._status_md.content = self._status_text(running=True)
+                return
+            self._good = copy.deepcopy(self.settings.data)
+            self.view.set_runs(self._shown(), driver=self._change_labels[0]
+                               if self._change_labels else None)
+            self.latency = time.monotonic() - self._change_t
+            self._status_md.content = self._status_text()
+
+    def _windows(self, label: str, version: int, reply: dict[str, Any]) -> None:
+        """The stable windows of the gains of a finished run (after its plots)."""
+        with self._lock:
+            if self._closed or self.version[label] != version or not reply.get("ok"):
+                return
+            if reply.get("windows") is not None:
+                self.settings.windows[label] = reply["windows"]
+            if not self.pending:
+                self._status_md.content = self._status_text()
+
+    def _shown(self) -> list[Run]:
+        runs = list(self.current.values())
+        runs += [self.previous[k] for k in self._change_labels if k in self.previous]
+        return runs
+
+    def _say(self, text: str) -> None:
+        self.message = text
+        self._message_md.content = text
+
+    def _status_text(self, running: bool = False) -> str:
+        lines = [_summary(k, self.metrics[k]) for k in self.tune.labels]
+        if running:
+            head = f"running {', '.join(sorted(self.pending))} ..."
+        elif self.latency is None:
+            head = "change a field: the run is repeated with it"
+        else:
+            head = (f"run {self.runs_done} shown: change to updated plots "
+                    f"**{self.latency:.3f} s** (worker {self.worker_s:.3f} s)")
+        if self.cancelled:
+            head += f"; stale runs cancelled: {self.cancelled}"
+        problems = self._window_lines()
+        return "\n\n".join([head, *lines, *problems])
+
+    def _window_lines(self) -> list[str]:
+        out = []
+        for label in self.tune.labels:
+            windows = self.settings.windows.get(label)
+            if not windows:
+                continue
+            bad = [w for w in windows if w["window"] is None
+                   or not w["window"][0] <= w["M_bar"] <= w["window"][1]]
+            for w in bad:
+                win = ("no stable window" if w["window"] is None else
+                       f"outside its stable window [{w['window'][0]:.2g}, "
+                       f"{w['window'][1]:.2g}]")
+                out.append(f"{label}: M_bar {w['M_bar']:.3g} of {w['joint']} is {win}")
+        return out
+
+    # ------------------------------------------------------------------ save, sweep
+    def save(self, path: str) -> Path | None:
+        """Write the page's settings as a scenario file (message in the page)."""
+        with self._lock:
+            try:
+                out = self.settings.save(path)
+            except TuneError as exc:
+                self._say(f"⚠ {exc}")
+                return None
+            changed = self.settings.changes()
+            label = self._change_labels[0] if self._change_labels else self.tune.labels[0]
+            self._say(f"saved {out} ({len(changed)} change(s)); `cdm-arm run {out} "
+                      f"--controller {label} --out DIR` reproduces the run")
+            return out
+
+    def sweep(self, runs: int, label: str | None = None, spread: float = 1.25) -> None:
+        """A batch of ``runs`` variations around the current settings of ``label`` (default:
+        the last changed controller) in a worker; the envelope-kept rate in the page."""
+        if not (isinstance(runs, int) and 2 <= runs <= 200):
+            self._say(f"⚠ sweep runs must be an integer in 2..200, got {runs!r}")
+            return
+        if label is None:
+            label = self._change_labels[0] if self._change_labels else self.tune.labels[0]
+        t0 = time.monotonic()
+        self.sweep_text = f"sweep of {label}: {runs} runs ..."
+        self._sweep_md.content = self.sweep_text
+
+        def done(reply: dict[str, Any]) -> None:
+            if not reply["ok"]:
+                text = f"⚠ sweep: {reply['error']}"
+            else:
+                k, n = reply["kept"], reply["runs"]
+                s = reply["spread"]
+                text = (f"sweep of **{label}** around here: envelope kept in **{k} / {n}** "
+                        f"runs ({100.0 * k / n:.1f} %); gains of cdm_arm.tuning and the "
+                        f"disturbance amplitude x [{1 / s:.2f}, {s:.2f}], payload +0..{s - 1:.2f}"
+                        f" kg; {time.monotonic() - t0:.1f} s")
+            with self._lock:
+                self.sweep_text = text
+                if not self._closed:
+                    self._sweep_md.content = text
+
+        self.tune.pool.submit(Job((id(self), f"sweep:{label}"), "sweep", self.settings.data,
+                                  label, done, extra={"runs": runs, "spread": spread,
+                                                      "seed": 0}))
+
+    def close(self) -> None:
+        """The tab went away: cancel its runs, stop its playback."""
+        with self._lock:
+            self._closed = True
+            for timer in self._timers.values():
+                timer.cancel()
+        self.tune.pool.cancel(page=id(self))
+        self.view.stop()
+
+
+def start_tune(scenario_path: str | Path, labels: list[str] | None = None,
+               host: str = "127.0.0.1", port: int = 8080, workers: int = 2,
+               save_dir: str | Path | None = None) -> TuneServer:
+    """Check the scenario, start the workers and the first runs, then serve; returns at once
+    (the server runs in its own threads). Bad input raises our errors before serving."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ViewerError(f"workers must be an integer >= 1, got {workers!r}")
+    return TuneServer(scenario_path, labels, host, port, workers, save_dir)
+
+
+def serve_tune(scenario_path: str | Path, labels: list[str] | None = None,
+               host: str = "127.0.0.1", port: int = 8080, workers: int = 2) -> None:
+    """Serve until Ctrl-C (``cdm-arm tune``)."""
+    tune = start_tune(scenario_path, labels, host, port, workers)
+    print(f"tune: {tune.url} - {tune.scenario.name} on {tune.arm.name}, controllers "
+          f"{', '.join(tune.labels)}; {workers} worker(s); Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    finally:
+        tune.stop()
+

@@ -18,9 +18,11 @@ those calls cost (µs per period, each call's cost measured through cdm_arm.nati
 plant's measured µs per period (``step_info``, the reference) and the compiled plant's
 (``FlexiblePlant.rollout``, the fused engine's kernels; open loop only).
 
-A second table (``--w-study``, default on) measures Jacobian reuse: a W-method (order kept with
-an approximate Jacobian) that refreshes the Jacobian only every N periods, from the plant's own
-`jacobian` / `derivative`, on the first problem.
+Rows with ``reuse`` N > 1 keep the link derivatives ∂q̈/∂q, ∂q̈/∂q̇ for up to N steps (the
+default, FlexiblePlant's ``jacobian_reuse``); M⁻¹ and the friction slope, the stiff terms, are
+of every step's start. A second table (``--w-study``, default on) shows why M⁻¹ is not
+reused: a W-method keeping the *whole* Jacobian for N periods (the plant's own `jacobian` /
+`derivative`, on the first problem) loses the 1e-6 rad, its error estimate blind to it.
 
 Run: `.venv/bin/python benchmarks/integrator_accuracy.py [--quick]` (about 3 minutes).
 """
@@ -81,11 +83,21 @@ def closed_loop() -> Problem:
 
 
 class Counting(FlexiblePlant):
-    """FlexiblePlant that keeps the StepInfo of every step (for the closed loop)."""
+    """FlexiblePlant that keeps the StepInfo of every step (for the closed loop) and counts
+    its Jacobians: with the link derivatives evaluated (computeABADerivatives) or reused
+    (aba + computeMinverse)."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.infos = []
+        self.fresh = self.reused = 0
+
+    def _jacobian(self, x, tau_m, tau_d, links):
+        if links is None:
+            self.fresh += 1
+        else:
+            self.reused += 1
+        return super()._jacobian(x, tau_m, tau_d, links)
 
     def step_info(self, state, tau_m, dt, tau_d=None):
         new, info = super().step_info(state, tau_m, dt, tau_d)
@@ -96,14 +108,16 @@ class Counting(FlexiblePlant):
         return self.step_info(state, tau_m, dt, tau_d)[0]
 
 
-def run_plant(prob: Problem, method: str, substeps: int | None, tol: float | None):
+def run_plant(prob: Problem, method: str, substeps: int | None, tol: float | None,
+              reuse: int | None = None):
     """(max error, accepted, most per period, rejected, Pinocchio calls per period, NumPy µs
     per period, compiled µs per period (open loop: FlexiblePlant.rollout) or None)."""
     control = None if tol is None else StepControl(rtol=tol, atol=tol)
-    plant = Counting(prob.arm, method, substeps, control)
+    plant = Counting(prob.arm, method, substeps, control, backend="numpy",
+                     jacobian_reuse=reuse)
     compiled_us = None
     if prob.taus is not None:
-        fast = FlexiblePlant(prob.arm, method, substeps, control)
+        fast = FlexiblePlant(prob.arm, method, substeps, control, jacobian_reuse=reuse)
         s0 = fast.equilibrium_state(prob.x0[:2])
         fast.rollout(s0, prob.taus[:10], DT, prob.tds[:10])  # compile / load the kernels
         t0 = time.perf_counter()
@@ -126,13 +140,15 @@ def run_plant(prob: Problem, method: str, substeps: int | None, tol: float | Non
     tab = TABLEAUS[method]
     K = len(plant.infos)
     tried = acc.sum() + rej
-    calls = ((tab.evaluations - 1) * tried / K, tried / K)  # (aba, derivatives) per period
+    # (aba, aba + computeMinverse, computeABADerivatives) per period
+    calls = ((tab.evaluations - 1) * tried / K, plant.reused / K, plant.fresh / K)
     return (np.abs(q - prob.ref_q).max(), acc.sum(), acc.max(), rej, calls, wall / K * 1e6,
             compiled_us)
 
 
-def call_costs(arm) -> tuple[float, float] | None:
-    """µs per native aba and per native computeABADerivatives (compiled loop), or None."""
+def call_costs(arm) -> tuple[float, float, float] | None:
+    """µs per native aba, aba + computeMinverse and computeABADerivatives (compiled loop), or
+    None."""
     import numba as nb
 
     from cdm_arm import native
@@ -153,7 +169,7 @@ def call_costs(arm) -> tuple[float, float] | None:
             _c_call6(f, m, d, q, v, t, o)
 
     costs = []
-    for fn in (lib.aba_address, lib.derivatives_address):
+    for fn in (lib.aba_address, lib.aba_minv_address, lib.derivatives_address):
         args = (fn, nm.handle, d, q.ctypes.data, v.ctypes.data, tau.ctypes.data,
                 out.ctypes.data)
         loop(*args, 10)
@@ -163,7 +179,7 @@ def call_costs(arm) -> tuple[float, float] | None:
             loop(*args, 50_000)
             best = min(best, (time.perf_counter() - t0) / 50_000 * 1e6)
         costs.append(best)
-    return costs[0], costs[1]
+    return costs[0], costs[1], costs[2]
 
 
 def w_method(plant: FlexiblePlant, prob: Problem, refresh: int, tol: float):
@@ -237,32 +253,38 @@ def main() -> None:
           "sample; default StepControl: "
           f"rtol = {StepControl().rtol:g}, atol = {StepControl().atol:g}")
     if costs:
-        print(f"# native call cost: aba {costs[0]:.2f} µs, computeABADerivatives "
-              f"{costs[1]:.2f} µs (compiled loop, this machine)")
+        print(f"# native call cost: aba {costs[0]:.2f} µs, aba + computeMinverse "
+              f"{costs[1]:.2f} µs, computeABADerivatives {costs[2]:.2f} µs (compiled loop, "
+              "this machine)")
     problems = [open_loop(arm, True)]
     if not args.quick:
         problems += [open_loop(arm, False), closed_loop()]
-    rows: list[tuple[str, int | None, float | None]] = [
-        ("rodas4", None, 1e-5), ("rodas4", None, 1e-6), ("rodas3", None, 1e-5),
-        ("rodas3", None, 3e-6), ("ros34pw2", None, 1e-5), ("ros3pw", None, 1e-5),
-        ("rodas4", 1, None), ("rodas4", 2, None), ("rodas4", 4, None), ("rodas3", 1, None),
-        ("rodas3", 4, None), ("ros34pw2", 1, None),
+    # (method, fixed sub-steps or None, tolerance, jacobian_reuse or None: the default)
+    rows: list[tuple[str, int | None, float | None, int | None]] = [
+        ("ros34pw2", None, 1e-5, None), ("ros34pw2", None, 1e-5, 0),
+        ("ros34pw2", None, 1e-5, 1000), ("ros3pw", None, 1e-5, None),
+        ("rodas4", None, 1e-5, None), ("rodas4", None, 1e-6, None),
+        ("rodas3", None, 1e-5, None), ("rodas4", 1, None, None), ("rodas4", 4, None, None),
+        ("ros34pw2", 1, None, None), ("ros34pw2", 1, None, 0),
     ]
     if args.quick:
-        rows = rows[:3] + rows[6:7]
-    print(f"\n{'problem':15s} {'method':9s} {'mode':9s} {'max|q-q_ref|':>12s} {'substeps':>9s} "
-          f"{'max/per':>7s} {'rejected':>8s} {'aba/per':>7s} {'der/per':>7s} "
-          f"{'floor µs':>8s} {'numpy µs':>8s} {'comp. µs':>8s}")
+        rows = rows[:2] + rows[4:5] + rows[7:8]
+    print(f"\n{'problem':15s} {'method':9s} {'mode':9s} {'reuse':>5s} {'max|q-q_ref|':>12s} "
+          f"{'substeps':>9s} {'max/per':>7s} {'rejected':>8s} {'aba/per':>7s} {'a+M/per':>7s} "
+          f"{'der/per':>7s} {'floor µs':>8s} {'numpy µs':>8s} {'comp. µs':>8s}")
     for prob in problems:
-        for method, sub, tol in rows:
-            err, acc, mx, rej, (aba, der), us, cus = run_plant(prob, method, sub, tol)
-            floor = f"{aba * costs[0] + der * costs[1]:8.2f}" if costs else f"{'-':>8s}"
+        for method, sub, tol, reuse in rows:
+            err, acc, mx, rej, (aba, abm, der), us, cus = run_plant(prob, method, sub, tol,
+                                                                    reuse)
+            floor = (f"{aba * costs[0] + abm * costs[1] + der * costs[2]:8.2f}" if costs
+                     else f"{'-':>8s}")
             mode = f"ec {tol:.0e}" if sub is None else f"x{sub}"
+            r = FlexiblePlant(prob.arm, method, jacobian_reuse=reuse).jacobian_reuse
             default = (method == DEFAULT_METHOD and sub is None and tol == StepControl().rtol
-                       and DEFAULT_SUBSTEPS is None)
+                       and DEFAULT_SUBSTEPS is None and reuse is None)
             comp = f"{cus:8.1f}" if cus is not None else f"{'-':>8s}"
-            print(f"{prob.name:15s} {method:9s} {mode:9s} {err:12.2e} {acc:9d} {mx:7d} "
-                  f"{rej:8d} {aba:7.2f} {der:7.2f} {floor} {us:8.1f} {comp}"
+            print(f"{prob.name:15s} {method:9s} {mode:9s} {r:5d} {err:12.2e} {acc:9d} {mx:7d} "
+                  f"{rej:8d} {aba:7.2f} {abm:7.2f} {der:7.2f} {floor} {us:8.1f} {comp}"
                   + ("  <- default" if default else ""))
         if prob.taus is not None:
             for sub in (10, 20):
@@ -274,21 +296,21 @@ def main() -> None:
                 err = np.abs(xs[:, :2] - prob.ref_q).max()
                 label = f"{err:12.2e}" if np.isfinite(err) and err < 1 else f"{'diverges':>12s}"
                 floor = f"{4 * sub * costs[0]:8.2f}" if costs else f"{'-':>8s}"
-                print(f"{prob.name:15s} {'rk4':9s} {f'x{sub}':9s} {label} "
+                print(f"{prob.name:15s} {'rk4':9s} {f'x{sub}':9s} {'-':>5s} {label} "
                       f"{sub * len(prob.taus):9d} {sub:7d} {0:8d} {4.0 * sub:7.2f} {0.0:7.2f} "
-                      f"{floor} {us:8.1f} {'-':>8s}")
+                      f"{0.0:7.2f} {floor} {us:8.1f} {'-':>8s}")
     if args.no_w_study:
         return
     prob = problems[0]
-    print(f"\n## Jacobian reuse (W-method), {prob.name}: Jacobian refreshed every N periods and "
-          "after a rejection")
+    print(f"\n## whole-Jacobian reuse (W-method), {prob.name}: the Jacobian, M⁻¹ included, "
+          "refreshed every N periods and after a rejection")
     print(f"{'method':9s} {'tol':>6s} {'N':>3s} {'max|q-q_ref|':>12s} {'substeps':>9s} "
           f"{'rejected':>8s} {'aba/per':>7s} {'der/per':>7s} {'floor µs':>8s}")
     for method in ("ros34pw2", "ros3pw"):
         plant = FlexiblePlant(arm, method)
         for refresh in (1, 2, 5, 10):
             err, acc, rej, aba, der = w_method(plant, prob, refresh, 1e-5)
-            floor = f"{aba * costs[0] + der * costs[1]:8.2f}" if costs else f"{'-':>8s}"
+            floor = f"{aba * costs[0] + der * costs[2]:8.2f}" if costs else f"{'-':>8s}"
             print(f"{method:9s} {1e-5:6.0e} {refresh:3d} {err:12.2e} {acc:9d} {rej:8d} "
                   f"{aba:7.2f} {der:7.2f} {floor}")
 

@@ -1,6 +1,7 @@
-"""Paper case (20 s), fused engine: the default integrator against a tight-tolerance run
-(error-controlled RODAS4 at rtol = atol = 1e-8) and against the old default (one RODAS4 step
-per period): max |Δq| and the largest relative difference of each metric, per controller.
+"""Paper case (20 s), fused engine: the default integrator (error-controlled ROS34PW2 with its
+link derivatives reused) against a tight-tolerance run (error-controlled RODAS4 at rtol = atol
+= 1e-8, exact Jacobian) and against the first version's default (one RODAS4 step per period):
+max |Δq| and the largest relative difference of each metric, per controller.
 Run: `.venv/bin/python benchmarks/paper_tight.py`.
 """
 

@@ -1,5 +1,6 @@
 """Plant speed: µs per `FlexiblePlant.step` called from Python on the 2-DOF cable arm, UR5 and
-Panda, for the default integrator (error-controlled RODAS4) and RODAS3, on the compiled plant
+Panda, for the default integrator (error-controlled ROS34PW2 reusing its link derivatives) and
+the first version's RODAS4 (error-controlled, exact Jacobian), on the compiled plant
 (the default backend: the fused engine's kernels) and on the NumPy reference.
 
 Prints a table. Run: `.venv/bin/python benchmarks/plant_speed.py`. Timings on a shared
@@ -52,7 +53,7 @@ def main() -> None:
         warnings.simplefilter("ignore", DefaultTransmissionWarning)
         for name, src in ARMS.items():
             arm = load_arm(src)
-            for method in ("rodas4", "rodas3"):
+            for method in ("ros34pw2", "rodas4"):
                 for backend in ("compiled", "numpy"):
                     us, cpu = time_steps(FlexiblePlant(arm, method=method, backend=backend),
                                          steps=2000 if backend == "compiled" else 300)

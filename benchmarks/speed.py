@@ -13,13 +13,16 @@ Rows, all measured in this run (shared machine: compare rows of one run):
   one controller `compute`, and the fused engine's time per control step;
 * the plain reference point: `plant_reference.sub_stepped_rk4` of the same plant, with the
   sub-steps an explicit method needs to be stable (20 per ms on the paper's arm);
-* the floor: the Pinocchio calls of one Rosenbrock step alone (RODAS4: 5 ``aba`` + 1
-  ``computeABADerivatives``; RODAS3: 2 + 1) through cdm_arm.native, in a compiled loop, and
-  the real-time factors they allow at best, single and on every core;
+* the floor: the Pinocchio calls of one Rosenbrock step alone through cdm_arm.native, in a
+  compiled loop, and the real-time factors they allow at best, single and on every core:
+  the default (ROS34PW2 reusing the link derivatives: 1 ``aba`` + ``computeMinverse``, 3
+  ``aba``), the same with the exact Jacobian (1 ``computeABADerivatives`` + 3 ``aba``) and
+  the first version's RODAS4 (1 + 5);
 * batch aggregate RTF = simulated time actually run (runs that leave the envelope stop
-  there) / wall, on a process pool over every core, the paper case (20 s per run), variations
-  sampled like benchmarks/robustness_2dof.toml (and the same without encoder noise and TDE
-  delay), for the default integrator and others, with the sub-steps they took per period.
+  there) / wall, on a process pool over every core, the paper case (20 s per run): B copies
+  of it, variations sampled like benchmarks/robustness_2dof.toml (and the same without encoder
+  noise and TDE delay), for the default integrator and others, with the sub-steps they took
+  per period.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from cdm_arm import DefaultTransmissionWarning
-from cdm_arm.batch import load_sweep, simulate_batch
+from cdm_arm.batch import Variation, load_sweep, simulate_batch
 from cdm_arm.control.base import Observation
 from cdm_arm.engine import simulate_fast, warmup
 from cdm_arm.plant import FlexiblePlant
@@ -136,9 +139,10 @@ def user_loop(sc, backend: str) -> tuple[float, float]:
     return time.perf_counter() - t0, err
 
 
-def pinocchio_floor(arm, n_aba=5, reps=20000):
-    """µs per step of the Pinocchio calls alone (the fused engine's per-step floor):
-    one computeABADerivatives and ``n_aba`` aba (RODAS4: 5, RODAS3: 2)."""
+def pinocchio_floor(arm, first="derivatives", n_aba=5, reps=20000):
+    """µs per step of the Pinocchio calls alone (the fused engine's per-step floor): the
+    first call (``"derivatives"``: computeABADerivatives; ``"aba_minv"``: aba +
+    computeMinverse, the link derivatives reused) and ``n_aba`` aba."""
     import numba as nb
 
     from cdm_arm import native
@@ -160,7 +164,8 @@ def pinocchio_floor(arm, n_aba=5, reps=20000):
             for _ in range(n_aba):
                 _c_call6(fa, m, d, q, v, t, o)
 
-    args = (lib.aba_address, lib.derivatives_address, nm.handle, d, q.ctypes.data,
+    head = lib.derivatives_address if first == "derivatives" else lib.aba_minv_address
+    args = (lib.aba_address, head, nm.handle, d, q.ctypes.data,
             v.ctypes.data, tau.ctypes.data, out.ctypes.data)
     loop(*args, 10)
     best = np.inf
@@ -263,16 +268,18 @@ def single_runs(paper, cases) -> None:
           f"({(numpy_us + ctrl_us) / fused_us:.1f}x less than numpy step + compute)")
     print(f"{'sub_stepped_rk4, 20 RK4 steps per 1 ms':42s} {rk4_us:9.1f} µs "
           f"({rk4_us / fused_us:.1f}x the fused step; plant only)")
-    print("\n## floor: Pinocchio's calls of one Rosenbrock step alone (1 computeABADerivatives"
-          " + 5 aba for RODAS4, + 2 aba for RODAS3)")
+    print("\n## floor: Pinocchio's calls of one Rosenbrock step alone")
     cores = os.cpu_count() or 1
+    floors = (("ros34pw2 reuse (default)", "aba_minv", 3),
+              ("ros34pw2 exact Jacobian", "derivatives", 3), ("rodas4 (first version)",
+                                                              "derivatives", 5))
     for arm_name, sc, _ in cases:
-        for method, n_aba in (("rodas4", 5), ("rodas3", 2)):
-            floor = pinocchio_floor(sc.build_arm(), n_aba)
+        for label, first, n_aba in floors:
+            floor = pinocchio_floor(sc.build_arm(), first, n_aba)
             if floor is None:
                 print("native calls unavailable: no floor measured")
                 break
-            print(f"{arm_name:15s} {method:7s} {floor:6.2f} µs/step  -> at best "
+            print(f"{arm_name:15s} {label:25s} {floor:6.2f} µs/step  -> at best "
                   f"{1e3 / floor:6.0f}x single, {cores * 1e3 / floor:6.0f}x aggregate on "
                   f"{cores} cores")
 
@@ -290,9 +297,9 @@ def batches(paper, args) -> None:
     sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof.toml")
     quiet = replace(sweep, sample={k: v for k, v in sweep.sample.items()
                                    if k not in ("noise_std", "tde_delay_steps")})
-    integrators = {"default": {}, "rodas3 ec": {"method": "rodas3"},
-                   "rodas4 x1": {"method": "rodas4", "substeps": 1},
-                   "rodas3 x1": {"method": "rodas3", "substeps": 1}}
+    integrators = {"default": {}, "exact Jacobian": {"jacobian_reuse": 0},
+                   "rodas4 ec": {"method": "rodas4"},
+                   "rodas4 x1": {"method": "rodas4", "substeps": 1}}
     sizes = [int(s) for s in args.sizes.split(",")]
     skip = set(args.integrators_skip.split(",")) if args.integrators_skip else set()
     with ProcessPoolExecutor(max_workers=os.cpu_count()) as pool:
@@ -300,10 +307,11 @@ def batches(paper, args) -> None:
                        replace(sweep, runs=4).variations("astmftsm"), executor=pool,
                        progress=False)  # warm the workers
         for B in sizes:
-            for vname, sw in (("no noise", quiet), ("robustness", sweep)):
-                vs = replace(sw, runs=B).variations("astmftsm")
+            for vname, sw in (("copies", None), ("no noise", quiet), ("robustness", sweep)):
+                vs = ([Variation(tag=i) for i in range(B)] if sw is None
+                      else replace(sw, runs=B).variations("astmftsm"))
                 for iname, table in integrators.items():
-                    if B == 1 and (vname != "robustness" or iname != "default"):
+                    if B == 1 and (vname != "copies" or iname != "default"):
                         continue
                     if args.in_process and iname in skip:
                         continue

@@ -47,8 +47,11 @@ __all__ = ["FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepC
 DIVERGENCE_LIMIT = 1e10
 #: The default integrator (FlexiblePlant, the engines, scenario files): its tableau and its
 #: mode (None: error-controlled sub-steps with :class:`StepControl`'s defaults).
-DEFAULT_METHOD = "rodas4"
+DEFAULT_METHOD = "ros34pw2"
 DEFAULT_SUBSTEPS: int | None = None
+#: Steps one Jacobian serves in a W-method (FlexiblePlant's ``jacobian_reuse``) unless a
+#: rejected sub-step asks for a new one first.
+DEFAULT_JACOBIAN_REUSE = 50
 
 
 @dataclass(frozen=True, eq=False)
@@ -330,6 +333,40 @@ class StepInfo:
     h_min: float
 
 
+class _StepMemory:
+    """What the integrator keeps from one control period to the next, used only when the next
+    :meth:`FlexiblePlant.step` starts where the last one ended (the same time and state, as
+    in a simulation loop; any other start forgets it): the link derivatives ∂q̈/∂q, ∂q̈/∂q̇
+    last evaluated (``links``) and the steps they have served (``age``; 0: evaluate at the
+    next step), and (error control) the first sub-step of the next period (``carry``; 0: the
+    whole period)."""
+
+    def __init__(self) -> None:
+        self.forget()
+
+    def forget(self) -> None:
+        self.age, self.carry = 0, 0.0
+        self.links: tuple[np.ndarray, np.ndarray] | None = None
+        self.x_end: np.ndarray | None = None
+        self.t_end = math.nan
+
+    def continue_from(self, state: PlantState) -> None:
+        if not (state.t == self.t_end and np.array_equal(state.x, self.x_end)):
+            self.forget()
+
+    def ended(self, t: float, x: np.ndarray) -> None:
+        self.t_end, self.x_end = t, x.copy()
+
+    def aged(self, accepted: bool, reuse: int) -> None:
+        """After a step (the kernels' ``_jacobian_aged``): an accepted step ages the link
+        derivatives, due again once they have served ``reuse`` steps; a rejected one keeps
+        those of its own start (the retry starts there) and drops older ones."""
+        if accepted:
+            self.age = 0 if self.age >= reuse else self.age + 1
+        elif self.age > 1:
+            self.age = 0
+
+
 class FlexiblePlant:
     """Arm + per-joint cable transmission, integrated one control period at a time.
 
@@ -350,7 +387,8 @@ class FlexiblePlant:
 
     def __init__(self, arm: Arm, method: str = DEFAULT_METHOD,
                  substeps: int | None = DEFAULT_SUBSTEPS,
-                 control: StepControl | None = None, backend: str = "compiled") -> None:
+                 control: StepControl | None = None, backend: str = "compiled",
+                 jacobian_reuse: int | None = None) -> None:
         if backend not in ("compiled", "numpy"):
             raise ModelError(f"backend must be 'compiled' or 'numpy', got {backend!r}",
                              field="backend", value=backend)
@@ -370,6 +408,7 @@ class FlexiblePlant:
             raise ModelError(f"control should be a StepControl, got {type(control).__name__}",
                              field="control")
         self.control = control or StepControl()
+        self.jacobian_reuse = self._check_reuse(method, jacobian_reuse)
         self.arm = arm
         self.tableau = TABLEAUS[method]
         self.substeps = substeps
@@ -396,6 +435,22 @@ class FlexiblePlant:
         jac[3 * n + idx, 3 * n + idx] = -(self._ds + self._dm) / self._J
         self._jac_const = jac
         self._zeros = np.zeros(n)
+        self._memory = _StepMemory()
+
+    @staticmethod
+    def _check_reuse(method: str, reuse: int | None) -> int:
+        if reuse is None:
+            return DEFAULT_JACOBIAN_REUSE if TABLEAUS[method].w_method else 0
+        if not isinstance(reuse, int) or isinstance(reuse, bool) or reuse < 0:
+            raise ModelError(f"jacobian_reuse must be an integer >= 0 (steps a Jacobian "
+                             f"serves; 0: a new one every step), got {reuse!r}",
+                             field="jacobian_reuse", value=reuse)
+        if reuse > 1 and not TABLEAUS[method].w_method:
+            raise ModelError(f"jacobian_reuse = {reuse} needs a W-method (its order holds with "
+                             f"an old Jacobian): {method} is not one; use "
+                             + " or ".join(k for k, t in TABLEAUS.items() if t.w_method),
+                             field="jacobian_reuse", value=reuse)
+        return reuse
 
     # ------------------------------------------------------------------ model pieces
     def friction(self, dq: np.ndarray) -> np.ndarray:
@@ -411,7 +466,8 @@ class FlexiblePlant:
         n = self.n
         q, th, v, w = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         tau_s = self._ds * (w - v) + self._ks * (th - q)
-        ddq = pin.aba(self._model, self._data, q, v, tau_s - self.friction(v) - tau_d)
+        ddq = pin.aba(self._model, self._data, q, v, tau_s - self.friction(v) - tau_d,
+                      pin.Convention.WORLD)
         ddth = (tau_m - tau_s - self._dm * w) / self._J
         return np.concatenate([v, w, ddq, ddth])
 
@@ -419,12 +475,29 @@ class FlexiblePlant:
         self, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(∂f/∂x, f(x)): the exact Jacobian of :meth:`derivative`, and its value at x."""
+        return self._jacobian(x, tau_m, tau_d, None)[:2]
+
+    def _jacobian(
+        self, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray,
+        links: tuple[np.ndarray, np.ndarray] | None,
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """(∂f/∂x, f(x), (∂q̈/∂q, ∂q̈/∂q̇)). With ``links`` (the link derivatives of an
+        earlier point) those serve and only q̈ and M⁻¹ are evaluated at x (``aba`` then
+        ``computeMinverse``, which reuses its factorisation): the cable and friction terms,
+        the stiff ones, stay exact."""
         n = self.n
         q, th, v, w = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         tau_s = self._ds * (w - v) + self._ks * (th - q)
         tanh = np.tanh(v / self._vs)
         tau = tau_s - (self._Fv * v + self._Fc * tanh) - tau_d
-        ddq_dq, ddq_dv, minv = pin.computeABADerivatives(self._model, self._data, q, v, tau)
+        if links is None:
+            ddq_dq, ddq_dv, minv = pin.computeABADerivatives(self._model, self._data, q, v,
+                                                             tau)
+            links = (np.array(ddq_dq), np.array(ddq_dv))
+        else:
+            ddq_dq, ddq_dv = links
+            pin.aba(self._model, self._data, q, v, tau, pin.Convention.WORLD)
+            minv = pin.computeMinverse(self._model, self._data)
         jac = self._jac_const.copy()
         dfr_dv = self._Fv + self._Fc * (1.0 - tanh * tanh) / self._vs
         jac[2 * n : 3 * n, :n] = ddq_dq - minv * self._ks
@@ -433,7 +506,7 @@ class FlexiblePlant:
         jac[2 * n : 3 * n, 3 * n :] = minv * self._ds
         ddth = (tau_m - tau_s - self._dm * w) / self._J
         f = np.concatenate([v, w, self._data.ddq, ddth])
-        return jac, f
+        return jac, f, links
 
     def energy(self, state: PlantState) -> float:
         """Total mechanical energy [J]: link kinetic + gravity potential, motor kinetic,
@@ -488,9 +561,15 @@ class FlexiblePlant:
     def _rosenbrock_step(
         self, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray, h: float
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One step of size h: (x⁺, x⁺ − x̂⁺), the new state and the local error estimate."""
+        """One step of size h: (x⁺, x⁺ − x̂⁺), the new state and the local error estimate.
+        The Jacobian's link derivatives ∂q̈/∂q, ∂q̈/∂q̇ are evaluated here when the memory
+        says they are due, else those kept there serve (M⁻¹ and the friction slope are always
+        of x); the engine's kernels do the same."""
         tab = self.tableau
-        jac, f0 = self.jacobian(x, tau_m, tau_d)
+        mem = self._memory
+        jac, f0, links = self._jacobian(x, tau_m, tau_d, None if mem.age == 0 else mem.links)
+        if mem.age == 0:
+            mem.links, mem.age = links, 1
         lhs = -jac
         lhs[np.diag_indices_from(lhs)] += 1.0 / (h * tab.gamma)
         lu = lu_factor(lhs, check_finite=False)
@@ -523,7 +602,8 @@ class FlexiblePlant:
 
     def describe(self) -> dict[str, object]:
         """The integrator settings, for a run's metadata."""
-        out: dict[str, object] = {"method": self.tableau.name}
+        out: dict[str, object] = {"method": self.tableau.name,
+                                  "jacobian_reuse": self.jacobian_reuse}
         if self.substeps is None:
             out.update(mode="error-controlled", rtol=self.control.rtol, atol=self.control.atol)
         else:
@@ -609,15 +689,20 @@ class FlexiblePlant:
         tau_m, tau_d = self._check_inputs(state, tau_m, tau_d, dt)
         x = np.array(state.x)
         t_new = state.t + dt
+        mem = self._memory
+        mem.continue_from(state)
         if self.substeps is not None:
             h = dt / self.substeps
             for _ in range(self.substeps):
                 x = self._rosenbrock_step(x, tau_m, tau_d, h)[0]
+                mem.aged(True, self.jacobian_reuse)
             self._check_state(x, t_new)
+            mem.ended(t_new, x)
             return PlantState(t_new, x), StepInfo(self.substeps, 0, h)
         ctl = self.control
         exponent = -1.0 / (self.tableau.embedded_order + 1)
-        done, h, h_min = 0.0, float(dt), np.inf
+        h = mem.carry if 0.0 < mem.carry <= dt else float(dt)
+        done, h_min = 0.0, np.inf
         accepted = rejected = 0
         rejected_last = False
         while True:
@@ -637,7 +722,11 @@ class FlexiblePlant:
                 factor = ctl.max_growth
             else:
                 factor = min(ctl.max_growth, max(ctl.max_shrink, ctl.safety * norm**exponent))
-            if np.isfinite(norm) and norm <= 1.0:
+            ok = bool(np.isfinite(norm) and norm <= 1.0)
+            mem.aged(ok, self.jacobian_reuse)
+            if ok:
+                if accepted == 0:
+                    mem.carry = h * factor  # the next period's first sub-step
                 accepted += 1
                 h_min = min(h_min, h)
                 x = x_new
@@ -652,9 +741,11 @@ class FlexiblePlant:
                 rejected_last = True
                 h *= min(factor, 1.0)
                 if h < ctl.min_step:
+                    mem.forget()
                     i = int(np.nanargmax(np.abs(np.where(np.isfinite(ratio), ratio, np.inf))))
                     raise StepSizeTooSmall(("q", "theta", "dq", "dtheta")[i // self.n],
                                            self.arm.joint_names[i % self.n], state.t + done,
                                            h, ctl.min_step)
         self._check_state(x, t_new)
+        mem.ended(t_new, x)
         return PlantState(t_new, x), StepInfo(accepted, rejected, h_min)

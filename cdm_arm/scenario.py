@@ -16,8 +16,8 @@ file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
     [controllers.filtered]  type = "astmftsm", tde_filter_hz = 50.0   (a labelled variant)
     [faults]       noise_std [rad], seed, torque_limit [N·m], payload_change = [t, kg],
                    stiffness_drop = [t, factor], dropped_samples, delayed_samples
-    [integrator]   method = "rodas4", rtol, atol [rad, rad/s] (error control), or
-                   substeps = N (N fixed steps per control period)
+    [integrator]   method = "ros34pw2", rtol, atol [rad, rad/s] (error control), or
+                   substeps = N (N fixed steps per control period); jacobian_reuse = N
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ _TOP = {
     "report": (TABLE, False), "integrator": (TABLE, False),
 }
 _INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
-               "substeps": (NUMBER, False)}
+               "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
 _REPORT = {"paper_claims": (BOOLEAN, False)}
 _FAULTS = {
     "noise_std": (NUMBERS, False), "seed": (NUMBER, False), "torque_limit": (NUMBERS, False),
@@ -442,7 +442,8 @@ class Scenario:
                                 value=exc.value) from None
 
     def integrator_settings(self) -> dict[str, Any]:
-        """``method``, ``substeps`` and ``control`` of the plant's integrator ([integrator];
+        """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
+        integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
         from .plant import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
 
@@ -461,7 +462,8 @@ class Scenario:
         except ModelError as exc:
             raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
                                 key=f"integrator.{exc.field}", value=exc.value) from None
-        return {"method": t.get("method", DEFAULT_METHOD), "substeps": sub, "control": control}
+        return {"method": t.get("method", DEFAULT_METHOD), "substeps": sub, "control": control,
+                "jacobian_reuse": t.get("jacobian_reuse")}
 
     def build_plant(self, arm: Arm) -> Any:
         """The :class:`~cdm_arm.plant.FlexiblePlant` of ``arm`` with this scenario's

@@ -51,7 +51,7 @@ DOC: dict[str, tuple[str, str, str]] = {
                     "with gain overrides."),
     "faults": ("", "none", "Measurement noise and faults injected into every run."),
     "report": ("", "", "What the compare report contains."),
-    "integrator": ("", "error-controlled RODAS4", "How the plant is integrated inside each "
+    "integrator": ("", "error-controlled ROS34PW2", "How the plant is integrated inside each "
                    "control period (both engines; README, 'The plant and its integrator')."),
     # [trajectory]
     "trajectory.units": ("", '"rad"', '`"rad"` or `"deg"`: the unit of q0, q1, v0, a0 here '
@@ -96,13 +96,18 @@ DOC: dict[str, tuple[str, str, str]] = {
                                "previous torque."),
     "faults.delayed_samples": ("sample indices", "[]", "Measurements one period late."),
     # [integrator]
-    "integrator.method": ("", '"rodas4"', 'Rosenbrock tableau: `"rodas4"`, `"rodas3"`, '
-                          '`"ros34pw2"`, `"ros3pw"` or `"ros4"`.'),
+    "integrator.method": ("", '"ros34pw2"', 'Rosenbrock tableau: `"ros34pw2"`, `"ros3pw"` '
+                          '(W-methods), `"rodas4"`, `"rodas3"` or `"ros4"`.'),
     "integrator.rtol": ("", "1e-5", "Relative tolerance of the error-controlled sub-steps."),
     "integrator.atol": ("rad, rad/s", "1e-5", "Absolute tolerance of the error-controlled "
                         "sub-steps, on positions and velocities."),
     "integrator.substeps": ("", "none (error control)", "Fixed-step mode instead: this many "
                             "equal steps per control period (no rtol / atol then)."),
+    "integrator.jacobian_reuse": ("steps", "50 (W-methods), 0 (others)", "Most steps the "
+                                  "link derivatives ∂q̈/∂q, ∂q̈/∂q̇ of the Jacobian serve (M⁻¹ "
+                                  "and the cable and friction terms are new every step; a "
+                                  "rejected sub-step renews them); 0: an exact Jacobian every "
+                                  "step. Above 1 only with a W-method."),
     # [report]
     "report.paper_claims": ("", "false", "Check the paper's claims in the compare report "
                             "(the paper's case and its variants; needs astmftsm and nftsm)."),

@@ -36,8 +36,8 @@ def disturbed(arm, duration: float):
     return q0, taus, 0.5 * np.cos(5.0 * t)[:, None] * np.ones(2)
 
 
-@pytest.mark.parametrize(("method", "substeps"), [("rodas4", None), ("rodas3", None),
-                                                  ("rodas4", 2)])
+@pytest.mark.parametrize(("method", "substeps"), [("ros34pw2", None), ("rodas4", None),
+                                                  ("rodas3", None), ("ros34pw2", 2)])
 def test_fused_engine_equals_reference_engine(method: str, substeps: int | None) -> None:
     """Same trajectory to round-off and the same sub-step counts in meta.integrator."""
     inp = {**short_paper().simulation_inputs("astmftsm"), "progress": False}
@@ -69,13 +69,14 @@ def test_python_call_path_equals_native_path() -> None:
     assert runs[0][1] == runs[1][1] and runs[0][1]["substeps_max_per_period"] > 2
 
 
-@pytest.mark.parametrize("substeps", [None, 1])
-def test_compiled_plant_equals_numpy_plant(arm2, substeps: int | None) -> None:
+@pytest.mark.parametrize(("substeps", "reuse"), [(None, None), (1, None), (None, 0), (1, 3)])
+def test_compiled_plant_equals_numpy_plant(arm2, substeps: int | None,
+                                           reuse: int | None) -> None:
     """FlexiblePlant.step / rollout on the engine's kernels: the NumPy step's numbers to
-    round-off, the same sub-steps."""
+    round-off, the same sub-steps (with the link derivatives reused or not)."""
     q0, taus, tds = disturbed(arm2, 0.3)
-    compiled = FlexiblePlant(arm2, substeps=substeps)
-    numpy = FlexiblePlant(arm2, substeps=substeps, backend="numpy")
+    compiled = FlexiblePlant(arm2, substeps=substeps, jacobian_reuse=reuse)
+    numpy = FlexiblePlant(arm2, substeps=substeps, backend="numpy", jacobian_reuse=reuse)
     s0 = compiled.equilibrium_state(q0)
     a, b = compiled.rollout(s0, taus, DT, tds), numpy.rollout(s0, taus, DT, tds)
     assert np.abs(a.x - b.x).max() < 1e-11
@@ -86,6 +87,67 @@ def test_compiled_plant_equals_numpy_plant(arm2, substeps: int | None) -> None:
         s = compiled.step(s, taus[k], DT, tds[k])
     np.testing.assert_array_equal(s.x, a.x[20])
     assert s.t == pytest.approx(20 * DT)
+
+
+class CountingLinks(FlexiblePlant):
+    """The NumPy plant counting its computeABADerivatives calls (fresh link derivatives)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, backend="numpy", **kwargs)
+        self.fresh = 0
+
+    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+        self.fresh += links is None
+        return super()._jacobian(x, tau_m, tau_d, links)
+
+
+def test_memory_serves_only_a_continuing_step(arm2) -> None:
+    """The integrator's memory (link derivatives, the carried first sub-step) serves the next
+    step only when it starts where the last one ended: stepping again from an earlier state
+    gives the same numbers as a plant that never stepped, in both backends; a continuing
+    loop evaluates the link derivatives once per DEFAULT_JACOBIAN_REUSE steps."""
+    from cdm_arm.plant import DEFAULT_JACOBIAN_REUSE
+
+    q0, taus, tds = disturbed(arm2, 0.3)
+    for backend in ("compiled", "numpy"):
+        plant = FlexiblePlant(arm2, backend=backend)
+        s0 = plant.equilibrium_state(q0)
+        s = s0
+        for k in range(120):
+            s = plant.step(s, taus[k], DT, tds[k])
+        again = plant.step(s0, taus[0], DT, tds[0])  # not a continuation: memory forgotten
+        fresh = FlexiblePlant(arm2, backend=backend).step(s0, taus[0], DT, tds[0])
+        np.testing.assert_array_equal(again.x, fresh.x)
+        later = PlantStateAt(s, 1.0)  # the same state at another time: not a continuation
+        np.testing.assert_array_equal(plant.step(later, taus[5], DT, tds[5]).x,
+                                      FlexiblePlant(arm2, backend=backend).step(
+                                          later, taus[5], DT, tds[5]).x)
+    counting = CountingLinks(arm2)
+    s = counting.equilibrium_state(q0)
+    for k in range(250):
+        s = counting.step(s, taus[k], DT, tds[k])
+    assert counting.jacobian_reuse == DEFAULT_JACOBIAN_REUSE
+    # Every DEFAULT_JACOBIAN_REUSE accepted sub-steps, plus one after each rejected sub-step
+    # that started from older derivatives.
+    assert 250 // DEFAULT_JACOBIAN_REUSE <= counting.fresh <= 250 // DEFAULT_JACOBIAN_REUSE + 8
+
+
+def PlantStateAt(state, t: float):  # noqa: N802 - a constructor-like helper
+    from cdm_arm import PlantState
+
+    return PlantState(t, state.x)
+
+
+@pytest.mark.parametrize(("value", "match"), [(-1, "integer >= 0"), (2.5, "integer >= 0"),
+                                              (True, "integer >= 0")])
+def test_bad_jacobian_reuse(arm2, value, match) -> None:
+    from cdm_arm.errors import ModelError
+
+    with pytest.raises(ModelError, match=match) as info:
+        FlexiblePlant(arm2, jacobian_reuse=value)
+    assert info.value.field == "jacobian_reuse"
+    with pytest.raises(ModelError, match="W-method"):
+        FlexiblePlant(arm2, "rodas4", jacobian_reuse=10)
 
 
 def test_compiled_plant_errors(arm2) -> None:
@@ -125,6 +187,8 @@ def test_integrator_table_of_a_scenario(tmp_path: Path) -> None:
     ({"method": "euler"}, "integrator.method"), ({"rtol": -1.0}, "integrator.rtol"),
     ({"substeps": 0}, "integrator.substeps"), ({"substeps": 2, "atol": 1e-6},
                                                "integrator.substeps"),
+    ({"jacobian_reuse": -3}, "integrator.jacobian_reuse"),
+    ({"method": "rodas4", "jacobian_reuse": 20}, "integrator.jacobian_reuse"),
 ])
 def test_bad_integrator_table(table: dict, key: str) -> None:
     sc = load_scenario(PAPER)

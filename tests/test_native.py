@@ -38,13 +38,19 @@ def _same_as_pinocchio(model: pin.Model, seed: int) -> None:
         q = random_q(model.nq, int(rng.integers(1 << 30)))
         q = np.clip(q, model.lowerPositionLimit, model.upperPositionLimit)
         v, tau = rng.normal(size=model.nv), rng.normal(size=model.nv) * 5
-        want_ddq = pin.aba(model, d_py, q, v, tau).copy()
+        want_ddq = pin.aba(model, d_py, q, v, tau, pin.Convention.WORLD).copy()
         assert np.array_equal(nm.aba(d_native, q, v, tau), want_ddq)
         want = [np.array(a) for a in pin.computeABADerivatives(model, d_py, q, v, tau)]
         ddq, dq, dv, minv = nm.derivatives(d_native, q, v, tau)
         assert np.array_equal(ddq, np.array(d_py.ddq))
         for got, w in zip((dq, dv, minv), want, strict=True):
             assert np.array_equal(got, w)
+        # aba + computeMinverse (the Jacobian with reused link derivatives), as from Python.
+        ddq2, minv2 = nm.aba_minv(d_native, q, v, tau)
+        want_ddq2 = pin.aba(model, d_py, q, v, tau, pin.Convention.WORLD).copy()
+        assert np.array_equal(ddq2, want_ddq2)
+        assert np.array_equal(minv2, np.array(pin.computeMinverse(model, d_py)))
+        np.testing.assert_allclose(minv2, want[2], rtol=1e-9, atol=1e-12 * np.abs(minv).max())
 
 
 @needs_native

@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 
 from cdm_arm import Arm, FlexiblePlant, ModelError, PlantState, SimulationDiverged
 from cdm_arm.errors import StepSizeTooSmall
-from cdm_arm.plant import TABLEAUS, StepControl
+from cdm_arm.plant import DEFAULT_JACOBIAN_REUSE, TABLEAUS, StepControl
 from cdm_arm.plant_reference import integrate_reference, sub_stepped_rk4
 
 DT = 1e-3
@@ -51,18 +51,25 @@ def test_equilibrium_holds_still(arm2: Arm, q0: list[float]) -> None:
 
 
 # ---------------------------------------------------------------------- energy
-@pytest.mark.parametrize(("stiffness", "tol_joule"), [(None, 5e-5), (1e3, 1e-6)])
-def test_energy_conserved_without_damping(arm2: Arm, stiffness: float | None,
-                                          tol_joule: float) -> None:
+@pytest.mark.parametrize(("method", "stiffness", "tol_joule"),
+                         [("rodas4", None, 5e-5), ("rodas4", 1e3, 1e-6),
+                          (None, None, 2e-4), (None, 1e3, 1e-3)])
+def test_energy_conserved_without_damping(arm2: Arm, method: str | None,
+                                          stiffness: float | None, tol_joule: float) -> None:
     """No damping, no friction, no torque: total energy (links kinetic + potential, motor
-    kinetic, cable potential) is constant over 10 s. Tolerance: 5e-5 J with the paper's stiff
-    cable (the L-stable integrator slightly damps the unresolved ~200 Hz cable mode), 1e-6 J
-    with a soft cable whose mode is resolved; links and motors swing with over 1 J of
-    kinetic energy."""
+    kinetic, cable potential) is constant over 10 s; links and motors swing with over 1 J of
+    kinetic energy. The physics (RODAS4, order 4, exact Jacobian): 5e-5 J with the paper's
+    stiff cable (the L-stable integrator slightly damps the unresolved ~200 Hz cable mode;
+    measured 3.8e-6 J), 1e-6 J with a soft cable whose mode is resolved (measured 3.0e-7 J).
+    The default integrator (ROS34PW2, order 3 with an order-2 error estimate, at rtol = atol =
+    1e-5) loses more to numerical damping: measured 7.6e-5 J (stiff) and 3.4e-4 J (soft
+    cable), under 0.04 % of the kinetic energy; bounded here at 2e-4 and 1e-3 J."""
     arm = passive(arm2)
     if stiffness is not None:
         arm = arm.with_transmission(arm.transmission.replace(cable_stiffness=[stiffness] * 2))
-    plant = FlexiblePlant(arm)
+    plant = FlexiblePlant(arm) if method is None else FlexiblePlant(arm, method)
+    if method is None:
+        assert plant.tableau.name == "ros34pw2"  # the default the bounds were measured for
     q0 = np.array([0.3, -0.5])
     s = PlantState.from_parts(0.0, q0, q0.copy(), np.zeros(2), np.zeros(2))
     e0 = plant.energy(s)
@@ -162,9 +169,41 @@ def observed_orders(arm: Arm, plant_of: object) -> tuple[list[float], np.ndarray
 def test_observed_order_of_convergence(arm2: Arm, method: str) -> None:
     """Halving dt divides the error by ~2^p: p >= 3 for the order-4 methods, >= 2.5 for the
     order-3 ones (stiff order reduction allowed). Checks the tableaus' coefficients."""
-    errs, orders = observed_orders(arm2, lambda: FlexiblePlant(arm2, method=method, substeps=1))
+    errs, orders = observed_orders(arm2, lambda: FlexiblePlant(arm2, method=method, substeps=1,
+                                                               jacobian_reuse=0))
     need = 3.0 if TABLEAUS[method].order == 4 else 2.5
     assert np.all(orders >= need), (errs, orders)
+
+
+@pytest.mark.parametrize("method", [m for m, t in TABLEAUS.items() if t.w_method])
+def test_w_method_converges_with_its_jacobian_reused(arm2: Arm, method: str) -> None:
+    """The W-methods' default (one Jacobian for up to DEFAULT_JACOBIAN_REUSE steps) still
+    converges at order ~2 or more on the stiff plant in fixed steps (measured for ROS34PW2:
+    1.90, 2.36; ROS3Pw 1.78, 2.17: stiff order reduction, the W-order conditions hold in the
+    non-stiff limit),
+    and the reuse is real: far fewer Jacobians than steps."""
+    plants = []
+
+    def plant_of() -> FlexiblePlant:
+        plants.append(CountingJacobians(arm2, method))
+        return plants[-1]
+
+    errs, orders = observed_orders(arm2, plant_of)
+    assert plants[-1].jacobian_reuse == DEFAULT_JACOBIAN_REUSE
+    assert np.all(orders >= 1.7), (errs, orders)
+    assert plants[-1].jacobians <= 200 // DEFAULT_JACOBIAN_REUSE + 1  # 200 steps of 1 ms
+
+
+class CountingJacobians(FlexiblePlant):
+    """The NumPy plant in fixed steps, counting its Jacobian evaluations."""
+
+    def __init__(self, arm: Arm, method: str) -> None:
+        super().__init__(arm, method, substeps=1, backend="numpy")
+        self.jacobians = 0
+
+    def jacobian(self, x, tau_m, tau_d):  # type: ignore[no-untyped-def]
+        self.jacobians += 1
+        return super().jacobian(x, tau_m, tau_d)
 
 
 class PerturbedJacobian(FlexiblePlant):
@@ -172,13 +211,13 @@ class PerturbedJacobian(FlexiblePlant):
     step: the compiled one does not call :meth:`jacobian`)."""
 
     def __init__(self, arm: Arm, method: str, substeps: int) -> None:
-        super().__init__(arm, method, substeps, backend="numpy")
+        super().__init__(arm, method, substeps, backend="numpy", jacobian_reuse=0)
 
-    def jacobian(self, x, tau_m, tau_d):  # type: ignore[no-untyped-def]
-        jac, f = super().jacobian(x, tau_m, tau_d)
+    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+        jac, f, links = super()._jacobian(x, tau_m, tau_d, links)
         n = self.n
         jac[2 * n : 3 * n, :] *= 1.2
-        return jac, f
+        return jac, f, links
 
 
 def test_w_method_keeps_its_order_with_an_approximate_jacobian(arm2: Arm) -> None:

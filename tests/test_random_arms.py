@@ -59,7 +59,10 @@ def test_random_arm_passive_energy(tmp_path: Path, text: str) -> None:
     z = np.zeros(n)
     arm = arm.with_transmission(arm.transmission.replace(
         motor_damping=z, cable_damping=z, viscous_friction=z, coulomb_friction=z))
-    plant = FlexiblePlant(arm)
+    # The physics check: the order-4 method with the exact Jacobian (the default ROS34PW2, order
+    # 3 and L-stable, damps the undamped plant's resolved modes by ~1e-4 of their energy over
+    # 10 s: tests/test_plant.py measures it).
+    plant = FlexiblePlant(arm, "rodas4")
     q0 = np.full(n, 0.4)
     s = PlantState.from_parts(0.0, q0, q0.copy(), z, z)
     e0 = plant.energy(s)

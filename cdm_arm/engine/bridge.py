@@ -13,6 +13,8 @@ import numpy as np
 from .. import native as _native
 from ..plant import FlexiblePlant
 from .layout import (
+    _J_AGE,
+    _J_CARRY,
     _OUT,
     _PIN,
 )
@@ -23,6 +25,9 @@ class PinocchioBridge:
 
     def _set_plant(self, b: int, plant: FlexiblePlant) -> None:
         self.plants[b] = plant
+        # A new plant starts with a new integrator memory, as FlexiblePlant does.
+        self.JAGE[b, _J_AGE] = 0
+        self.JW[b, _J_CARRY] = 0.0
         self.models[b] = plant._model
         self.datas[b] = plant._data
         self.PP[b] = np.stack([plant._J, plant._dm, plant._ds, plant._ks, plant._Fv,

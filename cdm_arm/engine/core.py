@@ -30,6 +30,7 @@ from ..plant import (
 from ..reference import Quintic
 from .bridge import PinocchioBridge
 from .layout import (
+    _J_MAX,
     _A_MARG,
     _E_ATOL,
     _E_EXP,
@@ -91,6 +92,11 @@ class Element:
     torque_limit: Any = None
 
 
+def _aged_py(jage: np.ndarray, b: int) -> None:
+    """A fixed step of element b was taken: its Jacobian ages (rosenbrock._jacobian_aged)."""
+    jage[b, 0] = 0 if jage[b, 0] >= jage[b, 1] else jage[b, 0] + 1
+
+
 class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
     """B closed loops stepped in lockstep on a leading batch axis.
 
@@ -105,8 +111,9 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         parallel: Stage ABAs by ``pinocchio.abaInParallel`` on a ModelPool (batch); False:
             ``pinocchio.aba`` per element (the single-run path, as FlexiblePlant).
         threads: Threads of ``abaInParallel``.
-        method, substeps, control: The plant's integrator, as for :class:`FlexiblePlant`
-            (``substeps=None``: error-controlled sub-steps with ``control``).
+        method, substeps, control, jacobian_reuse: The plant's integrator, as for
+            :class:`FlexiblePlant` (``substeps=None``: error-controlled sub-steps with
+            ``control``).
         threshold: Convergence threshold of the running metrics [rad].
         dtab: Sampled disturbance (N, n) used by every element instead of cosines.
         delayed, dropped: Sample-fault indices (shared).
@@ -121,7 +128,8 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
                  dtab: np.ndarray | None = None,
                  delayed: tuple[int, ...] = (), dropped: tuple[int, ...] = (),
                  native: bool | None = None, record_every: int = 1,
-                 control: StepControl | None = None) -> None:
+                 control: StepControl | None = None,
+                 jacobian_reuse: int | None = None) -> None:
         self.elements = elements
         B = self.B = len(elements)
         arm0 = elements[0].arm
@@ -145,7 +153,8 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         self.record_every = int(record_every)
         self.parallel = parallel and B > 1
         self.threads = threads
-        self.plants = [FlexiblePlant(e.arm, method, substeps, control) for e in elements]
+        self.plants = [FlexiblePlant(e.arm, method, substeps, control,
+                                     jacobian_reuse=jacobian_reuse) for e in elements]
         self._native_models: dict[int, tuple[Any, Any]] = {}
         self.native = None if native is False else self._native_library()
         if native and self.native is None:
@@ -199,8 +208,10 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
             -1.0 / (tab.embedded_order + 1)]
         self.TMH[:] = tab.m_hat
         self.HB[:] = self.h
+        self.JAGE[:, _J_MAX] = self.plants[0].jacobian_reuse
         if self.native is not None:
-            self.NFN[:] = [self.native.aba_address, self.native.derivatives_address]
+            self.NFN[:] = [self.native.aba_address, self.native.derivatives_address,
+                           self.native.aba_minv_address]
         self.T[:] = np.arange(N) * dt
         self.REF[:] = sample_reference(reference, self.T)
         self.ENV[:] = sample_envelope(envelope, self.T)
@@ -304,7 +315,8 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         active = self.ACTIVE
         stages, substeps = self.tab.stages, self.substeps
         new_eval = self.new_eval
-        cad, aba = pin.computeABADerivatives, pin.aba
+        cad, aba, world = pin.computeABADerivatives, pin.aba, pin.Convention.WORLD
+        minv = pin.computeMinverse
         models, datas = self.models, self.datas
         PQ, PV, PT = self.PIN[0], self.PIN[1], self.PIN[2]
         pq, pv, pt = list(PQ), list(PV), list(PT)
@@ -316,6 +328,7 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         abap = pin.abaInParallel
         k_stage0, k_stage, k_final, k_control = _k_stage0, _k_stage, _k_final, _k_control
         k_sub = _k_substep_inputs
+        jage = self.JAGE
         switches = list(switches or [])
         last_stage = stages - 1
         wall0 = time.perf_counter()
@@ -336,14 +349,20 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
                     if sub > 0:
                         k_sub(wf, wi, off)
                     for b in idx:
-                        cad(models[b], datas[b], pq[b], pv[b], pt[b])
+                        if jage[b, 0] == 0:
+                            cad(models[b], datas[b], pq[b], pv[b], pt[b])
+                        else:
+                            aba(models[b], datas[b], pq[b], pv[b], pt[b], world)
+                            minv(models[b], datas[b])
                     k_stage0(wf, wi, off, False)
+                    for b in idx:
+                        _aged_py(jage, b)
                     for i in range(1, stages):
                         if new_eval[i]:
                             for pool, gq, gv, gt, ga in groups:
                                 abap(threads, pool, gq, gv, gt, ga)
                             for b in sidx:
-                                aba(models[b], datas[b], pq[b], pv[b], pt[b])
+                                aba(models[b], datas[b], pq[b], pv[b], pt[b], world)
                         if i < last_stage:
                             k_stage(wf, wi, off, i, False, False)
                         elif sub < substeps - 1:

@@ -30,15 +30,17 @@ _NSCR = 5
 
 F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
            "ACCA", "DFR", "PREV", "PIN", "LP", "LX", "DIST", "DTAB", "LIMIT", "NOISE", "REC",
-           "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR", "HB", "DONE", "TMH", "ECP")
+           "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR", "HB", "DONE", "TMH", "ECP", "JW")
 I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LSZ", "NIDX", "DELAYED", "DROPPED",
-           "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN", "LAWFN", "STEPM", "REJL", "SUBC")
+           "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN", "LAWFN", "STEPM", "REJL", "SUBC",
+           "JAGE")
 (_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
  _LP, _LX, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF, _TA, _TC, _TM, _OUT,
- _SCR, _HB, _DONE, _TMH, _ECP) = range(len(F_NAMES))
+ _SCR, _HB, _DONE, _TMH, _ECP, _JW) = range(len(F_NAMES))
 _NF = len(F_NAMES)
 (_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LSZ, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
- _NEWEVAL, _ACCSEL, _NAT, _NFN, _LAWFN, _STEPM, _REJL, _SUBC) = range(_NF, _NF + len(I_NAMES))
+ _NEWEVAL, _ACCSEL, _NAT, _NFN, _LAWFN, _STEPM, _REJL, _SUBC, _JAGE) = range(
+    _NF, _NF + len(I_NAMES))
 # Columns of NAT (per element, for the native calls): C++ model, C++ data, addresses of the
 # inputs q, v, tau (PIN rows), of the derivatives' output (OUT row) and of q̈ in it.
 (_N_MODEL, _N_DATA, _N_Q, _N_V, _N_TAU, _N_OUT, _N_DDQ) = range(7)
@@ -55,6 +57,13 @@ _NIHDR = 24
 _NECP = 7
 (_C_ACC, _C_REJ, _C_MAX, _C_NOW) = range(4)
 # Divergence kinds (STAT _S_DKIND): 1 torque, 2 state, 3 error-control floor.
+# Reuse of the link derivatives ∂q̈/∂q, ∂q̈/∂q̇ (FlexiblePlant's `jacobian_reuse`; kept in
+# OUT between computeABADerivatives calls): JAGE[b, _J_AGE] the steps since they were
+# evaluated (0: evaluate at the next step), JAGE[b, _J_MAX] the most they may serve (0: new
+# ones every step). Step size across periods (error control): JW[b, _J_CARRY] the first
+# sub-step of the next period (0: the whole period).
+(_J_CARRY,) = range(1)
+(_J_AGE, _J_MAX) = range(2)
 # LAWFN: addresses of the controller's compiled law and of its `applied` (control.law).
 (_L_LAW, _L_APPLIED) = range(2)
 
@@ -74,7 +83,7 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
         "REC": (Br, _NREC, Nr, n), "ACC": (B, _NACC, n), "STATF": (B, _NSTATF),
         "TA": (s, s), "TC": (s, s), "TM": (s,), "OUT": (B, n + 3 * n * n),
         "SCR": (_NSCR, n),  # scratch rows of the sample kernel (no allocation per sample)
-        "HB": (B,), "DONE": (B,), "TMH": (s,), "ECP": (_NECP,),
+        "HB": (B,), "DONE": (B,), "TMH": (s,), "ECP": (_NECP,), "JW": (B, 1),
     }
 
 
@@ -83,8 +92,8 @@ def i_shapes(B: int, n: int, N: int, s: int) -> dict[str, tuple[int, ...]]:
     return {"IHDR": (_NIHDR,), "ACTIVE": (B,), "PIV": (B, 4 * n), "PTRS": (B, 4),
             "STRD": (B, 2), "LSZ": (B, 2), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
             "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,),
-            "NAT": (B, 7), "NFN": (2,), "LAWFN": (2,), "STEPM": (B,), "REJL": (B,),
-            "SUBC": (B, 4)}
+            "NAT": (B, 7), "NFN": (3,), "LAWFN": (2,), "STEPM": (B,), "REJL": (B,),
+            "SUBC": (B, 4), "JAGE": (B, 2)}
 
 
 def allocate(fsh: dict[str, tuple[int, ...]], ish: dict[str, tuple[int, ...]]

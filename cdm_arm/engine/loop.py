@@ -41,6 +41,8 @@ from .layout import (
     _HB,
     _HDR,
     _IHDR,
+    _JAGE,
+    _JW,
     _KS,
     _LAB,
     _LAWFN,
@@ -118,7 +120,7 @@ def _k_stage0(wf, wi, off, stepping):
             _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
             _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
             _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wi, off, _STRD, B, 2),
-            _v2(wf, off, _DFR, B, n), _v2(wf, off, _TA, s, s), _v1(wf, off, _TM, s),
+            _v2(wf, off, _DFR, B, n), _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _TA, s, s), _v1(wf, off, _TM, s),
             hdr[2], _v1(wf, off, _HB, B), n)
 
 
@@ -146,8 +148,9 @@ def _k_ec_start(wf, wi, off):
     ih = _v1(wi, off, _IHDR, _NIHDR)
     B = ih[_H_B]
     hdr = _v1(wf, off, _HDR, 16)
+    JW = _v2(wf, off, _JW, B, 1)
     _ec_start(_v1(wi, off, _ACTIVE, B), _v1(wi, off, _STEPM, B), _v1(wf, off, _HB, B),
-              _v1(wf, off, _DONE, B), _v1(wi, off, _REJL, B), _v2(wi, off, _SUBC, B, 4),
+              _v1(wf, off, _DONE, B), _v1(wi, off, _REJL, B), _v2(wi, off, _SUBC, B, 4), JW,
               hdr[0])
     _ec_clip(_v1(wi, off, _STEPM, B), _v1(wf, off, _HB, B), _v1(wf, off, _DONE, B), hdr[0])
 
@@ -168,8 +171,8 @@ def _k_ec_decide(wf, wi, off, k):
         _v1(wf, off, _HB, B), _v1(wf, off, _DONE, B), _v1(wi, off, _REJL, B),
         _v2(wi, off, _SUBC, B, 4), _v1(wf, off, _ECP, 7), _v3(wf, off, _PP, B, _NPP, n),
         _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n), _v3(wf, off, _PIN, 3, B, n),
-        _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF), T[k], hdr[0], k,
-        hdr[4], n)
+        _v2(wi, off, _STAT, B, _NSTAT), _v2(wf, off, _STATF, B, _NSTATF),
+        _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _JW, B, 1), T[k], hdr[0], k, hdr[4], n)
     _ec_clip(stepm, _v1(wf, off, _HB, B), _v1(wf, off, _DONE, B), hdr[0])
     return stopped
 
@@ -247,7 +250,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     dt, gamma, thr, limit = hdr[0], hdr[2], hdr[3], hdr[4]
     active, stepm = _v1(wi, off, _ACTIVE, B), _v1(wi, off, _STEPM, B)
     nat = _v2(wi, off, _NAT, B, 7)
-    fn = _v1(wi, off, _NFN, 2)
+    fn = _v1(wi, off, _NFN, 3)
     ne = _v1(wi, off, _NEWEVAL, s)
     X, XN, XI = _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m)
     KS, F = _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m)
@@ -272,12 +275,14 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     REC = _v4(wf, off, _REC, ih[_H_BR], _NREC, ih[_H_NR], n)
     ACC, LAB = _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n)
     SCR = _v2(wf, off, _SCR, _NSCR, n)
+    JW, JAGE = _v2(wf, off, _JW, B, 1), _v2(wi, off, _JAGE, B, 2)
     uses_env, use_dtab = ih[_H_USEENV] != 0, ih[_H_USEDTAB] != 0
     has_limit, every, K = ih[_H_HASLIM] != 0, ih[_H_RECORD], ih[_H_K]
     for k in range(k0, k1):
         stopped = _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
-                          PIN, PTRS, STRD, DFR, ACCA, ACCSEL, TA, TC, TM, TMH, HB, DONE, REJL,
-                          SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k, limit, n)
+                          PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB,
+                          DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k,
+                          limit, n)
         # The divergence check, then the controller of sample k+1.
         stopped += _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, limit,
                                n)

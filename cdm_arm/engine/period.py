@@ -9,33 +9,39 @@ from __future__ import annotations
 
 import numba as nb
 
-from .layout import _C_ACC, _C_MAX, _N_DATA, _N_DDQ, _N_MODEL, _N_OUT, _N_Q, _N_TAU, _N_V
+from .layout import _C_ACC, _C_MAX, _J_AGE, _N_DATA, _N_DDQ, _N_MODEL, _N_OUT, _N_Q, _N_TAU, _N_V
 from .pointers import _c_call6
 from .rosenbrock import (
     _any,
     _ec_clip,
     _ec_decide,
     _ec_start,
+    _jacobian_aged,
     _stage,
     _stage0,
     _substep_inputs,
 )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _attempt(mask, write_x, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR,
-             ACCA, ACCSEL, TA, TC, TM, HB, nat, fn, ne, gamma, n):
+             ACCA, ACCSEL, JAGE, TA, TC, TM, HB, nat, fn, ne, gamma, n):
     """One Rosenbrock step of size HB[b] for every element of ``mask``: its
-    ``computeABADerivatives``, the stages with one ``aba`` before each new evaluation; x⁺ in
-    XN (and in X when ``write_x``)."""
+    ``computeABADerivatives`` when its link derivatives are due (JAGE), else ``aba`` +
+    ``computeMinverse`` (q̈ and M⁻¹ at the start), the stages with one ``aba`` before each new
+    evaluation; x⁺ in XN (and in X when ``write_x``)."""
     B = X.shape[0]
     s = TM.shape[0]
     for b in range(B):
         if mask[b] != 0:
-            _c_call6(fn[1], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
-                     nat[b, _N_TAU], nat[b, _N_OUT])
-    _stage0(mask, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, TA, TM, gamma,
-            HB, n)
+            if JAGE[b, _J_AGE] == 0:
+                _c_call6(fn[1], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
+                         nat[b, _N_TAU], nat[b, _N_OUT])
+            else:
+                _c_call6(fn[2], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
+                         nat[b, _N_TAU], nat[b, _N_OUT])
+    _stage0(mask, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, TA, TM,
+            gamma, HB, n)
     for i in range(1, s):
         new_eval = ne[i] != 0
         if new_eval:
@@ -50,27 +56,31 @@ def _attempt(mask, write_x, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, 
 
 @nb.njit(cache=True)
 def _period(ec, substeps, active, STEPM, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS,
-            STRD, DFR, ACCA, ACCSEL, TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF,
-            nat, fn, ne, gamma, t0, dt, k, limit, n):
+            STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP,
+            STAT, STATF, nat, fn, ne, gamma, t0, dt, k, limit, n):
     """Advance every active element from t0 to t0 + dt with its inputs held (Pinocchio's
     inputs at X prepared by the caller). Error control (``ec``) may stop elements (the floor,
     or a diverged intermediate state): returns their number. The caller checks the final
     states (:func:`~cdm_arm.engine.rosenbrock._after_step`)."""
     if ec:
-        _ec_start(active, STEPM, HB, DONE, REJL, SUBC, dt)
+        _ec_start(active, STEPM, HB, DONE, REJL, SUBC, JW, dt)
         stopped = 0
         while _any(STEPM):
             _ec_clip(STEPM, HB, DONE, dt)
             _attempt(STEPM, False, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD,
-                     DFR, ACCA, ACCSEL, TA, TC, TM, HB, nat, fn, ne, gamma, n)
+                     DFR, ACCA, ACCSEL, JAGE, TA, TC, TM, HB, nat, fn, ne, gamma, n)
             stopped += _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC,
-                                  ECP, PP, TAUM, TD, PIN, STAT, STATF, t0, dt, k, limit, n)
+                                  ECP, PP, TAUM, TD, PIN, STAT, STATF, JAGE, JW, t0, dt, k, limit,
+                                  n)
         return stopped
     for sub in range(substeps):
         if sub > 0:
             _substep_inputs(active, X, PP, TAUM, TD, PIN, n)
         _attempt(active, True, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR,
-                 ACCA, ACCSEL, TA, TC, TM, HB, nat, fn, ne, gamma, n)
+                 ACCA, ACCSEL, JAGE, TA, TC, TM, HB, nat, fn, ne, gamma, n)
+        for b in range(X.shape[0]):
+            if active[b] != 0:
+                _jacobian_aged(b, True, JAGE)
     for b in range(X.shape[0]):
         if active[b] != 0:
             SUBC[b, _C_ACC] += substeps

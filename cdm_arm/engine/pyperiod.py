@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import pinocchio as pin
 
+WORLD = pin.Convention.WORLD  # as the native shim and FlexiblePlant.derivative
+
 from .loop import _k_ec_decide, _k_ec_start, _k_stage, _k_stage0
 
 
@@ -19,20 +21,24 @@ class PythonCallPeriod:
         wf, wi, off = self.wf, self.wi, self.off
         models, datas = self.models, self.datas
         pq, pv, pt = list(self.PIN[0]), list(self.PIN[1]), list(self.PIN[2])
-        stepm, accsel, acca = self.STEPM, self.ACCSEL, self.ACCA
+        stepm, accsel, acca, jage = self.STEPM, self.ACCSEL, self.ACCA, self.JAGE
         stopped = False
         _k_ec_start(wf, wi, off)
         while True:
             step = [b for b in idx if stepm[b]]
             if not step:
                 return stopped
-            for b in step:
-                pin.computeABADerivatives(models[b], datas[b], pq[b], pv[b], pt[b])
+            for b in step:  # the link derivatives when due, else q̈ and M⁻¹ (as the kernels)
+                if jage[b, 0] == 0:
+                    pin.computeABADerivatives(models[b], datas[b], pq[b], pv[b], pt[b])
+                else:
+                    pin.aba(models[b], datas[b], pq[b], pv[b], pt[b], WORLD)
+                    pin.computeMinverse(models[b], datas[b])
             _k_stage0(wf, wi, off, True)
             for i in range(1, self.tab.stages):
                 if self.new_eval[i]:
                     for b in step:
-                        ddq = pin.aba(models[b], datas[b], pq[b], pv[b], pt[b])
+                        ddq = pin.aba(models[b], datas[b], pq[b], pv[b], pt[b], WORLD)
                         if accsel[b]:
                             acca[b] = ddq
                 _k_stage(wf, wi, off, i, False, True)

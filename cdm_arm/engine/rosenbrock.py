@@ -15,6 +15,9 @@ import math
 import numba as nb
 
 from .layout import (
+    _J_AGE,
+    _J_CARRY,
+    _J_MAX,
     _C_ACC,
     _C_MAX,
     _C_NOW,
@@ -45,7 +48,7 @@ from .linalg import _lu_factor, _lu_solve
 from .pointers import _view
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _pin_inputs(x, pp, td, tau_m, pq, pv, pt, n):
     """Pinocchio's (q, q̇, τ) for the link ABA at state x: τ = τ_s − f_r(q̇) − τ_d."""
     for j in range(n):
@@ -60,7 +63,7 @@ def _pin_inputs(x, pp, td, tau_m, pq, pv, pt, n):
         pt[j] = tau_s - fr - td[j]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _f_value(x, ddq, pp, tau_m, f, n):
     """ẋ = [q̇, θ̇, q̈ (Pinocchio), θ̈] at x."""
     for j in range(n):
@@ -75,7 +78,7 @@ def _f_value(x, ddq, pp, tau_m, f, n):
         f[3 * n + j] = (tau_m[j] - tau_s - pp[_P_DM, j] * w) / pp[_P_J, j]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _next_point(i, X, KS, tab_a, XI, m):
     """XI = x + Σ_j a_ij k_j (terms with a_ij = 0 skipped, as in FlexiblePlant)."""
     for r in range(m):
@@ -87,58 +90,63 @@ def _next_point(i, X, KS, tab_a, XI, m):
                 XI[r] += a * KS[j, r]
 
 
-@nb.njit(cache=True)
-def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, tab_a,
+@nb.njit(cache=True, inline="always")
+def _jacobian(x, pp, dqm, dvm, mim, s0, s1, dfr, A, n):
+    """A = −∂f/∂x at x (FlexiblePlant.jacobian), Pinocchio's derivatives (∂q̈/∂q, ∂q̈/∂q̇,
+    M⁻¹) read in place."""
+    m = 4 * n
+    for r in range(m):
+        for c in range(m):
+            A[r, c] = 0.0
+    for j in range(n):
+        J = pp[_P_J, j]
+        ks = pp[_P_KS, j]
+        ds = pp[_P_DS, j]
+        # Constant rows (kinematics and motor), as FlexiblePlant._jac_const.
+        A[j, 2 * n + j] = -1.0
+        A[n + j, 3 * n + j] = -1.0
+        A[3 * n + j, j] = -(ks / J)
+        A[3 * n + j, n + j] = -(-ks / J)
+        A[3 * n + j, 2 * n + j] = -(ds / J)
+        A[3 * n + j, 3 * n + j] = -(-(ds + pp[_P_DM, j]) / J)
+    for j in range(n):
+        th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
+        dfr[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th)
+                                 / pp[_P_VS, j])
+    for i in range(n):
+        for j in range(n):
+            mi = mim[i * s0 + j * s1]
+            ks = pp[_P_KS, j]
+            A[2 * n + i, j] = -(dqm[i * s0 + j * s1] - mi * ks)
+            A[2 * n + i, n + j] = -(mi * ks)
+            A[2 * n + i, 2 * n + j] = -(dvm[i * s0 + j * s1] - mi * dfr[j])
+            A[2 * n + i, 3 * n + j] = -(mi * pp[_P_DS, j])
+
+
+@nb.njit(cache=True, inline="always")
+def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, tab_a,
             tab_m, gamma, HB, n):
-    """First Rosenbrock stage for every active element (step size HB[b]): exact Jacobian
-    (Pinocchio's derivatives read in place), LU of I/(hγ) − J, k_0, and the inputs of
-    stage 1."""
+    """First Rosenbrock stage for every active element (step size HB[b]): the Jacobian from
+    Pinocchio's outputs read in place (M⁻¹ and q̈ at x; ∂q̈/∂q, ∂q̈/∂q̇ at x or, when
+    reused, at the point JAGE[b] dates them from), the friction slope at x, the LU of
+    I/(hγ) − J, k_0, and the inputs of stage 1."""
     m = 4 * n
     for b in range(X.shape[0]):
         if active[b] == 0:
             continue
-        inv_hg = 1.0 / (HB[b] * gamma)
         x = X[b]
         pp = PP[b]
-        dqm = _view(PTRS[b, 0], n * n)
-        dvm = _view(PTRS[b, 1], n * n)
-        mim = _view(PTRS[b, 2], n * n)
-        ddq = _view(PTRS[b, 3], n)
-        s0 = STRD[b, 0]
-        s1 = STRD[b, 1]
         A = LU[b]
-        for r in range(m):
-            for c in range(m):
-                A[r, c] = 0.0
-        for j in range(n):
-            J = pp[_P_J, j]
-            ks = pp[_P_KS, j]
-            ds = pp[_P_DS, j]
-            # Constant rows (kinematics and motor), as FlexiblePlant._jac_const.
-            A[j, 2 * n + j] = -1.0
-            A[n + j, 3 * n + j] = -1.0
-            A[3 * n + j, j] = -(ks / J)
-            A[3 * n + j, n + j] = -(-ks / J)
-            A[3 * n + j, 2 * n + j] = -(ds / J)
-            A[3 * n + j, 3 * n + j] = -(-(ds + pp[_P_DM, j]) / J)
-        dfr = DFR[b]
-        for j in range(n):
-            th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
-            dfr[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th)
-                                     / pp[_P_VS, j])
-        for i in range(n):
-            for j in range(n):
-                mi = mim[i * s0 + j * s1]
-                ks = pp[_P_KS, j]
-                A[2 * n + i, j] = -(dqm[i * s0 + j * s1] - mi * ks)
-                A[2 * n + i, n + j] = -(mi * ks)
-                A[2 * n + i, 2 * n + j] = -(dvm[i * s0 + j * s1] - mi * dfr[j])
-                A[2 * n + i, 3 * n + j] = -(mi * pp[_P_DS, j])
+        _jacobian(x, pp, _view(PTRS[b, 0], n * n), _view(PTRS[b, 1], n * n),
+                  _view(PTRS[b, 2], n * n), STRD[b, 0], STRD[b, 1], DFR[b], A, n)
+        if JAGE[b, _J_AGE] == 0:
+            JAGE[b, _J_AGE] = 1
+        inv_hg = 1.0 / (HB[b] * gamma)
         for r in range(m):
             A[r, r] += inv_hg
         _lu_factor(A, PIV[b], m)
         f = F[b]
-        _f_value(x, ddq, pp, TAUM[b], f, n)
+        _f_value(x, _view(PTRS[b, 3], n), pp, TAUM[b], f, n)
         k = KS[b, 0]
         for r in range(m):
             k[r] = f[r]
@@ -153,7 +161,21 @@ def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DF
             _pin_inputs(XI[b], pp, TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
+def _jacobian_aged(b, accepted, JAGE):
+    """After a step of element b, the age of its link derivatives ∂q̈/∂q, ∂q̈/∂q̇ (1 =
+    evaluated at this step's start): an accepted step ages them, due again once they have
+    served JAGE[b, _J_MAX] steps (0 or 1: new ones every step); a rejected step keeps those
+    of its own start (the retry starts there too) and drops older ones (new ones when the
+    error estimate asks for them)."""
+    age = JAGE[b, _J_AGE]
+    if accepted:
+        JAGE[b, _J_AGE] = 0 if age >= JAGE[b, _J_MAX] else age + 1
+    elif age > 1:
+        JAGE[b, _J_AGE] = 0
+
+
+@nb.njit(cache=True, inline="always")
 def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
            PIN, PTRS, ACCA, ACCSEL, tab_a, tab_c, tab_m, HB, n):
     """Stage i >= 1 for every active element (step size HB[b]; f from Pinocchio's q̈ when
@@ -194,7 +216,7 @@ def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, 
             _pin_inputs(XI[b], pp, TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t_new, k, limit, n):
     """Divergence check of the new states (FlexiblePlant.step's rule); Pinocchio inputs for
     the next step's derivatives are prepared by the controller kernel. Returns the number of
@@ -230,19 +252,21 @@ def _substep_inputs(active, X, PP, TAUM, TD, PIN, n):
 
 
 # ---------------------------------------------------------------------- error control
-@nb.njit(cache=True)
-def _ec_start(active, STEPM, HB, DONE, REJL, SUBC, dt):
-    """Start of a control period in error-controlled mode: every active element steps, with a
-    first sub-step of the whole period (FlexiblePlant.step_info's rule)."""
+@nb.njit(cache=True, inline="always")
+def _ec_start(active, STEPM, HB, DONE, REJL, SUBC, JW, dt):
+    """Start of a control period in error-controlled mode: every active element steps, its
+    first sub-step the one the last period's error control proposed (JW[b, _J_CARRY]; the
+    whole period at the start, FlexiblePlant.step_info's rule)."""
     for b in range(active.shape[0]):
         STEPM[b] = active[b]
-        HB[b] = dt
+        carry = JW[b, _J_CARRY]
+        HB[b] = dt if carry <= 0.0 or carry > dt else carry
         DONE[b] = 0.0
         REJL[b] = 0
         SUBC[b, _C_NOW] = 0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _ec_clip(STEPM, HB, DONE, dt):
     """The sub-step about to be tried ends the period when it reaches its end: h = dt − done
     (returned per element in HB; FlexiblePlant.step_info's `last`)."""
@@ -251,9 +275,9 @@ def _ec_clip(STEPM, HB, DONE, dt):
             HB[b] = dt - DONE[b]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC, ECP, PP, TAUM, TD,
-               PIN, STAT, STATF, t0, dt, k, limit, n):
+               PIN, STAT, STATF, JAGE, JW, t0, dt, k, limit, n):
     """Accept or reject the sub-step just computed (x⁺ in XN) of every stepping element, as
     FlexiblePlant.step_info does: the RMS of (x⁺ − x̂⁺) / (atol + rtol max(|x|, |x⁺|)) against
     1, the next step size, the divergence check of an accepted intermediate state and the
@@ -297,7 +321,13 @@ def _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC, ECP, PP,
             factor = grow
         else:
             factor = min(grow, max(shrink, safety * norm**expo))
-        if finite and norm <= 1.0:
+        accepted = finite and norm <= 1.0
+        _jacobian_aged(b, accepted, JAGE)
+        if accepted:
+            if SUBC[b, _C_NOW] == 0:
+                # The next period starts with the size this first sub-step proposes (inputs
+                # change at the period's start: its first sub-step is the hard one).
+                JW[b, _J_CARRY] = h * factor
             SUBC[b, _C_ACC] += 1
             SUBC[b, _C_NOW] += 1
             if SUBC[b, _C_NOW] > SUBC[b, _C_MAX]:
@@ -346,7 +376,7 @@ def _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC, ECP, PP,
     return stopped
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _any(mask):
     for b in range(mask.shape[0]):
         if mask[b] != 0:

@@ -47,8 +47,9 @@ def simulate_fast(
     """:func:`cdm_arm.simulate.simulate` on the fused engine: same arguments, same checks,
     same :class:`SimulationResult` (to round-off), same exceptions.
 
-    ``plant`` only selects the integrator (``FlexiblePlant(arm, method, substeps, control)``:
-    tableau, fixed sub-steps or error control and its tolerances).
+    ``plant`` only selects the integrator (``FlexiblePlant(arm, method, substeps, control,
+    jacobian_reuse=...)``: tableau, fixed sub-steps or error control and its tolerances, the
+    steps a Jacobian serves).
     The controller's compiled law runs in the engine on the engine's copy of its state, so
     the controller object itself is left untouched. A controller without a compiled law
     (a plain :class:`~cdm_arm.control.Controller`) runs in the reference engine instead,
@@ -70,6 +71,7 @@ def simulate_fast(
     _ensure_compiled(arm, controller, dt, announce=progress is None or bool(progress))
     plant = plant or FlexiblePlant(arm)
     method, substeps, control = plant.tableau.name, plant.substeps, plant.control
+    reuse = plant.jacobian_reuse
     K = int(round(duration / dt))
     dtab = None
     if disturbance_params(disturbance, n) is None:
@@ -78,10 +80,12 @@ def simulate_fast(
     el = Element(arm, controller, disturbance, faults.noise_std, faults.seed,
                  faults.torque_limit)
     eng = Engine([el], reference, envelope, duration, dt, q0, record=True, parallel=False,
-                 method=method, substeps=substeps, control=control, dtab=dtab,
+                 method=method, substeps=substeps, control=control, jacobian_reuse=reuse,
+                 dtab=dtab,
                  delayed=faults.delayed_samples, dropped=faults.dropped_samples,
                  record_every=record_every)
-    switches = [(t_event, [FlexiblePlant(a, method, substeps, control)])
+    switches = [(t_event, [FlexiblePlant(a, method, substeps, control,
+                                         jacobian_reuse=reuse)])
                 for t_event, a in faults.arm_schedule(arm)]
     bar = None
     if progress is None or progress:

@@ -7,6 +7,7 @@ engine's (:mod:`.layout`, B = 1, one sample) keeps the dispatch to a few argumen
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -17,6 +18,9 @@ from .. import native as _native
 from ..errors import SimulationDiverged, StepSizeTooSmall
 from ..plant import DIVERGENCE_LIMIT, FlexiblePlant
 from .layout import (
+    _J_AGE,
+    _J_CARRY,
+    _J_MAX,
     _ACCA,
     _ACCSEL,
     _ACTIVE,
@@ -39,6 +43,8 @@ from .layout import (
     _HB,
     _HDR,
     _IHDR,
+    _JAGE,
+    _JW,
     _KS,
     _LU,
     _NAT,
@@ -120,8 +126,9 @@ def _k_rollout(wf, wi, off, taus, tds, xs):
     TMH, HB, DONE = _v1(wf, off, _TMH, s), _v1(wf, off, _HB, 1), _v1(wf, off, _DONE, 1)
     REJL, SUBC, ECP = _v1(wi, off, _REJL, 1), _v2(wi, off, _SUBC, 1, 4), _v1(wf, off, _ECP, 7)
     STAT, STATF = _v2(wi, off, _STAT, 1, _NSTAT), _v2(wf, off, _STATF, 1, _NSTATF)
-    nat, fn = _v2(wi, off, _NAT, 1, 7), _v1(wi, off, _NFN, 2)
+    nat, fn = _v2(wi, off, _NAT, 1, 7), _v1(wi, off, _NFN, 3)
     ne = _v1(wi, off, _NEWEVAL, s)
+    JW, JAGE = _v2(wf, off, _JW, 1, 1), _v2(wi, off, _JAGE, 1, 2)
     limit = 1e10
     for k in range(taus.shape[0]):
         for j in range(n):
@@ -130,8 +137,8 @@ def _k_rollout(wf, wi, off, taus, tds, xs):
         _pin_inputs(X[0], PP[0], TD[0], TAUM[0], PIN[0, 0], PIN[1, 0], PIN[2, 0], n)
         t = t0 + k * dt
         _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN,
-                PTRS, STRD, DFR, ACCA, ACCSEL, TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP,
-                STAT, STATF, nat, fn, ne, gamma, t, dt, k, limit, n)
+                PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL,
+                SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t, dt, k, limit, n)
         _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t + dt, k, limit, n)
         if active[0] == 0:
             return k
@@ -176,15 +183,23 @@ class CompiledStepper:
         g["STRD"][0] = [n, 1]
         g["NAT"][0] = [self._nmodel.handle, self._nmodel.new_data(),
                        *(ptr(self.off[_PIN] + r * n) for r in range(3)), ptr(out), ptr(out)]
-        g["NFN"][:] = [lib.aba_address, lib.derivatives_address]
+        g["NFN"][:] = [lib.aba_address, lib.derivatives_address, lib.aba_minv_address]
+        g["JAGE"][0, _J_MAX] = plant.jacobian_reuse
         f["HDR"][[0, 2]] = [0.0, float(tab.gamma)]
         g["IHDR"][:4] = [n, s, int(plant.substeps is None), plant.substeps or 0]
         self._h_fixed = plant.substeps
         self.X, self.HDR, self.HB = f["X"], f["HDR"], f["HB"]
         self.ACTIVE, self.STAT, self.SUBC = g["ACTIVE"], g["STAT"], g["SUBC"]
         self._xs1 = np.empty((2, 4 * n))
+        self.JAGE, self.JW = g["JAGE"], f["JW"]
+        self._t_end = math.nan
 
     def _start(self, t0: float, x0: np.ndarray, dt: float) -> None:
+        # The integrator's memory (Jacobian, carried sub-step) only serves a step that starts
+        # where the last one ended (FlexiblePlant's _StepMemory rule).
+        if not (t0 == self._t_end and np.array_equal(x0, self.X[0])):
+            self.JAGE[0, _J_AGE] = 0
+            self.JW[0, _J_CARRY] = 0.0
         self.X[0] = x0
         self.HDR[0], self.HDR[5] = dt, t0
         self.HB[0] = dt / (self._h_fixed or 1)
@@ -197,9 +212,11 @@ class CompiledStepper:
         """The state after one period (a new array). Raises the plant's divergence errors."""
         self._start(t0, x0, dt)
         xs = self._xs1
+        self._t_end = math.nan
         if _k_rollout(self.wf, self.wi, self.off, tau_m.reshape(1, -1), tau_d.reshape(1, -1),
                       xs) < 1:
             raise self._divergence()
+        self._t_end = t0 + dt
         return xs[1].copy()
 
     def rollout(self, t0: float, x0: np.ndarray, taus: np.ndarray, tds: np.ndarray,
@@ -209,12 +226,17 @@ class CompiledStepper:
         self._start(t0, x0, dt)
         xs = np.empty((len(taus) + 1, x0.size))
         xs[0] = x0
+        self._t_end = math.nan
         done = _k_rollout(self.wf, self.wi, self.off, np.ascontiguousarray(taus),
                           np.ascontiguousarray(tds), xs)
         c = self.SUBC[0]
         counts = (int(c[_C_ACC]), int(c[_C_MAX]), int(c[_C_REJ]))
         if done < len(taus):
             raise self._divergence()
+        t_end = t0
+        for _ in range(len(taus)):  # as FlexiblePlant's states add up their times
+            t_end += dt
+        self._t_end = t_end
         return xs, counts
 
     def _divergence(self) -> SimulationDiverged:

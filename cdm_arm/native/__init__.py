@@ -189,13 +189,14 @@ class NativeLibrary:
         i = ctypes.c_int64
         for name, nargs in (("cdm_model_new", 8), ("cdm_model_free", 1), ("cdm_model_nv", 1),
                             ("cdm_data_new", 1), ("cdm_data_free", 1), ("cdm_aba", 6),
-                            ("cdm_aba_derivatives", 6)):
+                            ("cdm_aba_derivatives", 6), ("cdm_aba_minv", 6)):
             fn = getattr(self._lib, name)
             fn.argtypes = [i] * nargs
             fn.restype = i if name.endswith(("_new", "_nv")) else None
         self.aba_address = ctypes.cast(self._lib.cdm_aba, ctypes.c_void_p).value
         self.derivatives_address = ctypes.cast(self._lib.cdm_aba_derivatives,
                                                ctypes.c_void_p).value
+        self.aba_minv_address = ctypes.cast(self._lib.cdm_aba_minv, ctypes.c_void_p).value
 
     def model(self, model: pin.Model) -> NativeModel:
         return NativeModel(self, model)
@@ -265,6 +266,16 @@ class NativeModel:
         mats = out[n:].reshape(3, n, n)
         return out[:n], mats[0], mats[1], mats[2]
 
+    def aba_minv(self, data: int, q: np.ndarray, v: np.ndarray, tau: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(q̈, M⁻¹) of one ``cdm_aba_minv`` call."""
+        n = self.nv
+        out = np.zeros(n + 3 * n * n)
+        args = [np.ascontiguousarray(a, dtype=float) for a in (q, v, tau)]
+        self.lib._lib.cdm_aba_minv(self.handle, data, *(a.ctypes.data for a in args),
+                                   out.ctypes.data)
+        return out[:n], out[n + 2 * n * n:].reshape(n, n)
+
     def _check(self, model: pin.Model) -> None:
         """ABA and its derivatives against the Python model at random states."""
         data = pin.Data(model)
@@ -275,10 +286,14 @@ class NativeModel:
         for _ in range(3):
             q = rng.uniform(np.maximum(lo, -3.0), np.minimum(hi, 3.0))
             v, tau = rng.normal(size=model.nv), rng.normal(size=model.nv)
-            want = [pin.aba(model, data, q, v, tau).copy()]
+            want = [pin.aba(model, data, q, v, tau, pin.Convention.WORLD).copy()]
             want += [np.array(m) for m in pin.computeABADerivatives(model, data, q, v, tau)]
             got = [self.aba(nd, q, v, tau), *self.derivatives(nd, q, v, tau)[1:]]
-            for name, w, g in zip(("ddq", "ddq_dq", "ddq_dv", "Minv"), want, got, strict=True):
+            ddq2, minv2 = self.aba_minv(nd, q, v, tau)
+            want += [want[0], want[3]]
+            got += [ddq2, minv2]
+            for name, w, g in zip(("ddq", "ddq_dq", "ddq_dv", "Minv", "ddq (aba+Minv)",
+                                   "Minv (aba+Minv)"), want, got, strict=True):
                 scale = max(1.0, float(np.max(np.abs(w))))
                 if not np.all(np.abs(w - g) <= 1e-12 * scale):
                     raise NativeUnavailable(

@@ -4,8 +4,8 @@
 // Nothing here computes dynamics: every call goes to Pinocchio's own compiled
 // algorithms in libpinocchio_default (the library the Python bindings use), with
 // the same template arguments (double, JointCollectionDefault, Eigen::Ref
-// vectors) and the same convention (LOCAL, the Python default), so the results
-// are those of pinocchio.aba / pinocchio.computeABADerivatives.
+// vectors) and the same convention (aba: WORLD, as cdm_arm's Python calls pass it), so
+// the results are those of pinocchio.aba / pinocchio.computeABADerivatives.
 //
 // The model is rebuilt from the Python model's numbers (cdm_arm/native/__init__.py
 // reads them): parents, joint kinds and axes, joint placements, link inertias,
@@ -115,12 +115,13 @@ std::intptr_t cdm_data_new(std::intptr_t model) {
 
 void cdm_data_free(std::intptr_t data) { delete reinterpret_cast<Data*>(data); }
 
-// ddq = ABA(q, v, tau)  (pinocchio.aba, LOCAL convention).
+// ddq = ABA(q, v, tau)  (pinocchio.aba with Convention.WORLD: on short chains about a fifth
+// faster than the LOCAL default, benchmarks/speed.py; equal to round-off).
 void cdm_aba(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
              std::intptr_t tau, std::intptr_t ddq) {
   const Call c(model, data, q, v, tau);
   pinocchio::aba(c.model, c.data, ConstRef(c.q), ConstRef(c.v), ConstRef(c.tau),
-                 pinocchio::Convention::LOCAL);
+                 pinocchio::Convention::WORLD);
   Eigen::Map<Vec>(reinterpret_cast<double*>(ddq), c.model.nv) = c.data.ddq;
 }
 
@@ -139,6 +140,24 @@ void cdm_aba_derivatives(std::intptr_t model, std::intptr_t data, std::intptr_t 
   Eigen::Map<Vec>(out, nv) = d.ddq;
   RowMajorMap(out + nv, nv, nv) = d.ddq_dq;
   RowMajorMap(out + nv + nv * nv, nv, nv) = d.ddq_dv;
+  RowMajorMap(out + nv + 2 * nv * nv, nv, nv) = d.Minv;
+}
+
+// out as cdm_aba_derivatives, but only ddq and Minv written (ddq_dq, ddq_dv left as they
+// are): pinocchio.aba (WORLD) then pinocchio.computeMinverse(model, data), which reuses that
+// ABA's factorisation. The plant's Jacobian with the link derivatives of an earlier point.
+void cdm_aba_minv(std::intptr_t model, std::intptr_t data, std::intptr_t q, std::intptr_t v,
+                  std::intptr_t tau, std::intptr_t out_) {
+  const Call c(model, data, q, v, tau);
+  pinocchio::aba(c.model, c.data, ConstRef(c.q), ConstRef(c.v), ConstRef(c.tau),
+                 pinocchio::Convention::WORLD);
+  Data& d = c.data;
+  pinocchio::computeMinverse(c.model, d);
+  d.Minv.triangularView<Eigen::StrictlyLower>() =
+      d.Minv.transpose().triangularView<Eigen::StrictlyLower>();
+  const int nv = c.model.nv;
+  double* out = reinterpret_cast<double*>(out_);
+  Eigen::Map<Vec>(out, nv) = d.ddq;
   RowMajorMap(out + nv + 2 * nv * nv, nv, nv) = d.Minv;
 }
 

@@ -43,6 +43,21 @@ PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
 UR5_FAILING = ROOT / "benchmarks" / "tune_ur5_failing.toml"
 SKIP_NO_CHROMIUM = "needs Debian's chromium (apt-get install chromium)"
 TIMEOUT_MS = 120_000  # generous: the machine is shared; latencies are asserted separately
+#: In the page: the time of the last input event, and for each "run k shown:" the
+#: milliseconds from it to the moment that text entered the page (a MutationObserver, so the
+#: measurement costs the page nothing while it waits).
+MARK_INPUT = """
+window.__tuneInput = NaN; window.__tuneShown = {};
+document.addEventListener('input', () => { window.__tuneInput = performance.now(); }, true);
+new MutationObserver((records) => {
+  const now = performance.now();
+  for (const r of records) {
+    const node = r.target.nodeType === 3 ? r.target.parentNode : r.target;
+    const m = node && node.textContent ? node.textContent.match(/run (\\d+) shown:/) : null;
+    if (m && !(m[1] in window.__tuneShown)) window.__tuneShown[m[1]] = now - window.__tuneInput;
+  }
+}).observe(document, {subtree: true, childList: true, characterData: true});
+"""
 
 
 # ---------------------------------------------------------------------- helpers
@@ -60,11 +75,21 @@ def wait_until(cond: Callable[[], bool], message: str, timeout: float = 120.0) -
 
 
 @pytest.fixture()
-def chromium() -> str:
+def chromium(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """Chromium's path; the browser tests of this file run one at a time, also under
+    pytest-xdist (a lock file shared by its workers), so that they do not load each other's
+    latencies."""
+    import fcntl
+
     exe = find_chromium()
     if exe is None:
         pytest.skip(SKIP_NO_CHROMIUM)
-    return exe
+    with open(tmp_path_factory.getbasetemp().parent / "tune-browser.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield exe
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager
@@ -83,6 +108,7 @@ def open_tab(b: Any, tune: TuneServer) -> tuple[Any, Any]:
     """A new tab on the tune page, loaded; (playwright page, its TunePage)."""
     before = set(tune.pages)
     tab = b.new_page(viewport={"width": 1280, "height": 800})
+    tab.add_init_script(MARK_INPUT)
     tab.goto(tune.url, wait_until="domcontentloaded", timeout=TIMEOUT_MS)
     tab.get_by_text("change a field").first.wait_for(timeout=TIMEOUT_MS)
     wait_until(lambda: set(tune.pages) - before, "the server built no page for the tab")
@@ -100,20 +126,32 @@ def body(tab: Any) -> str:
     return tab.locator("body").inner_text()
 
 
-def wait_run(tab: Any, k: int) -> None:
-    """Until the tab says its k-th run since it opened is shown (plots updated)."""
-    tab.wait_for_function(f"document.body.innerText.includes('run {k} shown:')", polling=10,
-                          timeout=TIMEOUT_MS)
+def wait_run(tab: Any, k: int) -> float:
+    """Until the tab says its k-th run since it opened is shown (plots updated); the
+    seconds from the last input event to then, measured in the page."""
+    ms = tab.wait_for_function(f"window.__tuneShown['{k}']", polling=50,
+                               timeout=TIMEOUT_MS).json_value()
+    return float(ms) / 1000.0
 
 
-def change(tab: Any, label: str, value: object, k: int) -> float:
-    """Type ``value`` into the field ``label``; wait for run ``k``; the seconds from the
-    change to the updated page, measured here (browser side)."""
+def settle(tab: Any, tune: TuneServer) -> None:
+    """Until the page is idle: no run or window analysis left, a frame of the 3D scene drawn
+    (what the last run's update asked of the browser is done)."""
+    wait_until(lambda: tune.pool.busy() == 0 and tune.analysis.busy() == 0, "still busy")
+    tab.evaluate("() => new Promise(r => requestAnimationFrame(() => "
+                 "requestAnimationFrame(() => r(true))))")
+
+
+def change(tab: Any, label: str, value: object, k: int,
+           tune: TuneServer | None = None) -> float:
+    """Type ``value`` into the field ``label`` (once the page is idle, when ``tune`` is
+    given); wait for run ``k``; the seconds from the input event to the page showing the new
+    run, measured in the browser."""
     field = tab.get_by_label(label, exact=True).first  # the open tab's (tabs come in order)
-    t0 = time.monotonic()
+    if tune is not None:
+        settle(tab, tune)
     field.fill(str(value))
-    wait_run(tab, k)
-    return time.monotonic() - t0
+    return wait_run(tab, k)
 
 
 def summary(label: str, metrics: dict[str, Any]) -> str:
@@ -157,9 +195,11 @@ def test_paper_page(chromium: str, tmp_path: Path) -> None:
         m_bar = page.settings.controller_knobs("astmftsm")[0]
         assert m_bar.label == "M_bar" and "stable window of M̄" in m_bar.hint
 
-        # Latency: one change to warm the path, then three measured in the browser.
+        # Latency: one change to warm the path, then five measured in the browser, each
+        # from an idle page (as a user changes a value after looking at the last run).
         change(tab, "k3", 6, 1)
-        latencies = [change(tab, "k3", v, k) for k, v in ((2, 7), (3, 5), (4, 6.5))]
+        latencies = [change(tab, "k3", v, k, tune)
+                     for k, v in ((2, 7), (3, 5), (4, 7.5), (5, 5.5), (6, 6.5))]
         shown = float(re.search(r"change to updated plots (\d+\.\d+) s", body(tab)).group(1))
         print(f"paper case, change to updated plots in the browser: "
               f"{', '.join(f'{x:.3f}' for x in latencies)} s; the page says {shown:.3f} s")
@@ -183,7 +223,7 @@ def test_paper_page(chromium: str, tmp_path: Path) -> None:
         assert f"{file['rms_error'][0]:.4g}" in body(tab)
         tab.get_by_role("tab", name="Plots").click()
         # The plots: the page's e(t) series of astmftsm is the CLI trajectory on its grid,
-        # the previous run (k3 = 5) overlaid as a ghost.
+        # the previous run (k3 = 5.5) overlaid as a ghost.
         with np.load(tmp_path / "cli" / "trajectory.npz") as z:
             t_cli, e_cli = z["t"], z["e"]
         view = page.view
@@ -256,7 +296,7 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         assert "astmftsm: ENVELOPE VIOLATED" in text
         assert "M_bar 0.01 of wrist_3_joint is outside its stable window [0.00047, 0.0025]" \
             in text
-        latency = change(tab, "M_bar · wrist_3_joint", 0.0012, 1)
+        latency = change(tab, "M_bar · wrist_3_joint", 0.0012, 1, tune)
         print(f"UR5, change to updated plots in the browser: {latency:.3f} s (page: "
               f"{page.latency:.3f} s, worker {page.worker_s:.3f} s)")
         assert latency < 2.0
@@ -269,6 +309,13 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         text_field(tab, "Ω_L a [rad]").fill("nan, 0.1, 0.08, 0.05, 0.05, 0.05")
         tab.get_by_text("nan is not a valid value").first.wait_for(timeout=TIMEOUT_MS)
         assert page.runs_done == 1 and "Traceback" not in body(tab)
+        # A value only the run can refuse (an envelope beyond the joint limits): the worker's
+        # one-line error in the page, the settings back to the last run's.
+        text_field(tab, "Ω_H a [rad]").fill("10")
+        tab.get_by_text("envelope infeasible for the joint limits").first.wait_for(
+            timeout=TIMEOUT_MS)
+        assert page.runs_done == 1 and "Traceback" not in body(tab)
+        assert page.settings.get(("envelope", "high", "a"))[0] == 0.2
 
         # Sweep around here: a small batch, the envelope-kept rate shown.
         tab.get_by_label("Sweep runs", exact=True).fill("6")
@@ -366,3 +413,40 @@ def test_cli_tune_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "tune" in subprocess.run([sys.executable, "-m", "cdm_arm.cli", "--help"],
                                     capture_output=True, text=True,
                                     env=dict(os.environ, PYTHONPATH=str(ROOT))).stdout
+
+
+def test_cli_tune_serves_until_ctrl_c() -> None:
+    """`cdm-arm tune` serves on 127.0.0.1 until Ctrl-C: exit 130, its worker processes gone
+    with it."""
+    import signal
+    import urllib.request
+
+    port = free_port()
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "cdm_arm.cli", "tune", str(PAPER),
+                             "--controller", "tdc", "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()  # printed once the first runs are done and it serves
+        assert line.startswith(f"tune: http://127.0.0.1:{port} - paper_2dof"), line
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=60) as r:
+            assert r.status == 200
+        workers = [int(x) for task in Path(f"/proc/{proc.pid}/task").iterdir()
+                   for x in (task / "children").read_text().split()]
+        assert len(workers) >= 3  # two warm workers, the analysis worker (and a tracker)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+        err = proc.stderr.read()
+        assert "Traceback" not in err, err
+
+        def gone(pid: int) -> bool:
+            try:
+                return Path(f"/proc/{pid}/stat").read_text().split()[2] in ("Z", "X")
+            except (FileNotFoundError, ProcessLookupError):
+                return True
+
+        wait_until(lambda: all(gone(p) for p in workers), "a worker outlived the server", 30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -27,7 +27,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -256,6 +256,8 @@ class ViewerApp:
         self._driver = 0
         self._log_like = True
         self._quiet = False  # set while the loop moves the slider itself
+        self._replacing = False  # set while set_runs changes the run dropdown
+        self._path_cache: dict[tuple, np.ndarray] = {}
         self._last_plot = 0.0
         self._stop = threading.Event()
 
@@ -418,7 +420,8 @@ class ViewerApp:
         self._slider.on_update(self._on_slider)
         self._speed_slider.on_update(lambda _: self.set_speed(self._speed_slider.value))
         self._loop_cb.on_update(lambda _: self.set_loop(bool(self._loop_cb.value)))
-        self._driver_dd.on_update(lambda _: self.select_run(self._driver_dd.value))
+        self._driver_dd.on_update(
+            lambda _: None if self._replacing else self.select_run(self._driver_dd.value))
         self._ghost_cb.on_update(lambda _: self._set_ghost(bool(self._ghost_cb.value)))
         self._paths_cb.on_update(lambda _: self._update_visibility())
         self._usage_cb.on_update(lambda _: self._update_visibility())
@@ -471,11 +474,16 @@ class ViewerApp:
             self._update_visibility()
             self._render(self._t, force_plots=True)
 
-    def set_runs(self, runs: list[Run], driver: str | None = None) -> None:
+    def set_runs(self, runs: list[Run], driver: str | None = None,
+                 then: Callable[[], None] | None = None) -> None:
         """Show ``runs`` (of the page's arm) instead of the page's runs: plots, metrics,
         paths and the run list are replaced, the clock keeps its time (clamped to the new
         runs); ``driver`` (a label) drives the arm, else the current driver's label if it
-        is still there, else the first run."""
+        is still there, else the first run.
+
+        The plots and tables go out first, on their own (the browser applies a GUI-only
+        batch at once, a scene change waits for a frame of the software-rendered scene);
+        ``then`` is called after them, before the scene (paths, arm) is updated."""
         labels = [r.label for r in runs]
         with self._lock:
             old = self.runs[self._driver].label
@@ -486,17 +494,9 @@ class ViewerApp:
             self.duration = self.t1 - self.t0
             self._grid = TimeGrid(runs)
             self._err_specs, self._tau_specs = build_plots(runs, self._grid)
-            self._ee = [(self.arm.end_effector_path(r.q[self._path_rows(r)]),
-                         self.arm.end_effector_path(r.q_ref[self._path_rows(r)]))
-                        for r in runs]
             self._driver = labels.index(pick)
+            t = float(min(max(self._t, self.t0), self.t1))
             with self.ui.atomic():
-                for handles in self._paths:
-                    for h in handles:
-                        if h is not None:
-                            h.remove()
-                self._add_paths()
-                self._update_visibility()
                 for h, s, log in [(h, s, self._log_like) for h, s in
                                   zip(self._err_handles, self._err_specs, strict=True)] + [
                         (h, s, False) for h, s in
@@ -508,12 +508,41 @@ class ViewerApp:
                                         ("scales", s.scales(log)), ("axes", s.axes(log))):
                         if getattr(h, prop) != value:
                             setattr(h, prop, value)
-                    h.data = s.data_at(min(max(self._t, self.t0), self.t1))
+                    h.data = s.data_at(t)
+                self._last_plot = time.monotonic()
                 self._metrics_md.content = self._metrics_text(runs)
-                self._driver_dd.options = tuple(labels)
-                self._driver_dd.value = pick
+                self._replacing = True  # the dropdown's callback would draw the scene now
+                try:
+                    self._driver_dd.options = tuple(labels)
+                    self._driver_dd.value = pick
+                finally:
+                    self._replacing = False
                 self._slider.max = max(self.t1, self.t0 + float(self._slider.step))
-            self._render(float(min(max(self._t, self.t0), self.t1)), force_plots=True)
+            if then is not None:
+                then()
+            self.ui.flush()
+            self._ee = [(self._path_of(r.q[self._path_rows(r)]),
+                         self._path_of(r.q_ref[self._path_rows(r)])) for r in runs]
+            with self.ui.atomic():
+                for handles in self._paths:
+                    for h in handles:
+                        if h is not None:
+                            h.remove()
+                self._add_paths()
+                self._update_visibility()
+            self._render(t, force_plots=False)
+
+    def _path_of(self, q: np.ndarray) -> np.ndarray:
+        """The end-effector path of the joint positions ``q`` (rows), remembered for the
+        paths of the page's runs (a run shown again, or the same reference, is not
+        recomputed)."""
+        key = (q.shape, q.tobytes())
+        cache = self._path_cache
+        if key not in cache:
+            if len(cache) >= 16:
+                cache.pop(next(iter(cache)))
+            cache[key] = self.arm.end_effector_path(q)
+        return cache[key]
 
     @property
     def driver(self) -> Run:

@@ -48,6 +48,8 @@ class Run:
         t: Sample times [s], ``(N,)``.
         q, q_ref, e, tau_m, env_low, env_high: ``(N, n)`` arrays of ``trajectory.npz``.
         arm_source: ``meta.arm`` of the run (URDF path or example-robot-data name).
+        ghost: Drawn as a ghost for comparison (translucent, dashed): the run before the
+            last change on a ``cdm-arm tune`` page.
     """
 
     label: str
@@ -63,6 +65,7 @@ class Run:
     env_high: np.ndarray
     arm_source: str
     arm: Arm | None = field(default=None, repr=False)
+    ghost: bool = False
 
     @property
     def controller(self) -> str:

@@ -33,15 +33,23 @@ DASHES: tuple[tuple[float, ...] | None, ...] = (None, (7, 4), (2, 3), (10, 3, 2,
 
 def run_styles(runs: list[Run]) -> list[tuple[str, tuple[float, ...] | None]]:
     """(colour, dash) of each run: its controller's colour (:mod:`cdm_arm.palette`, the
-    colours of the PNG figures); runs that share a colour get distinct dash patterns."""
+    colours of the PNG figures); runs that share a colour get distinct dash patterns; a
+    ghost run (``Run.ghost``) is its colour at :data:`GHOST_ALPHA`, dashed."""
     out: list[tuple[str, tuple[float, ...] | None]] = []
     used: dict[str, int] = {}
     for run in runs:
         st = style_of(run.label, run.controller)
+        if run.ghost and st.color.startswith("#") and len(st.color) == 7:
+            out.append((f"{st.color}{GHOST_ALPHA}", GHOST_DASH))
+            continue
         k = used.get(st.color, 0) + (1 if st.dashed and st.color not in used else 0)
         used[st.color] = k + 1
         out.append((st.color, DASHES[k % len(DASHES)]))
     return out
+
+#: A ghost run's line: its colour at this alpha (hex), dashed.
+GHOST_ALPHA = "80"
+GHOST_DASH = (6.0, 4.0)
 
 BAND_FILL = "rgba(110, 110, 110, 0.13)"
 BAND_STROKE = "rgba(90, 90, 90, 0.75)"

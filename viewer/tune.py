@@ -38,6 +38,8 @@ __all__ = ["TuneServer", "TunePage", "start_tune", "serve_tune"]
 #: How long the server waits for the first runs before it gives up [s].
 FIRST_RUN_TIMEOUT = 300.0
 PREVIOUS = " (previous)"
+#: Niceness of the worker that computes the stable windows (after each run).
+ANALYSIS_NICE = 10
 #: A comma-separated field is applied when its typing pauses this long [s].
 TEXT_PAUSE = 0.4
 
@@ -85,6 +87,8 @@ class TuneServer:
         actuated_index(self.urdf, tuple(self.arm.joint_names), Path(self.arm.urdf_path))
         self.host = host
         self.pool = WarmPool(self.settings.data, names, workers)
+        #: The stable windows of each run's gains, off the critical path (niced).
+        self.analysis = WarmPool(self.settings.data, [], 1, nice=ANALYSIS_NICE)
         self.pages: dict[int, TunePage] = {}
         self._lock = threading.Lock()
         self.server: viser.ViserServer | None = None
@@ -93,6 +97,7 @@ class TuneServer:
             self.server = _start_server(host, port)
         except BaseException:
             self.pool.close()
+            self.analysis.close()
             raise
         self.port = self.server.get_port()
         self.url = _url(host, self.port)
@@ -148,6 +153,7 @@ class TuneServer:
         for page in pages:
             page.close()
         self.pool.close()
+        self.analysis.close()
         if self.server is not None:
             self.server.stop()
 
@@ -184,6 +190,10 @@ class TunePage:
         self.pending: dict[str, int] = {}
         self.latency: float | None = None
         self.worker_s: float | None = None
+        self.worker_cpu_s: float | None = None
+        #: Of the last latency: change to the last reply [s], and drawing the plots [s].
+        self.reply_s: float | None = None
+        self.draw_s: float | None = None
         self.runs_done = 0
         self.cancelled = 0
         self.message = ""
@@ -288,8 +298,7 @@ class TunePage:
             version = self.version[label]
             self.tune.pool.submit(Job(
                 (id(self), label), "run", self.settings.data, label,
-                lambda r, label=label, v=version: self._done(label, v, r),
-                after=lambda r, label=label, v=version: self._windows(label, v, r)))
+                lambda r, label=label, v=version: self._done(label, v, r)))
         self._status_md.content = self._status_text(running=True)
 
     def _done(self, label: str, version: int, reply: dict[str, Any]) -> None:
@@ -305,10 +314,17 @@ class TunePage:
                 run: Run = reply["run"]
                 run.arm = self.tune.arm
                 old = self.current[label]
-                self.previous[label] = dataclasses.replace(old, label=label + PREVIOUS)
+                self.previous[label] = dataclasses.replace(old, label=label + PREVIOUS,
+                                                           ghost=True)
                 self.current[label] = run
                 self.metrics[label] = reply["metrics"]
+                if self.settings.windows.get(label) is not None:  # M̄ windows, later
+                    data = copy.deepcopy(self.settings.data)
+                    self.tune.analysis.submit(Job(
+                        (id(self), label), "windows", data, label,
+                        lambda r, label=label, v=version: self._windows(label, v, r)))
                 self.worker_s = reply.get("worker_s")
+                self.worker_cpu_s = reply.get("worker_cpu_s")
                 self.runs_done += 1
                 if reply.get("diverged"):
                     self._say(f"⚠ {label}: {reply['diverged']}")
@@ -316,10 +332,16 @@ class TunePage:
                 self._status_md.content = self._status_text(running=True)
                 return
             self._good = copy.deepcopy(self.settings.data)
+            t_draw = time.monotonic()
+
+            def plots_sent() -> None:  # before the 3D scene's update
+                self.draw_s = time.monotonic() - t_draw
+                self.reply_s = t_draw - self._change_t
+                self.latency = time.monotonic() - self._change_t
+                self._status_md.content = self._status_text()
+
             self.view.set_runs(self._shown(), driver=self._change_labels[0]
-                               if self._change_labels else None)
-            self.latency = time.monotonic() - self._change_t
-            self._status_md.content = self._status_text()
+                               if self._change_labels else None, then=plots_sent)
 
     def _windows(self, label: str, version: int, reply: dict[str, Any]) -> None:
         """The stable windows of the gains of a finished run (after its plots)."""
@@ -348,7 +370,8 @@ class TunePage:
             head = "change a field: the run is repeated with it"
         else:
             head = (f"run {self.runs_done} shown: change to updated plots "
-                    f"**{self.latency:.3f} s** (worker {self.worker_s:.3f} s)")
+                    f"**{self.latency:.3f} s** (the run: {self.worker_s:.3f} s in its worker, "
+                    f"{self.worker_cpu_s:.3f} s of CPU)")
         if self.cancelled:
             head += f"; stale runs cancelled: {self.cancelled}"
         problems = self._window_lines()
@@ -422,6 +445,7 @@ class TunePage:
             for timer in self._timers.values():
                 timer.cancel()
         self.tune.pool.cancel(page=id(self))
+        self.tune.analysis.cancel(page=id(self))
         self.view.stop()
 
 

@@ -9,8 +9,10 @@ running jobs of its key; a running one is cancelled by killing its worker (a com
 cannot be interrupted), which the pool replaces by a fresh warm worker in the background.
 
 Jobs (:class:`Job`): ``"run"`` (one run of the scenario data with one controller: the run
-for the page, its metrics and the stable windows of M̄ of its gains) and ``"sweep"`` (a small
-batch of variations around the current point, by :func:`cdm_arm.batch.simulate_batch`).
+for the page and its metrics), ``"windows"`` (the stable windows of M̄ of its gains,
+:mod:`cdm_arm.tuning`; the tune server sends these to a pool of its own, niced, so that they
+never take the CPU from a run or the page) and ``"sweep"`` (a small batch of variations
+around the current point, by :func:`cdm_arm.batch.simulate_batch`).
 A job's errors come back as one-line messages (our :class:`~cdm_arm.errors.CdmArmError`
 text), never as tracebacks.
 """
@@ -95,7 +97,7 @@ def run_job(kind: str, data: dict[str, Any], label: str, extra: dict[str, Any]
     """Do one job here; the reply: ``{"ok": True, ...}`` or ``{"ok": False, "error": line}``."""
     from cdm_arm.errors import CdmArmError, SimulationDiverged
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # said once by the server when it loaded the file
@@ -119,7 +121,8 @@ def run_job(kind: str, data: dict[str, Any], label: str, extra: dict[str, Any]
             run.metrics = metrics | {"meta": run.metrics.get("meta", {}), "dt": result.dt,
                                      "duration": result.duration}
             return {"ok": True, "run": run, "metrics": metrics, "diverged": note,
-                    "worker_s": time.perf_counter() - t0}
+                    "worker_s": time.perf_counter() - t0,
+                    "worker_cpu_s": time.process_time() - c0}
     except CdmArmError as exc:
         return {"ok": False, "error": str(exc).splitlines()[0] if str(exc) else repr(exc)}
     except Exception as exc:  # a bug, not an input: still one line in the page
@@ -180,11 +183,15 @@ def _warm_up(data: dict[str, Any], labels: list[str]) -> None:
         run_job("run", short, label, {})
 
 
-def _worker_main(conn: Any, data: dict[str, Any], labels: list[str]) -> None:
+def _worker_main(conn: Any, data: dict[str, Any], labels: list[str], nice: int) -> None:
     """A worker: warm up, say "ready", then answer jobs until the pipe closes."""
+    import os
+
     from cdm_arm.batch import _worker_init
 
     _worker_init()  # SIGTERM kills it, Ctrl-C is the parent's, dies with its parent
+    if nice:
+        os.nice(nice)
     _warm_up(data, labels)
     conn.send(("ready", None))
     while True:
@@ -195,14 +202,8 @@ def _worker_main(conn: Any, data: dict[str, Any], labels: list[str]) -> None:
         if msg is None:
             return
         job_id, kind, job_data, label, extra = msg
-        reply = run_job(kind, job_data, label, extra)
-        if kind == "run" and reply["ok"]:  # the run first, then the windows of its gains
-            conn.send(("done", (job_id, reply)))
-            reply = run_job("windows", job_data, label, extra)
-            conn.send(("after", (job_id, reply)))
-        else:
-            conn.send(("done", (job_id, reply)))
-            conn.send(("after", (job_id, None)))
+        conn.send(("done", (job_id, run_job(kind, job_data, label, extra))))
+        conn.send(("after", (job_id, None)))
 
 
 # ---------------------------------------------------------------------- in the server
@@ -222,9 +223,12 @@ class WarmPool:
         data: The scenario's tables (for the workers' warm-up).
         labels: Controller labels to warm up.
         size: Worker processes (default 2).
+        nice: Niceness added to the workers (a pool for work off the critical path).
     """
 
-    def __init__(self, data: dict[str, Any], labels: list[str], size: int = 2) -> None:
+    def __init__(self, data: dict[str, Any], labels: list[str], size: int = 2,
+                 nice: int = 0) -> None:
+        self._nice = int(nice)
         self._ctx = mp.get_context("spawn")
         self._warm = dict(data)
         self._labels = list(labels)
@@ -241,21 +245,29 @@ class WarmPool:
         #: Workers that died before they were ready, and what that means for the page.
         self.failed = 0
         self.error: str | None = None
-        for _ in range(self._size):
-            self._spawn()
+        self._threads = [threading.Thread(target=self._slot, daemon=True,
+                                          name="tune-worker-slot") for _ in range(self._size)]
+        for t in self._threads:
+            t.start()
 
     # ------------------------------------------------------------------ workers
-    def _spawn(self) -> None:
-        parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker_main, args=(child, self._warm, self._labels),
-                                 daemon=True, name="cdm-arm-tune-worker")
-        proc.start()
-        child.close()
-        w = _Worker(proc, parent)
-        with self._lock:
-            self._workers.append(w)
-        threading.Thread(target=self._read, args=(w,), daemon=True,
-                         name="tune-worker-reader").start()
+    def _slot(self) -> None:
+        """One worker at a time, replaced when it dies, until the pool closes. The worker is
+        started from this thread, which lives as long as the pool: a worker dies with the
+        thread that started it (``PR_SET_PDEATHSIG``, see :mod:`cdm_arm.batch`)."""
+        while True:
+            with self._lock:
+                if self._closed or self.failed >= 3:
+                    return
+                parent, child = self._ctx.Pipe()
+                proc = self._ctx.Process(target=_worker_main,
+                                         args=(child, self._warm, self._labels, self._nice),
+                                         daemon=True, name="cdm-arm-tune-worker")
+                proc.start()  # under the lock: close() kills it, never misses it
+                child.close()
+                w = _Worker(proc, parent)
+                self._workers.append(w)
+            self._read(w)
 
     def _read(self, w: _Worker) -> None:
         while True:
@@ -289,12 +301,10 @@ class WarmPool:
             if w in self._workers:
                 self._workers.remove(w)
             lost, w.job = w.job, None
-            if not w.ready and not w.killed:  # died before its warm-up ended: do not loop
+            if not w.ready and not w.killed and not self._closed:  # do not loop on it
                 self.failed += 1
                 self.error = (f"a tune worker process exited during its warm-up (exit code "
                               f"{w.proc.exitcode})")
-            if not self._closed and self.failed < 3:
-                self._spawn()
         w.proc.join(1.0)
         if lost is not None and not lost.cancelled:
             lost.done({"ok": False, "error": "the worker process died during the run "
@@ -373,8 +383,11 @@ class WarmPool:
         with self._lock:
             self._closed = True
             workers = list(self._workers)
-        for w in workers:
-            w.proc.kill()
+            for w in workers:
+                w.proc.kill()
         for w in workers:
             w.proc.join(2.0)
+        for t in self._threads:
+            t.join(2.0)
+        for w in workers:
             w.conn.close()

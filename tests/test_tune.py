@@ -296,13 +296,16 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         assert "astmftsm: ENVELOPE VIOLATED" in text
         assert "M_bar 0.01 of wrist_3_joint is outside its stable window [0.00047, 0.0025]" \
             in text
+        assert "wrist_3_joint [0.00047, 0.0025] ⚠" in text  # the range, in the gains' tab
+        assert "wrist_2_joint [0.007, 0.036];" in text
         latency = change(tab, "M_bar · wrist_3_joint", 0.0012, 1, tune)
         print(f"UR5, change to updated plots in the browser: {latency:.3f} s (page: "
               f"{page.latency:.3f} s, worker {page.worker_s:.3f} s)")
         assert latency < 2.0
         tab.get_by_text("astmftsm: envelope kept").first.wait_for(timeout=TIMEOUT_MS)
-        wait_until(lambda: "outside its stable window" not in body(tab),
-                   "the window warning stayed")
+        wait_until(lambda: "outside its stable window" not in body(tab)
+                   and "wrist_3_joint [0.00047, 0.0025]" in body(tab)
+                   and "0.0025] ⚠" not in body(tab), "the window warning stayed")
 
         # Bad input: NaN typed in a list field is refused with one line, nothing runs.
         tab.get_by_role("tab", name="scenario").click()
@@ -340,29 +343,43 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
 
 
 # ---------------------------------------------------------------------- no browser
-def test_pool_kills_a_stale_run() -> None:
-    """A job of the same key cancels a running one by killing its worker: its reply never
-    comes, the newer one does, and the pool is back to its warm workers."""
+def test_pool_cancels_stale_runs() -> None:
+    """A job of the same key cancels a running one: its reply never comes, the newer one
+    does. A run that would go on longer than a worker takes to start (unknown: the first of
+    its kind) is killed with its worker, which is replaced; one about to finish is left to
+    finish unseen."""
     scenario = load_scenario(PAPER)
     data = dict(scenario.data, arm=scenario.arm)
+    long = dict(data, duration=60.0)  # the stale runs: long enough to be caught running
     pool = WarmPool(data, ["tdc"], size=2)
     try:
         wait_until(lambda: pool.ready() == 2, "workers not ready")
         replies: dict[str, Any] = {}
-        stale = pool.submit(Job(("p", "tdc"), "run", data, "tdc",
-                                lambda r: replies.setdefault("stale", r)))
-        wait_until(lambda: stale.phase == "running", "the first job did not start")
+
+        def stale_then_fresh(name: str) -> Job:
+            stale = pool.submit(Job(("p", "tdc"), "run", long, "tdc",
+                                    lambda r: replies.setdefault(f"stale {name}", r)))
+            wait_until(lambda: stale.phase == "running", "the first job did not start")
+            fresh = pool.submit(Job(("p", "tdc"), "run", data, "tdc",
+                                    lambda r: replies.setdefault(f"fresh {name}", r)))
+            wait_until(lambda: f"fresh {name}" in replies, "the newer job gave no reply")
+            assert replies[f"fresh {name}"]["ok"] and not fresh.cancelled
+            assert stale.cancelled and stale.id in pool.cancelled_ids
+            return stale
+
         pids = pool.pids()
-        fresh = pool.submit(Job(("p", "tdc"), "run", data, "tdc",
-                                lambda r: replies.setdefault("fresh", r)))
-        wait_until(lambda: "fresh" in replies, "the newer job gave no reply")
-        assert replies["fresh"]["ok"] and "stale" not in replies
-        assert stale.cancelled and stale.id in pool.cancelled_ids and not fresh.cancelled
-        assert pool.killed == 1
+        stale_then_fresh("killed")  # no run of its kind yet: its duration is unknown
+        assert (pool.killed, pool.abandoned) == (1, 0)
         wait_until(lambda: pool.ready() == 2, "no replacement worker")
         assert len(set(pids) - set(pool.pids())) == 1  # the stale job's worker is gone
-        time.sleep(0.5)
-        assert "stale" not in replies
+
+        pids = pool.pids()  # a run is now known to take less than kill_after (set long here,
+        pool.kill_after = 60.0  # whatever the load): left to finish
+        stale = stale_then_fresh("left")
+        assert (pool.killed, pool.abandoned) == (1, 1) and pool.pids() == pids
+        wait_until(lambda: stale.phase == "after" and pool.busy() == 0, "it never finished")
+        assert not any(k.startswith("stale") for k in replies)
+        assert pool.cancelled == 2
     finally:
         pool.close()
 

@@ -206,6 +206,7 @@ class TunePage:
                               client=client)
         self._fields: list[tuple[Knob, Any]] = []
         self._timers: dict[str, threading.Timer] = {}
+        self._window_md: dict[str, Any] = {}
         with client.atomic():
             self._build()
 
@@ -218,6 +219,7 @@ class TunePage:
             tabs = gui.add_tab_group()
             for label in self.tune.labels:
                 with tabs.add_tab(label):
+                    self._window_md[label] = gui.add_markdown(self._windows_text(label))
                     for knob in self.settings.controller_knobs(label):
                         self._add_field(knob)
             with tabs.add_tab("scenario"):
@@ -350,8 +352,24 @@ class TunePage:
                 return
             if reply.get("windows") is not None:
                 self.settings.windows[label] = reply["windows"]
+                self._window_md[label].content = self._windows_text(label)
             if not self.pending:
                 self._status_md.content = self._status_text()
+
+    def _windows_text(self, label: str) -> str:
+        """The range of M̄ per joint from the stability analysis, for the gains now set."""
+        windows = self.settings.windows.get(label)
+        if not windows:
+            return ("<small>ranges: half a decade either side of each value (no stability "
+                    "analysis for this controller)</small>")
+        cells = []
+        for w in windows:
+            win = w["window"]
+            inside = win is not None and win[0] <= w["M_bar"] <= win[1]
+            text = "none" if win is None else f"[{win[0]:.2g}, {win[1]:.2g}]"
+            cells.append(f"{w['joint']} {text}" + ("" if inside else " ⚠"))
+        return ("<small>stable window of M_bar per joint (cdm_arm.tuning, for these gains; "
+                "⚠: M_bar outside it): " + "; ".join(cells) + "</small>")
 
     def _shown(self) -> list[Run]:
         runs = list(self.current.values())

@@ -5,8 +5,10 @@ A :class:`WarmPool` keeps ``size`` worker processes (``spawn``: the server has t
 worker loads the scenario once at start and runs it for a few control periods with every
 controller of the page (:func:`_warm_up`), so the first real run pays no compilation or cache
 load. A job is keyed (page, controller label): submitting a job cancels the queued and
-running jobs of its key; a running one is cancelled by killing its worker (a compiled run
-cannot be interrupted), which the pool replaces by a fresh warm worker in the background.
+running jobs of its key. A cancelled job's reply is never delivered; a running one that
+would still take longer than a fresh worker needs to start is stopped by killing its worker
+(a compiled run cannot be interrupted), which the pool replaces by a new warm worker in the
+background; one about to finish is left to finish (typing "12" cancels the run of "1").
 
 Jobs (:class:`Job`): ``"run"`` (one run of the scenario data with one controller: the run
 for the page and its metrics), ``"windows"`` (the stable windows of M̄ of its gains,
@@ -20,6 +22,7 @@ text), never as tracebacks.
 from __future__ import annotations
 
 import itertools
+import math
 import multiprocessing as mp
 import threading
 import time
@@ -33,6 +36,8 @@ __all__ = ["Job", "WarmPool", "run_job"]
 
 #: Control periods of each controller's warm-up run.
 WARM_UP_STEPS = 20
+#: Default :attr:`WarmPool.kill_after` [s].
+KILL_AFTER = 1.0
 
 
 @dataclass
@@ -61,6 +66,7 @@ class Job:
     phase: str = "queued"
     cancelled: bool = False
     submitted: float = 0.0
+    started: float = 0.0
 
 
 # ---------------------------------------------------------------------- in the worker
@@ -238,10 +244,16 @@ class WarmPool:
         self._workers: list[_Worker] = []
         self._ids = itertools.count(1)
         self._closed = False
-        #: Jobs cancelled (queued or running) and workers killed to cancel a running job.
+        #: Jobs cancelled (queued or running), and running ones stopped by killing their worker.
         self.cancelled = 0
         self.killed = 0
         self.cancelled_ids: list[int] = []
+        #: Running jobs cancelled by killing their worker, and left to finish unseen.
+        self.abandoned = 0
+        #: A cancelled running job is killed when it would run longer than this [s]: about
+        #: what a replacement worker takes to start and warm up (0.9-1.4 s measured here).
+        self.kill_after = KILL_AFTER
+        self._took: dict[tuple[str, str], float] = {}
         #: Workers that died before they were ready, and what that means for the page.
         self.failed = 0
         self.error: str | None = None
@@ -284,6 +296,7 @@ class WarmPool:
                     job = w.job if w.job is not None and w.job.id == job_id else None
                     if job is not None:
                         job.phase = "after"  # cancelling it now needs no kill
+                        self._took[(job.kind, job.key[1])] = time.monotonic() - job.started
                         call = None if job.cancelled else job.done
                 else:  # "after": the worker is free again
                     job_id, reply = payload
@@ -319,6 +332,7 @@ class WarmPool:
                     job = self._queue.popleft()
                     w.job = job
                     job.phase = "running"
+                    job.started = time.monotonic()
                     try:
                         w.conn.send((job.id, job.kind, job.data, job.label, job.extra))
                     except (OSError, ValueError):
@@ -327,8 +341,7 @@ class WarmPool:
 
     # ------------------------------------------------------------------ jobs
     def submit(self, job: Job) -> Job:
-        """Queue ``job``; cancel the queued and running jobs of its key (a running one by
-        killing its worker)."""
+        """Queue ``job``; cancel the queued and running jobs of its key (:meth:`cancel`)."""
         with self._lock:
             job.id = next(self._ids)
             job.submitted = time.monotonic()
@@ -338,7 +351,12 @@ class WarmPool:
         return job
 
     def cancel(self, key: tuple[Any, str] | None = None, page: Any = None) -> int:
-        """Cancel the jobs of ``key`` (or of every key of ``page``); returns how many."""
+        """Cancel the jobs of ``key`` (or of every key of ``page``); returns how many.
+
+        A queued job is dropped. A running one never delivers its reply; its worker is
+        killed (and replaced) when the job would still take more than :attr:`kill_after`
+        seconds by the last run of its kind and label (unknown: killed), else left to
+        finish (a replacement worker would take longer to start)."""
         def hit(j: Job) -> bool:
             return j.key == key if page is None else j.key[0] == page
 
@@ -349,18 +367,23 @@ class WarmPool:
                 j.cancelled = True
                 self.cancelled_ids.append(j.id)
                 n += 1
+            now = time.monotonic()
             for w in self._workers:
-                if w.job is not None and hit(w.job) and not w.job.cancelled \
-                        and w.job.phase == "after":  # its run is done: no kill
-                    w.job.cancelled = True
+                job = w.job
+                if job is None or not hit(job) or job.cancelled or w.killed:
                     continue
-                if w.job is not None and hit(w.job) and not w.killed:
-                    w.job.cancelled = True
-                    self.cancelled_ids.append(w.job.id)
-                    w.killed = True
+                job.cancelled = True
+                if job.phase == "after":  # its run is done: nothing to stop
+                    continue
+                self.cancelled_ids.append(job.id)
+                n += 1
+                took = self._took.get((job.kind, job.key[1]), math.inf)
+                if took - (now - job.started) > self.kill_after:
+                    w.killed = True  # a replacement starts faster than it would finish
                     self.killed += 1
-                    n += 1
                     w.proc.kill()
+                else:
+                    self.abandoned += 1  # about to finish: its reply is dropped
             self.cancelled += n
         return n
 

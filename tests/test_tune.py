@@ -298,6 +298,7 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
             in text
         assert "wrist_3_joint [0.00047, 0.0025] ⚠" in text  # the range, in the gains' tab
         assert "wrist_2_joint [0.007, 0.036];" in text
+        assert "No k1 is stable with these M_bar (k1_ceiling = 0)" in text
         latency = change(tab, "M_bar · wrist_3_joint", 0.0012, 1, tune)
         print(f"UR5, change to updated plots in the browser: {latency:.3f} s (page: "
               f"{page.latency:.3f} s, worker {page.worker_s:.3f} s)")
@@ -305,7 +306,8 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         tab.get_by_text("astmftsm: envelope kept").first.wait_for(timeout=TIMEOUT_MS)
         wait_until(lambda: "outside its stable window" not in body(tab)
                    and "wrist_3_joint [0.00047, 0.0025]" in body(tab)
-                   and "0.0025] ⚠" not in body(tab), "the window warning stayed")
+                   and "0.0025] ⚠" not in body(tab) and "k1 stable up to" in body(tab),
+                   "the window warning stayed")
 
         # Bad input: NaN typed in a list field is refused with one line, nothing runs.
         tab.get_by_role("tab", name="scenario").click()

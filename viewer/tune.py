@@ -181,6 +181,7 @@ class TunePage:
         self.settings.data = copy.deepcopy(tune.settings.data)
         self.settings.original = copy.deepcopy(tune.settings.original)
         self.settings.windows = dict(tune.settings.windows)
+        self.settings.k1_ceiling = dict(tune.settings.k1_ceiling)
         self._good = copy.deepcopy(self.settings.data)
         self.current: dict[str, Run] = {k: tune.first[k]["run"] for k in tune.labels}
         self.metrics: dict[str, dict[str, Any]] = {k: tune.first[k]["metrics"]
@@ -352,6 +353,7 @@ class TunePage:
                 return
             if reply.get("windows") is not None:
                 self.settings.windows[label] = reply["windows"]
+                self.settings.k1_ceiling[label] = reply.get("k1_ceiling")
                 self._window_md[label].content = self._windows_text(label)
             if not self.pending:
                 self._status_md.content = self._status_text()
@@ -368,8 +370,14 @@ class TunePage:
             inside = win is not None and win[0] <= w["M_bar"] <= win[1]
             text = "none" if win is None else f"[{win[0]:.2g}, {win[1]:.2g}]"
             cells.append(f"{w['joint']} {text}" + ("" if inside else " ⚠"))
-        return ("<small>stable window of M_bar per joint (cdm_arm.tuning, for these gains; "
-                "⚠: M_bar outside it): " + "; ".join(cells) + "</small>")
+        text = ("stable window of M_bar per joint (cdm_arm.tuning, for these gains; ⚠: M_bar "
+                "outside it): " + "; ".join(cells))
+        ceiling = self.settings.k1_ceiling.get(label)
+        if ceiling is not None:
+            text += (f". k1 stable up to {ceiling:.3g} (k1_ceiling: the linearised law with k1 "
+                     "held; k1_init and k1's growth should stay below it)" if ceiling > 0 else
+                     ". No k1 is stable with these M_bar (k1_ceiling = 0)")
+        return f"<small>{text}</small>"
 
     def _shown(self) -> list[Run]:
         runs = list(self.current.values())
@@ -444,9 +452,12 @@ class TunePage:
                 k, n = reply["kept"], reply["runs"]
                 s = reply["spread"]
                 text = (f"sweep of **{label}** around here: envelope kept in **{k} / {n}** "
-                        f"runs ({100.0 * k / n:.1f} %); gains of cdm_arm.tuning and the "
-                        f"disturbance amplitude x [{1 / s:.2f}, {s:.2f}], payload +0..{s - 1:.2f}"
-                        f" kg; {time.monotonic() - t0:.1f} s")
+                        f"runs ({100.0 * k / n:.1f} %); its tunable gains and the "
+                        f"disturbance amplitude x [{1 / s:.2f}, {s:.2f}], payload "
+                        f"{reply['payload']:g} + 0..{s - 1:.2f} kg; "
+                        f"{time.monotonic() - t0:.1f} s")
+                if reply["left_out"]:
+                    text += "; not in the batch: " + ", ".join(reply["left_out"])
             with self._lock:
                 self.sweep_text = text
                 if not self._closed:

@@ -93,6 +93,8 @@ class TuneSettings:
         self.pinned: dict[str, list[str]] = {}
         self.kinds: dict[str, str] = {}
         self.windows: dict[str, list[dict[str, Any]] | None] = {}
+        #: The critical k1 of the adaptive laws (``None``: not one of them).
+        self.k1_ceiling: dict[str, float | None] = {}
         for label in self.labels:
             gains = table.setdefault(label, {})
             kind = gains.get("type", label)
@@ -105,6 +107,7 @@ class TuneSettings:
                 self.pinned[label] = auto
             if kind in TUNABLE:
                 self.windows[label] = scenario.check_gains(label)[0].describe()["joints"]
+                self.k1_ceiling[label] = k1_ceiling_of(scenario, label)
         self.data = data
         self.original = copy.deepcopy(data)
         self.check(data)
@@ -354,6 +357,21 @@ class TuneSettings:
         except OSError as exc:
             raise TuneError(f"save: {p}: {exc.strerror or exc}") from exc
         return p
+
+
+def k1_ceiling_of(scenario: Scenario, label: str) -> float | None:
+    """For AST-MFTSM and its robust variant, the largest k1 at which the linearised law with
+    k1 held is stable on every joint (:func:`cdm_arm.control.astmftsm_robust.k1_ceiling`;
+    0: none is); ``None`` for the other controllers."""
+    from cdm_arm.control.astmftsm_robust import k1_ceiling
+
+    table = scenario.data.get("controllers", {}).get(label, {})
+    kind = table.get("type", label)
+    if kind not in ("astmftsm", "astmftsm_robust"):
+        return None
+    gains = controller_class(kind).gains_class().as_dict() | {
+        k: v for k, v in table.items() if k != "type" and not is_auto(v)}
+    return float(k1_ceiling(scenario.run_model(), gains))
 
 
 def _window(w: dict[str, Any]) -> str:

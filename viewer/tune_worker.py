@@ -113,7 +113,10 @@ def run_job(kind: str, data: dict[str, Any], label: str, extra: dict[str, Any]
                         "worker_s": time.perf_counter() - t0}
             scenario.validate()
             if kind == "windows":
-                return {"ok": True, "windows": _windows(scenario, label)}
+                from viewer.tune_settings import k1_ceiling_of
+
+                return {"ok": True, "windows": _windows(scenario, label),
+                        "k1_ceiling": k1_ceiling_of(scenario, label)}
             from cdm_arm.scenario import run_scenario
             from viewer.data import run_from_result
 
@@ -138,7 +141,10 @@ def run_job(kind: str, data: dict[str, Any], label: str, extra: dict[str, Any]
 def _sweep(scenario: Any, label: str, extra: dict[str, Any]) -> dict[str, Any]:
     """``runs`` variations around the scenario: every tunable gain of ``label`` and the
     disturbance amplitude scaled by log-uniform factors within ``spread`` (e.g. 1.25:
-    [0.8, 1.25]), the payload moved by up to ``spread - 1`` of 1 kg; the envelope-kept rate."""
+    [0.8, 1.25]), the payload (the scenario's, from t = 0) plus up to ``spread - 1`` kg, the
+    scenario's encoder noise and seed kept; the envelope-kept rate. The batch runs the
+    variations of :class:`cdm_arm.batch.Variation` only: the scenario's other faults are
+    left out (named in ``left_out``)."""
     import numpy as np
 
     from cdm_arm.batch import Variation, simulate_batch
@@ -157,8 +163,12 @@ def _sweep(scenario: Any, label: str, extra: dict[str, Any]) -> dict[str, Any]:
     gains = dict(scenario.data.get("controllers", {}).get(label, {}))
     n = scenario.build_arm().n_joints
     dist = scenario.build_disturbance(n)
-    base_payload = 0.0
-    pc = scenario.data.get("faults", {}).get("payload_change")
+    faults = scenario.build_faults()
+    base = float(faults.payload_change[1]) if faults.payload_change else 0.0
+    left_out = [k for k in ("torque_limit", "stiffness_drop", "dropped_samples",
+                            "delayed_samples") if getattr(faults, k)]
+    if faults.payload_change and faults.payload_change[0] > 0:
+        left_out.append("payload_change's time (the payload is there from t = 0)")
     variations = []
     for _ in range(runs):
         g = {}
@@ -169,14 +179,15 @@ def _sweep(scenario: Any, label: str, extra: dict[str, Any]) -> dict[str, Any]:
         amp = None
         if isinstance(dist, CosineDisturbance):
             amp = (dist.amplitude * np.exp(rng.uniform(-1, 1) * np.log(spread))).tolist()
-        payload = max(0.0, base_payload + rng.uniform(0, spread - 1.0))
-        variations.append(Variation(payload=payload if pc is None else 0.0, gains=g,
-                                    disturbance_amplitude=amp))
+        variations.append(Variation(payload=base + rng.uniform(0, spread - 1.0), gains=g,
+                                    disturbance_amplitude=amp, noise_std=faults.noise_std,
+                                    seed=faults.seed))
     t0 = time.perf_counter()
     rows = simulate_batch(scenario, label, variations, executor=None, progress=False)
     kept = sum(1 for r in rows if r.get("envelope_violation") is None
                and r.get("diverged") is None)
-    return {"runs": runs, "kept": kept, "spread": spread, "batch_s": time.perf_counter() - t0}
+    return {"runs": runs, "kept": kept, "spread": spread, "payload": base,
+            "left_out": left_out, "batch_s": time.perf_counter() - t0}
 
 
 def _warm_up(data: dict[str, Any], labels: list[str]) -> None:

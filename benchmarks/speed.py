@@ -286,8 +286,10 @@ def single_runs(paper, cases) -> None:
 
 def batches(paper, args) -> None:
     duration = paper.duration if args.batch_duration is None else args.batch_duration
-    print(f"\n## batch aggregate RTF (paper case, {duration:g} s per run, astmftsm, process pool "
-          f"of {os.cpu_count()}); variations: robustness_2dof (payload, masses, cable, "
+    where = ("in this process (one engine call)" if args.in_process
+             else f"process pool of {os.cpu_count()}")
+    print(f"\n## batch aggregate RTF (paper case, {duration:g} s per run, astmftsm, {where}); "
+          "variations: B copies of the paper case, robustness_2dof's (payload, masses, cable, "
           "disturbance, encoder noise, TDE delay) or the same without noise and delay")
     print(f"{'B':>6s} {'variations':11s} {'integrator':17s} {'wall s':>8s} {'sim s run':>10s} "
           f"{'full runs':>9s} {'aggregate RTF':>14s} {'µs/run-step':>12s} {'sub/period':>10s} "

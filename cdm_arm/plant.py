@@ -8,24 +8,36 @@ State x = [q, θ, q̇, θ̇] (each of shape ``(n,)``)::
 
 The cable makes the system stiff (poles near −5000 1/s on the paper's arm), so an explicit
 method at the 1 ms control period diverges. :meth:`FlexiblePlant.step` uses a linearly implicit
-Rosenbrock method with the *exact* Jacobian of the whole right-hand side: the cable, motor and
-friction terms analytically, the link terms from ``pinocchio.computeABADerivatives``
-(∂q̈/∂q, ∂q̈/∂q̇, M⁻¹). A Rosenbrock method keeps its order only with the exact Jacobian
-(SPEC section 8).
+Rosenbrock method with the Jacobian of the whole right-hand side: the cable, motor and friction
+terms analytically, the link terms from Pinocchio (∂q̈/∂q, ∂q̈/∂q̇ and M⁻¹ from
+``computeABADerivatives``). A Rosenbrock method keeps its order only with the exact Jacobian
+(SPEC section 8); a W-method keeps it with an approximate one.
 
-Methods (:data:`TABLEAUS`, measured in ``benchmarks/integrator_accuracy.py``): RODAS4 (Hairer &
-Wanner, 6 stages, order 4, L-stable and stiffly accurate; the default), RODAS3 (4 stages, 3
-evaluations, order 3), the W-methods ROS34PW2 and ROS3Pw, and Shampine's ROS4. Each has an
-embedded solution of lower order, whose difference is the local error estimate.
+Methods (:data:`TABLEAUS`, measured in ``benchmarks/integrator_accuracy.py``): the W-methods
+ROS34PW2 (Rang & Angermann: 4 stages, order 3, L-stable, stiffly accurate; the default) and
+ROS3Pw, RODAS4 (Hairer & Wanner, 6 stages, order 4, L-stable), RODAS3 (4 stages, 3 evaluations,
+order 3) and Shampine's ROS4. Each has an embedded solution of lower order, whose difference is
+the local error estimate.
+
+Jacobian reuse (W-methods, ``jacobian_reuse`` = N, default 50): the link derivatives ∂q̈/∂q,
+∂q̈/∂q̇ (the Coriolis and gravity terms: not stiff) serve up to N steps; every step still
+evaluates M⁻¹ at its start (``aba`` then ``computeMinverse``, which reuses that ABA: nearly
+free) and the cable and friction slopes, the stiff terms. A rejected sub-step whose derivatives
+are older than its start renews them. Reusing M⁻¹ as well loses 1e-6 rad unseen by the error
+estimate (the benchmark's second table), so it is not reused.
 
 Two modes. Fixed steps (``substeps=k``): k equal steps per control period. Error-controlled
 (``substeps=None``): inside each period (inputs held) sub-steps are accepted or rejected on the
 embedded error estimate against ``rtol``/``atol`` (:class:`StepControl`), with the usual
-step-size rule; each period starts with a whole-period step, so a step depends on
-(state, inputs, dt) only. On the paper's arm with its Coulomb friction and the paper's
+step-size rule; the first sub-step of a period is the size the last period's first sub-step
+proposed (the inputs change at a period's start, so that sub-step is the hard one), the whole
+period at the start. What is kept between periods (:class:`_StepMemory`) serves only a step
+that starts where the last one ended; a step from any other state is a function of
+(state, inputs, dt) alone. On the paper's arm with its Coulomb friction and the paper's
 disturbance switched on at t = 0 (the arm at rest, on the steep F_c tanh(q̇/v_s)), one RODAS4
 step per period is 1.25e-5 rad off a DOP853 reference within 1.3 s, almost all of it made in
-the first period; the error control takes 7 sub-steps there and one in every later period.
+the first period; the error control takes several sub-steps there and one in nearly every
+later period.
 """
 
 from __future__ import annotations
@@ -41,7 +53,8 @@ from .arm import Arm
 from .errors import ModelError, SimulationDiverged, StepSizeTooSmall
 
 __all__ = ["FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
-           "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS"]
+           "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS",
+           "DEFAULT_JACOBIAN_REUSE"]
 
 #: A state entry or torque larger than this in magnitude is treated as divergence.
 DIVERGENCE_LIMIT = 1e10
@@ -256,8 +269,9 @@ class StepControl:
     A sub-step of size h is accepted when the RMS over the 4n state components of
     ``(x⁺ − x̂⁺) / (atol + rtol · max(|x|, |x⁺|))`` is at most 1 (x̂⁺ the embedded solution);
     the next size is h · min(max_growth, max(max_shrink, safety · err^(−1/(p̂+1)))), p̂ the
-    embedded order, and no growth right after a rejection. Each period starts with h = dt, so a
-    step depends on (state, inputs, dt) only.
+    embedded order, and no growth right after a rejection. A period starts with the size the
+    last period's first sub-step proposed (at most dt; dt for a step that does not continue
+    the last one).
 
     Attributes:
         rtol: Relative tolerance [-].
@@ -372,8 +386,8 @@ class FlexiblePlant:
 
     Args:
         arm: The arm (its Pinocchio model and :attr:`Arm.transmission`).
-        method: Rosenbrock tableau name (:data:`TABLEAUS`): ``"rodas4"`` (default),
-            ``"rodas3"``, ``"ros34pw2"``, ``"ros3pw"`` or ``"ros4"``.
+        method: Rosenbrock tableau name (:data:`TABLEAUS`): ``"ros34pw2"`` (default),
+            ``"ros3pw"``, ``"rodas4"``, ``"rodas3"`` or ``"ros4"``.
         substeps: Fixed-step mode: that many equal Rosenbrock steps per call of :meth:`step`
             (default 1). ``None``: error-controlled sub-steps (``control``).
         control: Tolerances and step-size rules of the error-controlled mode (default
@@ -383,6 +397,9 @@ class FlexiblePlant:
             shim; the NumPy step where the shim is unavailable), ``"numpy"`` the NumPy
             reference (:meth:`step_info`, which the reference engine uses). Equal to
             round-off.
+        jacobian_reuse: Most steps the link derivatives of the Jacobian serve (W-methods
+            only; default :data:`DEFAULT_JACOBIAN_REUSE` for them, 0 for the others: an exact
+            Jacobian every step).
     """
 
     def __init__(self, arm: Arm, method: str = DEFAULT_METHOD,

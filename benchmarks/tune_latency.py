@@ -1,6 +1,6 @@
 """Change-to-plot latency of ``cdm-arm tune`` in headless Chromium, and what a warm worker buys.
 
-    .venv/bin/python benchmarks/tune_latency.py [--changes 8]
+    .venv/bin/python benchmarks/tune_latency.py [--changes 8] [--screenshot docs/tune.png]
 
 For the paper case (AST-MFTSM) and the UR5 case (benchmarks/tune_ur5_failing.toml): a tune
 server, a headless Chromium tab, ``--changes`` gain changes typed into the page; for each,
@@ -75,10 +75,12 @@ def cold_run(path: Path, controller: str) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--changes", type=int, default=8)
+    parser.add_argument("--screenshot", metavar="PNG",
+                        help="save the UR5 page after its last change (docs/tune.png)")
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
-    from viewer.screenshot import CHROMIUM_ARGS, find_chromium
+    from viewer.screenshot import _HIDE_TOASTS, CHROMIUM_ARGS, find_chromium
     from viewer.tune import start_tune
 
     exe = find_chromium()
@@ -104,6 +106,13 @@ def main() -> int:
             field = tab.get_by_label(label, exact=True).first
             wall, shown, worker = [], [], []
             for k in range(args.changes + 1):
+                # From an idle page, as a user changes a value after looking at the last
+                # run (and as tests/test_tune.py measures): no run or analysis left, a frame
+                # of the 3D scene drawn.
+                while tune.pool.busy() or tune.analysis.busy() or page.view.scene_pending:
+                    time.sleep(0.02)
+                tab.evaluate("() => new Promise(r => requestAnimationFrame(() => "
+                             "requestAnimationFrame(() => r(true))))")
                 field.fill(str(values[k % len(values)]))
                 ms = tab.wait_for_function(f"window.__tuneShown['{k + 1}']", polling=50,
                                            timeout=120_000).json_value()
@@ -116,6 +125,10 @@ def main() -> int:
                       f"(reply after {page.reply_s:.3f} s, worker {page.worker_s:.3f} s, "
                       f"{page.worker_cpu_s:.3f} s CPU, "
                       f"drawing {page.draw_s:.3f} s)", flush=True)
+            if args.screenshot and "ur5" in name:
+                tab.add_style_tag(content=_HIDE_TOASTS)
+                time.sleep(2.0)  # the 3D scene's last frame
+                tab.screenshot(path=args.screenshot)
             browser.close()
         cold = cold_run(path, controller)
         print(f"{name:<22} {args.changes:>3}  {statistics.median(wall):>10.3f} / "

@@ -137,7 +137,9 @@ def wait_run(tab: Any, k: int) -> float:
 def settle(tab: Any, tune: TuneServer) -> None:
     """Until the page is idle: no run or window analysis left, a frame of the 3D scene drawn
     (what the last run's update asked of the browser is done)."""
-    wait_until(lambda: tune.pool.busy() == 0 and tune.analysis.busy() == 0, "still busy")
+    wait_until(lambda: tune.pool.busy() == 0 and tune.analysis.busy() == 0
+               and not any(page.view.scene_pending for page in list(tune.pages.values())),
+               "still busy")
     tab.evaluate("() => new Promise(r => requestAnimationFrame(() => "
                  "requestAnimationFrame(() => r(true))))")
 

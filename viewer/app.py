@@ -45,6 +45,8 @@ __all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free", "usage_of", 
 #: Playback frame rate [1/s] and the shortest period of plot-cursor updates while playing [s].
 FPS = 30.0
 PLOT_PERIOD = 0.25
+#: Delay [s] of the scene's update after the plots' in :meth:`ViewerApp.set_runs`.
+SCENE_DELAY = 0.1
 #: Points of each end-effector path drawn.
 PATH_POINTS = 2000
 
@@ -258,6 +260,7 @@ class ViewerApp:
         self._quiet = False  # set while the loop moves the slider itself
         self._replacing = False  # set while set_runs changes the run dropdown
         self._path_cache: dict[tuple, np.ndarray] = {}
+        self._scene_timer: threading.Timer | None = None
         self._last_plot = 0.0
         self._stop = threading.Event()
 
@@ -314,9 +317,14 @@ class ViewerApp:
         server.scene.add_grid("/grid", width=2.5 * size, height=2.5 * size, cell_size=cell,
                               section_size=cell * 5, position=(center[0], center[1], 0.0))
         camera = self.server.initial_camera if self._client is None else self._client.camera
-        camera.look_at = tuple(center)
+        # Position first: a client's camera keeps its orientation when moved, so a look_at
+        # set before would move with it.
         camera.position = tuple(center + size * np.array([0.45, -1.2, 0.45]))
-        camera.up = (0.0, 0.0, 1.0)
+        camera.look_at = tuple(center)
+        if self._client is None:
+            camera.up = (0.0, 0.0, 1.0)
+        else:
+            self._client.camera.up_direction = (0.0, 0.0, 1.0)
 
         server.scene.add_frame("/arm", show_axes=False)
         self._viser_arm = ViserUrdf(server, self._urdf, root_node_name="/arm")
@@ -521,6 +529,26 @@ class ViewerApp:
             if then is not None:
                 then()
             self.ui.flush()
+            # The scene a little later, so that the browser gets the plots as a batch of
+            # their own (one that also holds a scene change waits for a 3D frame).
+            if self._scene_timer is not None:
+                self._scene_timer.cancel()
+            self._scene_timer = threading.Timer(SCENE_DELAY, self._update_scene)
+            self._scene_timer.daemon = True
+            self._scene_timer.start()
+
+    @property
+    def scene_pending(self) -> bool:
+        """A scene update of :meth:`set_runs` is still to be sent."""
+        timer = self._scene_timer
+        return timer is not None and timer.is_alive()
+
+    def _update_scene(self) -> None:
+        """The end-effector paths and the arm of the runs shown (after :meth:`set_runs`)."""
+        with self._lock:
+            if self._stop.is_set():
+                return
+            runs = self.runs
             self._ee = [(self._path_of(r.q[self._path_rows(r)]),
                          self._path_of(r.q_ref[self._path_rows(r)])) for r in runs]
             with self.ui.atomic():
@@ -530,7 +558,7 @@ class ViewerApp:
                             h.remove()
                 self._add_paths()
                 self._update_visibility()
-            self._render(t, force_plots=False)
+            self._render(self._t, force_plots=False)
 
     def _path_of(self, q: np.ndarray) -> np.ndarray:
         """The end-effector path of the joint positions ``q`` (rows), remembered for the
@@ -702,6 +730,8 @@ class ViewerApp:
         if self._stop.is_set():
             return
         self._stop.set()
+        if self._scene_timer is not None:
+            self._scene_timer.cancel()
         self._thread.join(timeout=2.0)
         if self._client is None:
             self.server.stop()

@@ -89,6 +89,7 @@ class TuneServer:
         self.pool = WarmPool(self.settings.data, names, workers)
         #: The stable windows of each run's gains, off the critical path (niced).
         self.analysis = WarmPool(self.settings.data, [], 1, nice=ANALYSIS_NICE)
+        self.analysis.kill_after = float("inf")  # short jobs: a stale one finishes unseen
         self.pages: dict[int, TunePage] = {}
         self._lock = threading.Lock()
         self.server: viser.ViserServer | None = None
@@ -208,6 +209,8 @@ class TunePage:
         self._fields: list[tuple[Knob, Any]] = []
         self._timers: dict[str, threading.Timer] = {}
         self._window_md: dict[str, Any] = {}
+        self._failed = False  # a run of the change in progress was refused
+        self._before = (dict(self.current), dict(self.previous), dict(self.metrics))
         with client.atomic():
             self._build()
 
@@ -290,6 +293,8 @@ class TunePage:
                 return
             self._say("")
             self._change_t, self._change_labels = t_change, labels
+            self._failed = False
+            self._before = (dict(self.current), dict(self.previous), dict(self.metrics))
             self._submit(labels)
 
     def _submit(self, labels: list[str]) -> None:
@@ -313,6 +318,7 @@ class TunePage:
                 self._say(f"⚠ {reply['error']} (not applied: the runs shown keep the last "
                           "accepted settings)")
                 self.settings.data = copy.deepcopy(self._good)
+                self._failed = True
             else:
                 run: Run = reply["run"]
                 run.arm = self.tune.arm
@@ -333,6 +339,11 @@ class TunePage:
                     self._say(f"⚠ {label}: {reply['diverged']}")
             if self.pending:
                 self._status_md.content = self._status_text(running=True)
+                return
+            if self._failed:  # a run refused the change: back to the runs before it
+                self._failed = False
+                self.current, self.previous, self.metrics = self._before
+                self._status_md.content = self._status_text()
                 return
             self._good = copy.deepcopy(self.settings.data)
             t_draw = time.monotonic()

@@ -239,10 +239,44 @@ def w_method(plant: FlexiblePlant, prob: Problem, refresh: int, tol: float):
     return (np.abs(np.array(qs) - prob.ref_q).max(), accepted, rejected, n_aba / K, n_der / K)
 
 
+def variants(arm, count: int, seed: int = 0) -> None:
+    """The default plant (and the same at rtol = atol = 1e-6) against DOP853 on ``count``
+    random 5 s open-loop problems with friction and a cosine disturbance."""
+    rng = np.random.default_rng(seed)
+    print(f"\n## {count} random open-loop problems (seed {seed}): q0, torque g(q0) + a sin(2π f "
+          "t), disturbance d cos(w t) drawn; swing = range of q over the run")
+    print(f"{'case':>4s} {'q0':>14s} {'a':>12s} {'f Hz':>5s} {'d':>5s} {'w':>5s} "
+          f"{'swing deg':>12s} {'default':>9s} {'sub/per':>7s} {'tol 1e-6':>9s} {'sub/per':>7s}")
+    for case in range(count):
+        q0 = np.array([rng.uniform(-2, 0), rng.uniform(-1, 1)])
+        amp = np.array([rng.uniform(0.5, 2.0), rng.uniform(0.1, 0.6)])
+        f, da, dw = rng.uniform(0.2, 1.5), rng.uniform(0.2, 1.0), rng.uniform(2, 12)
+        t = np.arange(round(DURATION / DT)) * DT
+        taus = arm.gravity(q0) + amp * np.sin(2 * np.pi * f * t)[:, None]
+        tds = da * np.cos(dw * t)[:, None] * np.ones(2)
+        x0 = FlexiblePlant(arm).equilibrium_state(q0).x
+        ref = integrate_reference(arm.model, arm.transmission, x0, taus, DT, tau_d=tds,
+                                  rtol=1e-11, atol=1e-12)
+        cols = []
+        for control in (None, StepControl(rtol=1e-6, atol=1e-6)):
+            plant = FlexiblePlant(arm, control=control)
+            r = plant.rollout(plant.equilibrium_state(q0), taus, DT, tds)
+            cols.append((np.abs(r.x[:, :2] - ref[:, :2]).max(), r.substeps / len(taus)))
+        swing = np.degrees(np.ptp(ref[:, :2], axis=0))
+        print(f"{case:4d} {np.array2string(q0, precision=2):>14s} "
+              f"{np.array2string(amp, precision=2):>12s} {f:5.2f} {da:5.2f} {dw:5.1f} "
+              f"{np.array2string(swing, precision=0):>12s} {cols[0][0]:9.2e} {cols[0][1]:7.2f} "
+              f"{cols[1][0]:9.2e} {cols[1][1]:7.2f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="first problem only, fewer rows")
     ap.add_argument("--no-w-study", action="store_true")
+    ap.add_argument("--variants", type=int, default=0, metavar="N",
+                    help="also N random open-loop problems like the first one (start, torque "
+                    "amplitude and frequency, disturbance amplitude and frequency drawn), at the "
+                    "default tolerance and at 1e-6")
     args = ap.parse_args()
     arm = load_arm(ROOT / "urdf" / "cable_arm_2dof.urdf")
     costs = call_costs(arm)
@@ -299,6 +333,8 @@ def main() -> None:
                 print(f"{prob.name:15s} {'rk4':9s} {f'x{sub}':9s} {'-':>5s} {label} "
                       f"{sub * len(prob.taus):9d} {sub:7d} {0:8d} {4.0 * sub:7.2f} {0.0:7.2f} "
                       f"{0.0:7.2f} {floor} {us:8.1f} {'-':>8s}")
+    if args.variants:
+        variants(arm, args.variants)
     if args.no_w_study:
         return
     prob = problems[0]

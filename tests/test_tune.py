@@ -301,6 +301,12 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         assert "wrist_3_joint [0.00047, 0.0025] ⚠" in text  # the range, in the gains' tab
         assert "wrist_2_joint [0.007, 0.036];" in text
         assert "No k1 is stable with these M_bar (k1_ceiling = 0)" in text
+        # Sweep around here (a small batch by simulate_batch): around the failing gains no
+        # variation keeps the envelope.
+        tab.get_by_label("Sweep runs", exact=True).fill("6")
+        wait_until(lambda: page._sweep_runs.value == 6, "the run count did not arrive")
+        tab.get_by_role("button", name="Sweep around here").click()
+        tab.get_by_text("envelope kept in 0 / 6 runs").first.wait_for(timeout=TIMEOUT_MS)
         latency = change(tab, "M_bar · wrist_3_joint", 0.0012, 1, tune)
         print(f"UR5, change to updated plots in the browser: {latency:.3f} s (page: "
               f"{page.latency:.3f} s, worker {page.worker_s:.3f} s)")
@@ -324,13 +330,10 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         assert page.runs_done == 1 and "Traceback" not in body(tab)
         assert page.settings.get(("envelope", "high", "a"))[0] == 0.2
 
-        # Sweep around here: a small batch, the envelope-kept rate shown.
-        tab.get_by_label("Sweep runs", exact=True).fill("6")
+        # Around the fixed gains every variation keeps it.
+        tab.get_by_role("tab", name="astmftsm").click()
         tab.get_by_role("button", name="Sweep around here").click()
-        tab.get_by_text(re.compile(r"envelope kept in \d+ / 6 runs")).first.wait_for(
-            timeout=TIMEOUT_MS)
-        kept = int(re.search(r"envelope kept in (\d+) / 6 runs", body(tab)).group(1))
-        assert 0 <= kept <= 6
+        tab.get_by_text("envelope kept in 6 / 6 runs").first.wait_for(timeout=TIMEOUT_MS)
 
         # Save, then `cdm-arm run` of the saved file reproduces the page's run.
         saved = tmp_path / "ur5_tuned.toml"

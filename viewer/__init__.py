@@ -7,6 +7,14 @@
     ...               # app.url, app.set_time(1.0), app.play()
     app.stop()
 
+``cdm-arm tune SCENARIO`` serves the tune page (:mod:`viewer.tune`): change a gain, see the
+run again::
+
+    from viewer import start_tune
+    tune = start_tune("benchmarks/paper_2dof.toml", ["astmftsm"], port=8080)
+    ...               # tune.url; tune.pages (one per browser tab)
+    tune.stop()
+
 The library ``cdm_arm`` never imports this package.
 """
 
@@ -14,7 +22,8 @@ from __future__ import annotations
 
 from .data import Run, ViewerError, load_runs
 
-__all__ = ["Run", "ViewerError", "load_runs", "start_viewer", "serve", "ViewerApp"]
+__all__ = ["Run", "ViewerError", "load_runs", "start_viewer", "serve", "ViewerApp",
+           "start_tune", "serve_tune"]
 
 
 def __getattr__(name: str):  # viser is imported only when the server is wanted
@@ -22,4 +31,8 @@ def __getattr__(name: str):  # viser is imported only when the server is wanted
         from . import app
 
         return getattr(app, name)
+    if name in ("start_tune", "serve_tune"):
+        from . import tune
+
+        return getattr(tune, name)
     raise AttributeError(name)

@@ -182,6 +182,9 @@ def main() -> None:
                     help="simulated seconds per batch run (default: the paper case's 20 s)")
     ap.add_argument("--skip-batch", action="store_true")
     ap.add_argument("--sizes", default="1,200")
+    ap.add_argument("--variations", default="copies,no noise,robustness",
+                    help="batch variation sets to run (comma-separated): copies (B copies of the "
+                    "paper case), no noise, robustness")
     ap.add_argument("--skip-single", action="store_true", help="batches only")
     ap.add_argument("--integrators-skip", default="",
                     help="with --in-process: integrator rows to leave out (comma-separated)")
@@ -310,6 +313,8 @@ def batches(paper, args) -> None:
                        progress=False)  # warm the workers
         for B in sizes:
             for vname, sw in (("copies", None), ("no noise", quiet), ("robustness", sweep)):
+                if vname not in args.variations.split(","):
+                    continue
                 vs = ([Variation(tag=i) for i in range(B)] if sw is None
                       else replace(sw, runs=B).variations("astmftsm"))
                 for iname, table in integrators.items():

@@ -323,16 +323,20 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _warn_if_public(args: argparse.Namespace, what: str) -> None:
+    """One line on stderr when a page is served beyond the loopback interface."""
+    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
+        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: {what}", file=sys.stderr)
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     try:
         from viewer.app import serve
     except ImportError as exc:
         raise UsageError(f"the viewer needs the 'viewer' extra (pip install 'cdm_arm[viewer]'):"
                          f" {exc}") from exc
-    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
-        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: the viewer has no "
-              "authentication, anyone who can reach this address sees the runs",
-              file=sys.stderr)
+    _warn_if_public(args, "the viewer has no authentication, anyone who can reach this "
+                    "address sees the runs")
     extra = {"package_dirs": args.package_dir} if args.package_dir else {}
     serve([Path(d) for d in args.dirs], host=args.host, port=args.port, **extra)
     return EXIT_OK
@@ -344,10 +348,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise UsageError(f"tune needs the 'viewer' extra (pip install 'cdm_arm[viewer]'): "
                          f"{exc}") from exc
-    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
-        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: the tune page has no "
-              "authentication, anyone who can reach this address can run and save scenarios",
-              file=sys.stderr)
+    _warn_if_public(args, "the tune page has no authentication, anyone who can reach this "
+                    "address can run and save scenarios")
     inputs_ok()
     serve_tune(args.scenario, args.controller, host=args.host, port=args.port,
                workers=args.workers)

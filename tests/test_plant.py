@@ -191,19 +191,22 @@ def test_w_method_converges_with_its_jacobian_reused(arm2: Arm, method: str) -> 
     errs, orders = observed_orders(arm2, plant_of)
     assert plants[-1].jacobian_reuse == DEFAULT_JACOBIAN_REUSE
     assert np.all(orders >= 1.7), (errs, orders)
-    assert plants[-1].jacobians <= 200 // DEFAULT_JACOBIAN_REUSE + 1  # 200 steps of 1 ms
+    # 200 steps of 1 ms: new link derivatives every DEFAULT_JACOBIAN_REUSE steps.
+    fresh = plants[-1].jacobians
+    assert 200 // DEFAULT_JACOBIAN_REUSE <= fresh <= 200 // DEFAULT_JACOBIAN_REUSE + 1
 
 
 class CountingJacobians(FlexiblePlant):
-    """The NumPy plant in fixed steps, counting its Jacobian evaluations."""
+    """The NumPy plant in fixed steps, counting the steps that evaluate the link derivatives
+    (the others reuse them)."""
 
     def __init__(self, arm: Arm, method: str) -> None:
         super().__init__(arm, method, substeps=1, backend="numpy")
         self.jacobians = 0
 
-    def jacobian(self, x, tau_m, tau_d):  # type: ignore[no-untyped-def]
-        self.jacobians += 1
-        return super().jacobian(x, tau_m, tau_d)
+    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+        self.jacobians += links is None
+        return super()._jacobian(x, tau_m, tau_d, links)
 
 
 class PerturbedJacobian(FlexiblePlant):

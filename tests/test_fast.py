@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-
 from cdm_arm.errors import SimulationDiverged, StepSizeTooSmall
 from cdm_arm.fast import sample_envelope, sample_reference, simulate_fast
 from cdm_arm.scenario import load_scenario

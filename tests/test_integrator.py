@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdm_arm import FlexiblePlant, ScenarioError, SimulationDiverged, load_scenario
+from cdm_arm import FlexiblePlant, PlantState, ScenarioError, SimulationDiverged, load_scenario
 from cdm_arm.engine import Element, Engine, simulate_fast
 from cdm_arm.errors import StepSizeTooSmall
 from cdm_arm.plant import StepControl
@@ -118,7 +118,7 @@ def test_memory_serves_only_a_continuing_step(arm2) -> None:
         again = plant.step(s0, taus[0], DT, tds[0])  # not a continuation: memory forgotten
         fresh = FlexiblePlant(arm2, backend=backend).step(s0, taus[0], DT, tds[0])
         np.testing.assert_array_equal(again.x, fresh.x)
-        later = PlantStateAt(s, 1.0)  # the same state at another time: not a continuation
+        later = PlantState(1.0, s.x)  # the same state at another time: not a continuation
         np.testing.assert_array_equal(plant.step(later, taus[5], DT, tds[5]).x,
                                       FlexiblePlant(arm2, backend=backend).step(
                                           later, taus[5], DT, tds[5]).x)
@@ -130,12 +130,6 @@ def test_memory_serves_only_a_continuing_step(arm2) -> None:
     # Every DEFAULT_JACOBIAN_REUSE accepted sub-steps, plus one after each rejected sub-step
     # that started from older derivatives.
     assert 250 // DEFAULT_JACOBIAN_REUSE <= counting.fresh <= 250 // DEFAULT_JACOBIAN_REUSE + 8
-
-
-def PlantStateAt(state, t: float):  # noqa: N802 - a constructor-like helper
-    from cdm_arm import PlantState
-
-    return PlantState(t, state.x)
 
 
 @pytest.mark.parametrize(("value", "match"), [(-1, "integer >= 0"), (2.5, "integer >= 0"),

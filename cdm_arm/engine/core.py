@@ -30,7 +30,6 @@ from ..plant import (
 from ..reference import Quintic
 from .bridge import PinocchioBridge
 from .layout import (
-    _J_MAX,
     _A_MARG,
     _E_ATOL,
     _E_EXP,
@@ -57,6 +56,7 @@ from .layout import (
     _H_SUB,
     _H_USEDTAB,
     _H_USEENV,
+    _J_MAX,
     _S_ACTIVE,
     _S_DSTEP,
     _S_VJ,
@@ -75,6 +75,7 @@ from .loop import (
 )
 from .pyperiod import PythonCallPeriod
 from .results import EngineResults
+from .rosenbrock import _jacobian_aged
 from .sampling import disturbance_params, sample_envelope, sample_reference
 
 __all__ = ["Element", "Engine"]
@@ -90,11 +91,6 @@ class Element:
     noise_std: Any = 0.0
     seed: int | None = None
     torque_limit: Any = None
-
-
-def _aged_py(jage: np.ndarray, b: int) -> None:
-    """A fixed step of element b was taken: its Jacobian ages (rosenbrock._jacobian_aged)."""
-    jage[b, 0] = 0 if jage[b, 0] >= jage[b, 1] else jage[b, 0] + 1
 
 
 class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
@@ -356,7 +352,7 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
                             minv(models[b], datas[b])
                     k_stage0(wf, wi, off, False)
                     for b in idx:
-                        _aged_py(jage, b)
+                        _jacobian_aged(b, True, jage)
                     for i in range(1, stages):
                         if new_eval[i]:
                             for pool, gq, gv, gt, ga in groups:

@@ -120,8 +120,8 @@ def _k_stage0(wf, wi, off, stepping):
             _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
             _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
             _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wi, off, _STRD, B, 2),
-            _v2(wf, off, _DFR, B, n), _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _TA, s, s), _v1(wf, off, _TM, s),
-            hdr[2], _v1(wf, off, _HB, B), n)
+            _v2(wf, off, _DFR, B, n), _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _TA, s, s),
+            _v1(wf, off, _TM, s), hdr[2], _v1(wf, off, _HB, B), n)
 
 
 @nb.njit(cache=True)

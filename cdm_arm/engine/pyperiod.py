@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import pinocchio as pin
 
-WORLD = pin.Convention.WORLD  # as the native shim and FlexiblePlant.derivative
-
 from .loop import _k_ec_decide, _k_ec_start, _k_stage, _k_stage0
+
+WORLD = pin.Convention.WORLD  # as the native shim and FlexiblePlant.derivative
 
 
 class PythonCallPeriod:

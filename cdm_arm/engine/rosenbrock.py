@@ -15,9 +15,6 @@ import math
 import numba as nb
 
 from .layout import (
-    _J_AGE,
-    _J_CARRY,
-    _J_MAX,
     _C_ACC,
     _C_MAX,
     _C_NOW,
@@ -31,6 +28,9 @@ from .layout import (
     _E_SHRINK,
     _F_DT,
     _F_DV,
+    _J_AGE,
+    _J_CARRY,
+    _J_MAX,
     _P_DM,
     _P_DS,
     _P_FC,
@@ -217,6 +217,21 @@ def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, 
 
 
 @nb.njit(cache=True, inline="always")
+def _stop(b, active, STAT, STATF, kind, idx, step, last, t, value):
+    """Element b stops with a divergence record: its kind (1 torque, 2 state, 3 error-control
+    floor), the index of the offending entry, the control step it happened in, the last
+    sample kept, the time and the offending value."""
+    active[b] = 0
+    STAT[b, _S_ACTIVE] = 0
+    STAT[b, _S_DKIND] = kind
+    STAT[b, _S_DIDX] = idx
+    STAT[b, _S_DSTEP] = step
+    STAT[b, _S_LAST] = last
+    STATF[b, _F_DT] = t
+    STATF[b, _F_DV] = value
+
+
+@nb.njit(cache=True, inline="always")
 def _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t_new, k, limit, n):
     """Divergence check of the new states (FlexiblePlant.step's rule); Pinocchio inputs for
     the next step's derivatives are prepared by the controller kernel. Returns the number of
@@ -230,14 +245,7 @@ def _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t_new, k, limit, n):
         for r in range(m):
             v = x[r]
             if not (abs(v) <= limit):  # non-finite or too large
-                active[b] = 0
-                STAT[b, _S_ACTIVE] = 0
-                STAT[b, _S_DKIND] = 2
-                STAT[b, _S_DIDX] = r
-                STAT[b, _S_DSTEP] = k + 1
-                STAT[b, _S_LAST] = k
-                STATF[b, _F_DT] = t_new
-                STATF[b, _F_DV] = v
+                _stop(b, active, STAT, STATF, 2, r, k + 1, k, t_new, v)
                 stopped += 1
                 break
     return stopped
@@ -342,14 +350,7 @@ def _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC, ECP, PP,
                 v = x[r]
                 if not (abs(v) <= limit):  # diverged inside the period
                     STEPM[b] = 0
-                    active[b] = 0
-                    STAT[b, _S_ACTIVE] = 0
-                    STAT[b, _S_DKIND] = 2
-                    STAT[b, _S_DIDX] = r
-                    STAT[b, _S_DSTEP] = k + 1
-                    STAT[b, _S_LAST] = k
-                    STATF[b, _F_DT] = t0 + DONE[b]
-                    STATF[b, _F_DV] = v
+                    _stop(b, active, STAT, STATF, 2, r, k + 1, k, t0 + DONE[b], v)
                     stopped += 1
                     break
             if STEPM[b] == 0:
@@ -362,14 +363,7 @@ def _ec_decide(STEPM, active, X, XN, KS, TM, TMH, HB, DONE, REJL, SUBC, ECP, PP,
             HB[b] = h * min(factor, 1.0)
             if HB[b] < min_step:
                 STEPM[b] = 0
-                active[b] = 0
-                STAT[b, _S_ACTIVE] = 0
-                STAT[b, _S_DKIND] = 3
-                STAT[b, _S_DIDX] = iworst
-                STAT[b, _S_DSTEP] = k + 1
-                STAT[b, _S_LAST] = k
-                STATF[b, _F_DT] = t0 + DONE[b]
-                STATF[b, _F_DV] = HB[b]
+                _stop(b, active, STAT, STATF, 3, iworst, k + 1, k, t0 + DONE[b], HB[b])
                 stopped += 1
                 continue
         _pin_inputs(x, PP[b], TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)

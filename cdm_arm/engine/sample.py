@@ -16,8 +16,6 @@ from .layout import (
     _A_SDT,
     _A_SE2,
     _A_ST2,
-    _F_DT,
-    _F_DV,
     _F_VB,
     _F_VE,
     _L_APPLIED,
@@ -30,9 +28,6 @@ from .layout import (
     _R_TAU,
     _R_TD,
     _S_ACTIVE,
-    _S_DIDX,
-    _S_DKIND,
-    _S_DSTEP,
     _S_LAST,
     _S_VJ,
     _S_VK,
@@ -43,7 +38,7 @@ from .layout import (
     _W_TAU,
 )
 from .pointers import _addr, _call_applied, _call_law
-from .rosenbrock import _pin_inputs
+from .rosenbrock import _pin_inputs, _stop
 
 
 @nb.njit(cache=True)
@@ -134,14 +129,7 @@ def _control(k, K, active, X, T, REF, ENV, uses_env, LAWFN, LP, LX, LSZ, dt, DIS
                     bad = j
                     break
             if bad >= 0:
-                active[b] = 0
-                STAT[b, _S_ACTIVE] = 0
-                STAT[b, _S_DKIND] = 1
-                STAT[b, _S_DIDX] = bad
-                STAT[b, _S_DSTEP] = k
-                STAT[b, _S_LAST] = max(k - 1, 0)
-                STATF[b, _F_DT] = t
-                STATF[b, _F_DV] = tau[bad]
+                _stop(b, active, STAT, STATF, 1, bad, k, max(k - 1, 0), t, tau[bad])
                 stopped += 1
                 continue
             if not dropped[k]:

@@ -18,9 +18,6 @@ from .. import native as _native
 from ..errors import SimulationDiverged, StepSizeTooSmall
 from ..plant import DIVERGENCE_LIMIT, FlexiblePlant
 from .layout import (
-    _J_AGE,
-    _J_CARRY,
-    _J_MAX,
     _ACCA,
     _ACCSEL,
     _ACTIVE,
@@ -43,6 +40,9 @@ from .layout import (
     _HB,
     _HDR,
     _IHDR,
+    _J_AGE,
+    _J_CARRY,
+    _J_MAX,
     _JAGE,
     _JW,
     _KS,

@@ -31,20 +31,6 @@ CASES = (  # scenario, controller, field, values typed in turn
 )
 
 
-#: The page records the time of each input event and, for each "run k shown:", the ms from
-#: it to that text entering the page (as tests/test_tune.py does).
-MARK_INPUT = """
-window.__tuneInput = NaN; window.__tuneShown = {};
-document.addEventListener('input', () => { window.__tuneInput = performance.now(); }, true);
-new MutationObserver((records) => {
-  const now = performance.now();
-  for (const r of records) {
-    const node = r.target.nodeType === 3 ? r.target.parentNode : r.target;
-    const m = node && node.textContent ? node.textContent.match(/run (\\d+) shown:/) : null;
-    if (m && !(m[1] in window.__tuneShown)) window.__tuneShown[m[1]] = now - window.__tuneInput;
-  }
-}).observe(document, {subtree: true, childList: true, characterData: true});
-"""
 
 
 def _cold(path: str, controller: str, queue: mp.Queue) -> None:
@@ -80,7 +66,7 @@ def main() -> int:
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
-    from viewer.screenshot import _HIDE_TOASTS, CHROMIUM_ARGS, find_chromium
+    from viewer.screenshot import _HIDE_TOASTS, CHROMIUM_ARGS, MARK_INPUT, find_chromium
     from viewer.tune import start_tune
 
     exe = find_chromium()

@@ -32,7 +32,7 @@ pytest.importorskip("playwright")
 from cdm_arm import cli  # noqa: E402
 from cdm_arm.scenario import load_scenario  # noqa: E402
 from viewer.plots import TimeGrid  # noqa: E402
-from viewer.screenshot import CHROMIUM_ARGS, find_chromium  # noqa: E402
+from viewer.screenshot import CHROMIUM_ARGS, MARK_INPUT, find_chromium  # noqa: E402
 from viewer.tune import TuneServer, start_tune  # noqa: E402
 from viewer.tune_settings import TuneError, TuneSettings  # noqa: E402
 from viewer.tune_worker import Job, WarmPool  # noqa: E402
@@ -43,21 +43,6 @@ PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
 UR5_FAILING = ROOT / "benchmarks" / "tune_ur5_failing.toml"
 SKIP_NO_CHROMIUM = "needs Debian's chromium (apt-get install chromium)"
 TIMEOUT_MS = 120_000  # generous: the machine is shared; latencies are asserted separately
-#: In the page: the time of the last input event, and for each "run k shown:" the
-#: milliseconds from it to the moment that text entered the page (a MutationObserver, so the
-#: measurement costs the page nothing while it waits).
-MARK_INPUT = """
-window.__tuneInput = NaN; window.__tuneShown = {};
-document.addEventListener('input', () => { window.__tuneInput = performance.now(); }, true);
-new MutationObserver((records) => {
-  const now = performance.now();
-  for (const r of records) {
-    const node = r.target.nodeType === 3 ? r.target.parentNode : r.target;
-    const m = node && node.textContent ? node.textContent.match(/run (\\d+) shown:/) : null;
-    if (m && !(m[1] in window.__tuneShown)) window.__tuneShown[m[1]] = now - window.__tuneInput;
-  }
-}).observe(document, {subtree: true, childList: true, characterData: true});
-"""
 
 
 # ---------------------------------------------------------------------- helpers

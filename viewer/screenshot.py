@@ -33,6 +33,23 @@ CHROMIUM_ARGS = ["--headless=new", "--use-angle=swiftshader", "--enable-unsafe-s
                  "--no-sandbox", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 
+#: An init script for `cdm-arm tune` pages (tests/test_tune.py, benchmarks/tune_latency.py).
+#: In the page: the time of the last input event, and for each "run k shown:" the milliseconds
+#: from it to the moment that text entered the page (a MutationObserver, so the measurement
+#: costs the page nothing while it waits).
+MARK_INPUT = """
+window.__tuneInput = NaN; window.__tuneShown = {};
+document.addEventListener('input', () => { window.__tuneInput = performance.now(); }, true);
+new MutationObserver((records) => {
+  const now = performance.now();
+  for (const r of records) {
+    const node = r.target.nodeType === 3 ? r.target.parentNode : r.target;
+    const m = node && node.textContent ? node.textContent.match(/run (\\d+) shown:/) : null;
+    if (m && !(m[1] in window.__tuneShown)) window.__tuneShown[m[1]] = now - window.__tuneInput;
+  }
+}).observe(document, {subtree: true, childList: true, characterData: true});
+"""
+
 #: Hides viser's "Software WebGL rendering detected" toast, which covers the scene.
 _HIDE_TOASTS = ".mantine-Notifications-root { display: none !important; }"
 

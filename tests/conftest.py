@@ -38,3 +38,29 @@ def panda() -> Arm:
 @pytest.fixture(scope="session", params=["cable_arm_2dof", "ur5", "panda"])
 def any_arm(request: pytest.FixtureRequest, arm2: Arm, ur5: Arm, panda: Arm) -> Arm:
     return {"cable_arm_2dof": arm2, "ur5": ur5, "panda": panda}[request.param]
+
+
+@pytest.fixture
+def no_simulation(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Records every simulation that starts (fused engine or reference loop): a test of an
+    input refused "before any work" asserts the list stays empty. This replaces the wall-clock
+    bound those tests once had (it failed on a loaded machine and proved nothing about work)."""
+    import importlib
+
+    core = importlib.import_module("cdm_arm.engine.core")
+    loop = importlib.import_module("cdm_arm.simulate")  # the package exports a same-named function
+
+    started: list[str] = []
+    run, simulate = core.Engine.run, loop.simulate
+
+    def engine_run(self, *a, **k):  # type: ignore[no-untyped-def]
+        started.append("engine")
+        return run(self, *a, **k)
+
+    def reference_run(*a, **k):  # type: ignore[no-untyped-def]
+        started.append("reference")
+        return simulate(*a, **k)
+
+    monkeypatch.setattr(core.Engine, "run", engine_run)
+    monkeypatch.setattr(loop, "simulate", reference_run)
+    return started

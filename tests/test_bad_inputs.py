@@ -8,7 +8,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -61,13 +60,13 @@ def test_case_raises_our_error(case: dict) -> None:
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c["file"])
-def test_case_through_the_cli(case: dict, capsys: pytest.CaptureFixture[str]) -> None:
+def test_case_through_the_cli(case: dict, capsys: pytest.CaptureFixture[str],
+                              no_simulation: list[str]) -> None:
     """`cdm-arm check` on every case (in this process: cli.main catches what it reports, so
     an escaping exception fails the test; real processes are run by the tests below)."""
-    t0 = time.perf_counter()
     code = cdm_arm.cli.main(cli_args(case))
     err = capsys.readouterr().err
-    assert time.perf_counter() - t0 < 5.0
+    assert no_simulation == []
     if case.get("expect") == "warning":
         assert code == 0, err
         for word in case["words"]:
@@ -107,14 +106,14 @@ def cli_in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int,
 @pytest.mark.parametrize("case", [c for c in CASES if c["feed"] == "scenario"],
                          ids=lambda c: c["file"])
 def test_scenario_case_through_run(case: dict, tmp_path: Path,
-                                   capsys: pytest.CaptureFixture[str]) -> None:
+                                   capsys: pytest.CaptureFixture[str],
+                                   no_simulation: list[str]) -> None:
     """`cdm-arm run` on every bad scenario: exit 2, one line naming the file, within seconds,
-    and no output folder created."""
+    no simulation started and no output folder created."""
     out = tmp_path / "out"
-    t0 = time.perf_counter()
     code, _, err = cli_in_process(capsys, "run", str(BAD / case["file"]), "--controller",
                                   "astmftsm", "--out", str(out), "--quiet")
-    assert time.perf_counter() - t0 < 5.0
+    assert no_simulation == []
     assert code == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and case["file"] in lines[0], lines
@@ -232,3 +231,14 @@ def test_memory_refusal_gives_a_way_out_that_fits() -> None:
     sc.check_memory(2, every)  # no error
     with pytest.raises(cdm_arm.ScenarioError):
         sc.check_memory(2, max(1, every // 4))
+
+
+def test_the_no_simulation_guard_sees_a_run(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                            no_simulation: list[str]) -> None:
+    """The guard the refusal tests rely on does record a run that starts (it could otherwise
+    pass by seeing nothing)."""
+    code, _, err = cli_in_process(capsys, "run", str(BAD.parent / "valid" / "envelope_none.toml"),
+                                  "--controller", "tdc", "--out", str(tmp_path / "o"),
+                                  "--quiet", "--no-plots")
+    assert code == 0, err
+    assert "engine" in no_simulation

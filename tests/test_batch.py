@@ -138,16 +138,15 @@ SWEEP_CASES = tomllib.loads((SWEEPS / "cases.toml").read_text())["case"]
 
 @pytest.mark.parametrize("case", SWEEP_CASES,
                          ids=lambda c: c["file"] + "".join(c["args"]).replace("--", "-"))
-def test_sweep_corpus_exits_2_one_line_nothing_written(case, tmp_path, capsys):
-    """Every bad sweep file or argument: exit 2, one line naming the key, at once, and no
-    output folder."""
+def test_sweep_corpus_exits_2_one_line_nothing_written(case, tmp_path, capsys, no_simulation):
+    """Every bad sweep file or argument: exit 2, one line naming the key, before any run
+    starts, and no output folder."""
     out = tmp_path / "out"
     args = ["sweep", str(SWEEPS / case["file"]), "--out", str(out), "--workers", "1",
             *case["args"]]
-    t0 = time.perf_counter()
     code = cli_main(args)
     err = capsys.readouterr().err
-    assert time.perf_counter() - t0 < 5.0
+    assert no_simulation == []
     assert code == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1, lines

@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import re
 import signal
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -48,6 +47,7 @@ from .control import CONTROLLERS, make_controller
 from .disturbance import CosineDisturbance, NoDisturbance
 from .engine import Element, Engine
 from .errors import ScenarioError, read_toml
+from .names import TEXT_MAX, BadName, check_text, md_escape, plain_name, shorten, slug
 from .outdir import OutDir, atomic_write, dumps
 from .scenario import Scenario, ctrl_gains, load_scenario
 
@@ -505,7 +505,6 @@ _FIELD_RANGE: dict[str, tuple[float, bool, bool]] = {
 }
 _SWEEP_KEYS = ("name", "description", "scenario", "controllers", "runs", "seed", "chunk_size",
                "sample", "gains")
-_FOLDER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
 def _is_number(x: object) -> bool:
@@ -570,15 +569,16 @@ def _check_distribution(spec: Any, key: str, source: Path,
 
 
 def _sweep_name(data: Mapping[str, Any], path: Path) -> str:
+    """The sweep's name (:func:`cdm_arm.names.plain_name`: it names the default output
+    folder); without one, the slug of the file's stem."""
     if "name" not in data:
-        stem = re.sub(r"[^A-Za-z0-9._+-]", "_", path.stem).lstrip("._") or "sweep"
-        return stem
+        return slug(path.stem) if path.stem else "sweep"
     name = data["name"]
-    if not (isinstance(name, str) and _FOLDER_NAME.match(name) and name not in (".", "..")):
-        raise ScenarioError(f"must be a plain folder name (letters, digits, ._+- and no '/' "
-                            f"or leading '.'): it names the output folder, got {name!r}",
-                            source=path, key="name", value=name)
-    return name
+    try:
+        return plain_name(name, "sweep name")
+    except BadName as exc:
+        raise ScenarioError(f"{exc}: it names the output folder", source=path, key="name",
+                            value=shorten(name)) from None
 
 
 def _int_key(data: Mapping[str, Any], key: str, path: Path, default: int | None, low: int,
@@ -622,9 +622,13 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ScenarioError(f"unknown key; allowed: {list(_SWEEP_KEYS)}", source=path,
                             key=unknown[0], value=unknown[0])
     name = _sweep_name(data, path)
-    if "description" in data and not isinstance(data["description"], str):
-        raise ScenarioError("expected a string", source=path, key="description",
-                            value=data["description"])
+    if "description" in data:
+        try:
+            check_text(data["description"], "description", TEXT_MAX, multiline=True,
+                       empty=True)
+        except BadName as exc:
+            raise ScenarioError(str(exc), source=path, key="description",
+                                value=shorten(data["description"])) from None
     if "scenario" not in data:
         raise ScenarioError("missing required field (the scenario file, relative to this "
                             "one)", source=path, key="scenario")
@@ -711,6 +715,15 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
                                     key=f"{key}.{gain}", value=v) from None
 
 
+def sweep_files(sweep: Sweep) -> tuple[str, ...]:
+    """Every file a sweep writes in its output folder (checked before any work)."""
+    from .report import sweep_plot_names
+
+    gains = sorted({g for table in sweep.gains.values() for g in table})
+    return ("runs.jsonl", "summary.json", "report.md", "partial.json",
+            *sweep_plot_names(gains))
+
+
 def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
               executor: Any = "process", runs: int | None = None,
               progress: bool | None = True, workers: int | None = None,
@@ -734,10 +747,10 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
                                 key="runs", value=runs)
         sweep = dataclasses.replace(sweep, runs=runs)
     own_dir = not isinstance(out_dir, OutDir)
-    out = OutDir(out_dir, fresh=True, force=force) if own_dir else out_dir
-    from .report import SWEEP_PLOT_NAMES
-
-    out.check_names(("runs.jsonl", "summary.json", "report.md", *SWEEP_PLOT_NAMES))
+    files = sweep_files(sweep)
+    out = OutDir(out_dir, kind="sweep", fresh=True, force=force, names=files
+                 ) if own_dir else out_dir
+    out.expect(files)
     own = None
     try:
         out.mark_partial("running (or killed)", finished=[])
@@ -781,7 +794,7 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
                                         for rows in all_rows.values() for r in rows))
         summary = summarise(sweep, all_rows, timing)
         out.write_json("summary.json", summary)
-        write_sweep_report(sweep, all_rows, summary, out.path)
+        write_sweep_report(sweep, all_rows, summary, out)
         out.mark_complete()
         return summary
     finally:
@@ -831,12 +844,14 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
 
 
 def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
-                       summary: Mapping[str, Any], out_dir: str | Path) -> Path:
+                       summary: Mapping[str, Any], out_dir: str | Path | OutDir) -> Path:
     """``report.md`` plus the plots of :func:`cdm_arm.report.plot_sweep` (envelope kept
-    against each dimension the sweep varied)."""
+    against each dimension the sweep varied); names from the input escaped
+    (:func:`cdm_arm.names.md_escape`). ``out_dir``: a folder or a held :class:`OutDir`
+    (each file listed in its manifest)."""
     from .report import plot_sweep
 
-    out = Path(out_dir)
+    out = out_dir if isinstance(out_dir, OutDir) else Path(out_dir)
     dist = sweep.scenario.data.get("disturbance", {})
     base = {k: float(np.max(dist.get(f, 0.0))) for k, f in (
         ("disturbance_amplitude", "amplitude"), ("disturbance_omega", "omega"))}
@@ -845,8 +860,8 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     def f(x: Any) -> str:
         return "–" if x is None else f"{x:.3g}"
 
-    lines = [f"# Robustness sweep: {sweep.name}", "",
-             f"Scenario `{sweep.scenario.name}` ({sweep.scenario.duration:g} s at "
+    lines = [f"# Robustness sweep: {md_escape(sweep.name)}", "",
+             f"Scenario *{md_escape(sweep.scenario.name)}* ({sweep.scenario.duration:g} s at "
              f"{1 / sweep.scenario.control_period:g} Hz), {sweep.runs} runs per controller, "
              f"seed {sweep.seed}. The same variations (common random numbers) for every "
              "controller; sampled: " + ", ".join(f"`{k}` = {v}" for k, v in sweep.sample.items())
@@ -857,7 +872,7 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
              "|---|---|---|---|---|---|---|---|---|---|"]
     for ctrl, c in summary["controllers"].items():
         lines.append(
-            f"| {ctrl} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
+            f"| {md_escape(ctrl)} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
             f"{c['diverged']} | {f(c['rms_error_max_joint']['mean'])} / "
             f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
             f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
@@ -871,9 +886,10 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                                                 if p not in overview) + "." if plots else
               "No dimension was varied."]
     lines += ["", "Per-run metrics: `runs.jsonl`; this summary: `summary.json`."]
-    path = out / "report.md"
-    atomic_write(path, "\n".join(lines) + "\n")
-    return path
+    text = "\n".join(lines) + "\n"
+    if isinstance(out, OutDir):
+        return out.write("report.md", text)
+    return atomic_write(out / "report.md", text)
 
 
 def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = None,
@@ -911,7 +927,8 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
             raise ScenarioError(f"cannot reach the dask scheduler: {exc}", key="scheduler",
                                 value=scheduler) from None
     try:
-        with OutDir(out_path, fresh=True, force=force) as folder:
+        with OutDir(out_path, kind="sweep", fresh=True, force=force, names=sweep_files(sweep),
+                    command=f"cdm-arm sweep {sweep_file}") as folder:
             if client is not None:
                 summary = run_sweep(sweep, folder, executor=client)
             else:

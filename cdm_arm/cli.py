@@ -28,16 +28,19 @@ from .errors import (
     ScenarioError,
     SimulationDiverged,
     describe_file_kind,
+    one_line,
     read_toml,
 )
 from .outdir import OutDir, check_out_arg
-from .report import plot_compare, plot_run, write_report
+from .report import compare_figure_names, plot_compare, plot_run, write_report
 from .scenario import ENGINES, Scenario, load_scenario, run_scenario
 from .simulate import SimulationResult
 
 __all__ = ["main"]
 
 EXIT_OK, EXIT_INPUT, EXIT_VIOLATION, EXIT_DIVERGED = 0, 2, 3, 4
+#: Longest error line printed [characters] (a message quoting a hostile name is cut).
+ERROR_MAX = 2000
 #: A run that fails this early [s] most likely has gains that do not fit the arm.
 EARLY_FAILURE_S = 0.05
 
@@ -139,9 +142,9 @@ def _run_one(scenario: Scenario, controller: str, out: OutDir, plots: bool,
               f"window of M_bar, and removing M_bar (and k1_init, k3, rho1_max, Kp, Kd) from "
               f"[controllers.{controller}], or setting them to \"auto\", gives automatic "
               "gains", file=sys.stderr)
-    result.save(out.path, scenario.convergence_threshold)
+    result.save(out, scenario.convergence_threshold)
     if plots and len(result.t) > 1:
-        plot_run(result, out.path)
+        plot_run(result, out)
     return result, code
 
 
@@ -171,8 +174,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario, args.record_every)
     _check_controllers(scenario, [args.controller])
     inputs_ok()
-    with OutDir(out_path, names=RUN_FILES, only=RUN_FILES) as out:
-        out.clear()  # a previous run's files (only those are allowed): no stale plot survives
+    with OutDir(out_path, kind="run", names=RUN_FILES, command=_command(args)) as out:
+        out.clear()  # a previous run's files (its manifest's): no stale plot survives
         out.mark_partial("running (or killed)", command=_command(args))
         try:
             result, code = _run_one(scenario, args.controller, out, not args.no_plots,
@@ -198,7 +201,7 @@ def _save_interrupted(exc: KeyboardInterrupt, out: OutDir, scenario: Scenario) -
     partial = getattr(exc, "partial_result", None)
     if not isinstance(partial, SimulationResult) or len(partial.t) == 0:
         return "no samples saved (the engine returned none)"
-    partial.save(out.path, scenario.convergence_threshold)
+    partial.save(out, scenario.convergence_threshold)
     return f"the {len(partial.t)} samples up to t = {partial.t[-1]:.6g} s saved"
 
 
@@ -220,10 +223,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if len(set(names)) != len(names):
         raise UsageError(f"controller listed twice in --controllers: {names}")
     _check_controllers(scenario, names)
+    figures = compare_figure_names(scenario.build_arm().joint_names)
     inputs_ok()
     results: dict[str, SimulationResult] = {}
     worst = EXIT_OK
-    with OutDir(out_path, fresh=True, force=args.force, names=("report.md", "partial.json")
+    with OutDir(out_path, kind="compare", fresh=True, force=args.force,
+                names=("report.md", "partial.json", *figures), command=_command(args)
                 ) as out:
         out.mark_partial("running (or killed)", finished=[], command=_command(args))
         try:
@@ -238,11 +243,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                  command=_command(args))
                 if not args.quiet:
                     say(_summary(result, scenario.convergence_threshold))
-            plot_compare(results, out.path)
+            written = [p.name for p in plot_compare(results, out)]
             t1 = float(scenario.data["trajectory"]["t1"])
-            report = write_report(results, out.path, f"{scenario.name}: {scenario.description}",
+            report = write_report(results, out, f"{scenario.name}: {scenario.description}",
                                   scenario.convergence_threshold, t1=t1, command=_command(args),
-                                  claims=scenario.paper_claims)
+                                  claims=scenario.paper_claims,
+                                  figures=[f for f in written if f.startswith("fig")])
         except KeyboardInterrupt as exc:
             out.mark_partial(f"interrupted ({exc}); finished runs kept", finished=list(results),
                              command=_command(args))
@@ -476,7 +482,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = int(args.func(args))
             return code
     except CdmArmError as exc:
-        print(f"cdm-arm: error: {exc}", file=sys.stderr)
+        print(f"cdm-arm: error: {one_line(str(exc), ERROR_MAX)}", file=sys.stderr)
         return EXIT_INPUT
     except OSError as exc:
         where = f"{exc.filename}: " if exc.filename else ""

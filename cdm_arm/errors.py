@@ -13,9 +13,24 @@ class CdmArmError(Exception):
     """Base class of every error raised by cdm_arm on purpose."""
 
 
+#: Longest part (a file, a joint or key name) of an error's prefix [characters].
+PART_MAX = 120
+
+
+def one_line(text: str, limit: int) -> str:
+    """``text`` with control characters shown as escapes, cut to ``limit`` characters."""
+    if any(ord(c) < 32 or 127 <= ord(c) < 160 for c in text):
+        text = "".join(c if not (ord(c) < 32 or 127 <= ord(c) < 160)
+                       else repr(c)[1:-1] for c in text)
+    if len(text) > limit:
+        text = f"{text[:limit - 30]}...{text[-10:]} ({len(text)} characters)"
+    return text
+
+
 def _prefixed(message: str, *parts: str | None) -> str:
-    """``"a: b: message"`` from the parts that are given."""
-    given = [p for p in parts if p is not None]
+    """``"a: b: message"`` from the parts that are given, each on one line and shortened
+    (a 5000-character joint name from a hostile file stays readable)."""
+    given = [one_line(p, PART_MAX) for p in parts if p is not None]
     return ": ".join([*given, message])
 
 

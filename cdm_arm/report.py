@@ -7,7 +7,8 @@ Colours come from :mod:`cdm_arm.palette`: one per controller, the same in the vi
 
 Compare figures follow the paper's layout, per joint j (1-based), controllers overlaid:
 ``fig{3j-2}_tracking_<joint>.png``, ``fig{3j-1}_error_<joint>.png`` (with the envelope band),
-``fig{3j}_torque_<joint>.png``; plus ``error_envelope.png`` (every joint, a grid that grows with
+``fig{3j}_torque_<joint>.png`` (``<joint>``: the joint name's slug,
+:func:`cdm_arm.names.unique_slugs`: a name is never a path); plus ``error_envelope.png`` (every joint, a grid that grows with
 the number of joints). Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
 actually varied, and ``kept_by_dimension.png`` with all of them.
 """
@@ -15,6 +16,7 @@ actually varied, and ``kept_by_dimension.png`` with all of them.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,13 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from .names import md_escape, mpl_escape, unique_slugs
 from .outdir import atomic_write
 from .palette import style_of
 from .simulate import SimulationResult
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
            "varied_dimensions", "write_report", "paper_claims", "Claim", "metrics_table",
-           "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES"]
+           "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES", "compare_figure_names",
+           "sweep_plot_names"]
 
 
 @dataclass(frozen=True)
@@ -64,13 +68,18 @@ def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     return path
 
 
-def _emit(fig: Any, name: str, out: Path | None, dpi: int = 110) -> Plot:
-    return Plot(name, fig, save_figure(fig, out / name, dpi) if out is not None else None)
+def _emit(fig: Any, name: str, out: Any, dpi: int = 110) -> Plot:
+    if out is None:
+        return Plot(name, fig, None)
+    path = out.claim(name) if hasattr(out, "claim") else out / name
+    return Plot(name, fig, save_figure(fig, path, dpi))
 
 
-def _out(out_dir: str | Path | None) -> Path | None:
-    if out_dir is None:
-        return None
+def _out(out_dir: Any) -> Any:
+    """``None``, a held :class:`cdm_arm.outdir.OutDir` (each figure is listed in its
+    manifest before it is written), or a folder path (created if missing)."""
+    if out_dir is None or hasattr(out_dir, "claim"):
+        return out_dir
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return out
@@ -84,7 +93,17 @@ def joint_grid(n: int, max_cols: int = 2) -> tuple[int, int]:
 
 def _line_kw(label: str, lw: float = 1.0) -> dict[str, Any]:
     st = style_of(label)
-    return {"color": st.color, "lw": lw, "ls": "--" if st.dashed else "-", "label": label}
+    return {"color": st.color, "lw": lw, "ls": "--" if st.dashed else "-",
+            "label": mpl_escape(label)}
+
+
+def compare_figure_names(joint_names: Sequence[str]) -> list[str]:
+    """The PNG names :func:`plot_compare` writes for joints ``joint_names``, in order (each
+    joint's three figures, then ``error_envelope.png``)."""
+    slugs = unique_slugs(joint_names)
+    return [f"fig{3 * j + k + 1}_{kind}_{slugs[joint]}.png"
+            for j, joint in enumerate(joint_names)
+            for k, kind in enumerate(("tracking", "error", "torque"))] + ["error_envelope.png"]
 
 
 def _band(ax, r: SimulationResult, j: int) -> None:
@@ -119,7 +138,7 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
             if j >= n:
                 ax.set_visible(False)
                 continue
-            name = r.joint_names[j]
+            name = mpl_escape(r.joint_names[j])
             if kind == "tracking":
                 ax.plot(r.t, np.degrees(r.q_ref[:, j]), "k--", lw=1, label="q_d")
                 ax.plot(r.t, np.degrees(r.q[:, j]), **_line_kw(r.controller, 1.2) | {
@@ -141,7 +160,7 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
                 ax.xaxis.set_tick_params(labelbottom=True)
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside upper right", ncols=len(labels), fontsize=8)
-        fig.suptitle(f"{r.controller}: {kind}")
+        fig.suptitle(mpl_escape(f"{r.controller}: {kind}"))
         plots.append(_emit(fig, f"{kind}.png", out))
     return plots
 
@@ -153,6 +172,7 @@ def plot_compare(results: Mapping[str, SimulationResult],
     first = next(iter(results.values()))
     names = first.joint_names
     runs = list(results.values())
+    files = compare_figure_names(names)
     plots = []
     for j, joint in enumerate(names):
         for offset, kind in enumerate(("tracking", "error", "torque")):
@@ -180,8 +200,8 @@ def plot_compare(results: Mapping[str, SimulationResult],
             ax.grid(alpha=0.3)
             ax.legend(loc="upper right", fontsize=8)
             number = 3 * j + offset + 1
-            ax.set_title(f"Fig. {number}: {kind}, joint '{joint}'")
-            plots.append(_emit(fig, f"fig{number}_{kind}_{joint}.png", out))
+            ax.set_title(mpl_escape(f"Fig. {number}: {kind}, joint '{joint}'"))
+            plots.append(_emit(fig, files[number - 1], out))
     plots.append(plot_error_envelope(results, out))
     return plots
 
@@ -205,7 +225,7 @@ def plot_error_envelope(results: Mapping[str, SimulationResult],
             full.set_visible(False)
             zoom.set_visible(False)
             continue
-        joint = names[j]
+        joint = mpl_escape(names[j])
         for ax, is_zoom in ((full, False), (zoom, True)):
             _band(ax, first, j)
             for ctrl, r in results.items():
@@ -255,7 +275,7 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
             kept = f"diverged at t = {r.t[-1]:.3f} s"
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
-                ctrl, joint, _fmt(m["rms_error"][j]), _fmt(m["max_abs_error"][j]),
+                md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]), _fmt(m["max_abs_error"][j]),
                 _fmt(m["final_abs_error"][j]), _fmt(m["convergence_time"][j]),
                 _fmt(m["rms_torque"][j]), _fmt(m["peak_torque"][j]),
                 _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]), kept,
@@ -371,23 +391,29 @@ def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
 
         cells = [f"{k} = {fmt(v)}" + (" *auto*" if k in auto else "")
                  for k, v in gains.items() if v is not None]
-        lines.append(f"| {name} | {', '.join(cells)} |")
+        lines.append(f"| {md_escape(name)} | {md_escape(', '.join(cells))} |")
     return [*lines, ""]
 
 
-def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, title: str,
+def write_report(results: Mapping[str, SimulationResult], out_dir: Any, title: str,
                  threshold: float, t1: float | None = None, command: str | None = None,
-                 claims: bool = False) -> Path:
+                 claims: bool = False, figures: Sequence[str] | None = None) -> Path:
     """report.md: the metrics table, the figures and, when ``claims`` (the scenario's
     ``[report] paper_claims = true``: the paper's case), the check of the paper's claims
-    (which needs the proposed controller, the NFTSM baseline and ``t1``)."""
-    out = Path(out_dir)
-    lines = [f"# {title}", ""]
+    (which needs the proposed controller, the NFTSM baseline and ``t1``).
+
+    Every name from the input (the title, controller labels, joint names) is escaped
+    (:func:`cdm_arm.names.md_escape`): no markup of a file reaches the report. ``figures``:
+    the per-joint figures to link (default: those :func:`compare_figure_names` names that
+    exist in ``out_dir``). ``out_dir``: a folder, or a held :class:`cdm_arm.outdir.OutDir`
+    (the report is listed in its manifest)."""
+    out = _folder(out_dir)
+    lines = [f"# {md_escape(title)}", ""]
     if command:
-        lines += ["Made by:", "", "```", command, "```", ""]
+        lines += ["Made by:", "", _fence(command), ""]
     lines += ["## Metrics", "", metrics_table(results, threshold), ""]
-    wall = ", ".join(f"{c}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x real "
-                     "time)" for c, r in results.items() if r.wall_time_s > 0)
+    wall = ", ".join(f"{md_escape(c)}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x "
+                     "real time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:
         lines += [f"Wall time: {wall}.", ""]
     lines += gains_section(results)
@@ -396,17 +422,39 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
         if t1 is not None and {"astmftsm", "nftsm"} <= set(results):
             lines += ["| claim | holds | evidence |", "|---|---|---|"]
             for c in paper_claims(results, threshold, t1):
-                lines.append(f"| {c.text} | {'yes' if c.holds else '**no**'} | {c.evidence} |")
+                lines.append(f"| {md_escape(c.text)} | {'yes' if c.holds else '**no**'} | "
+                             f"{md_escape(c.evidence)} |")
         else:
             lines.append("Not checked: the claims compare `astmftsm` with `nftsm`, and this "
-                         f"comparison has {sorted(results)}.")
+                         f"comparison has {md_escape(sorted(results))}.")
         lines.append("")
     lines += ["## Figures", "", "![error and envelope](error_envelope.png)", ""]
-    for p in sorted(out.glob("fig*.png"), key=lambda p: int(p.name[3:].split("_")[0])):
-        lines.append(f"- [{p.name}]({p.name})")
-    path = out / "report.md"
-    atomic_write(path, "\n".join(lines) + "\n")
-    return path
+    if figures is None:
+        first = next(iter(results.values()))
+        figures = [f for f in compare_figure_names(first.joint_names)[:-1]
+                   if (out / f).is_file()]
+    for name in figures:
+        lines.append(f"- [{md_escape(name)}]({name})")
+    return _write_text(out_dir, "report.md", "\n".join(lines) + "\n")
+
+
+def _fence(text: str) -> str:
+    """``text`` in a fenced code block whose fence is longer than any backtick run in it
+    (a command line quoting a hostile file name cannot close the block)."""
+    longest = max((len(m) for m in re.findall("`+", text)), default=0)
+    fence = "`" * max(3, longest + 1)
+    return f"{fence}\n{' '.join(text.splitlines())}\n{fence}"
+
+
+def _folder(out_dir: Any) -> Path:
+    return Path(out_dir.path if hasattr(out_dir, "claim") else out_dir)
+
+
+def _write_text(out_dir: Any, name: str, text: str) -> Path:
+    """Write ``name`` in ``out_dir`` (a folder, or an OutDir that lists it in its manifest)."""
+    if hasattr(out_dir, "claim"):
+        return out_dir.write(name, text)
+    return atomic_write(Path(out_dir) / name, text)
 
 
 # ---------------------------------------------------------------------- sweeps
@@ -425,6 +473,12 @@ DIMENSIONS: dict[str, tuple[str, bool]] = {
 
 #: The files :func:`plot_sweep` may write (gain dimensions aside).
 SWEEP_PLOT_NAMES = (*(f"kept_vs_{k}.png" for k in DIMENSIONS), "kept_by_dimension.png")
+
+
+def sweep_plot_names(gains: Sequence[str] = ()) -> tuple[str, ...]:
+    """Every file :func:`plot_sweep` may write for a sweep that samples ``gains`` (names of
+    gains dataclass fields: identifiers)."""
+    return (*SWEEP_PLOT_NAMES, *(f"kept_vs_gains_{g}.png" for g in gains))
 
 
 def _variation_value(r: Mapping[str, Any], key: str, base: Mapping[str, float]) -> float:
@@ -526,7 +580,8 @@ def plot_sweep(rows: Mapping[str, list[dict[str, Any]]], out_dir: str | Path | N
         ax = fig.subplots()
         _sweep_axes(ax, rows, key, base)
         ax.legend(fontsize=8)
-        ax.set_title(f"{title}: envelope kept vs {key.replace('_', ' ')}", fontsize=10)
+        ax.set_title(mpl_escape(f"{title}: envelope kept vs {key.replace('_', ' ')}"),
+                     fontsize=10)
         plots.append(_emit(fig, f"kept_vs_{key.replace('.', '_')}.png", out, dpi=120))
     if dims:
         cols = min(len(dims), 3)
@@ -539,7 +594,7 @@ def plot_sweep(rows: Mapping[str, list[dict[str, Any]]], out_dir: str | Path | N
             ax.set_visible(False)
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncols=max(len(labels), 1))
-        fig.suptitle(f"{title}: envelope kept, per varied dimension" if title else
+        fig.suptitle(mpl_escape(f"{title}: envelope kept, per varied dimension") if title else
                      "envelope kept, per varied dimension")
         plots.append(_emit(fig, "kept_by_dimension.png", out, dpi=110))
     return plots

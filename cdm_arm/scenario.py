@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +36,7 @@ from .control import CONTROLLERS, Controller, is_path_spec, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError, read_toml
+from .names import TEXT_MAX, BadName, check_text, plain_name, shorten
 from .reference import Quintic
 from .simulate import (
     DEFAULT_CONVERGENCE_THRESHOLD,
@@ -627,12 +627,29 @@ def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: ob
                                 source=source, key=f"controllers.{name}.{key}", value=value)
 
 
-#: A controller label: it names a folder of a compare.
-_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+def _check_names(data: dict[str, Any], source: Path | None) -> None:
+    """The scenario's name and description are text (:func:`cdm_arm.names.check_text`);
+    its controller labels are plain names (they name the folders of a compare)."""
+    for key, kw in (("name", {}), ("description", {"limit": TEXT_MAX, "multiline": True,
+                                                    "empty": True})):
+        if key in data:
+            try:
+                check_text(data[key], key, **kw)
+            except BadName as exc:
+                raise ScenarioError(str(exc), source=source, key=key,
+                                    value=shorten(data[key])) from None
+    for name in data.get("controllers", {}) if isinstance(data.get("controllers"), dict) else ():
+        try:
+            plain_name(name, "label")
+        except BadName as exc:
+            raise ScenarioError(f"{exc}: compare names a folder after it", source=source,
+                                key=f"controllers.{shorten(name)}", value=shorten(name)
+                                ) from None
 
 
 def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
     _check_table(data, _TOP, "", source)
+    _check_names(data, source)
     _check_table(data["trajectory"], _TRAJ, "trajectory.", source)
     _units(data["trajectory"], "trajectory.", source)
     if "envelope" in data:
@@ -646,10 +663,6 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         if not isinstance(gains, dict):
             raise ScenarioError("expected a table of gains", source=source,
                                 key=f"controllers.{name}", value=gains)
-        if not _LABEL.match(name):
-            raise ScenarioError(f"label {name!r} is not a plain name (letters, digits, ._+-, "
-                                "no '/' or leading '.'): compare names a folder after it",
-                                source=source, key=f"controllers.{name}", value=name)
         kind = gains.get("type", name)
         if isinstance(kind, str) and is_path_spec(kind):
             # A controller defined in a file: the path is relative to the scenario file.

@@ -192,8 +192,9 @@ class SimulationResult:
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in TRAJECTORY_ARRAYS}
 
-    def save(self, out_dir: str | Path, threshold: float | None = None) -> Path:
-        """Write ``metrics.json`` and ``trajectory.npz`` (plus ``joint_names``) to ``out_dir``.
+    def save(self, out_dir: Any, threshold: float | None = None) -> Path:
+        """Write ``metrics.json`` and ``trajectory.npz`` (plus ``joint_names``) to ``out_dir``
+        (a folder, or a held :class:`cdm_arm.outdir.OutDir`: both listed in its manifest).
 
         Each file is written to a temporary file and renamed into place (a reader never sees
         half a file; a symlink under either name is replaced, not followed). Unbounded values
@@ -201,20 +202,19 @@ class SimulationResult:
         / ``"-inf"`` (``"nan"`` for NaN), which :meth:`load` reads back as floats; per-joint
         metrics that have no finite value (a convergence time never reached, the margin of
         an unconstrained joint) are ``null``."""
-        from .outdir import atomic_open, atomic_write, dumps
+        from .outdir import atomic_open, atomic_write, dumps, target
 
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         metrics = self.metrics(threshold)
         metrics["meta"] = self.meta
         metrics["dt"] = self.dt
         metrics["duration"] = self.duration
         metrics["record_every"] = self.record_every
         text = dumps(metrics) + "\n"  # before any file: an unencodable value writes nothing
-        with atomic_open(out / "trajectory.npz") as fh:
+        with atomic_open(target(out_dir, "trajectory.npz")) as fh:
             np.savez(fh, joint_names=np.array(self.joint_names), **self.arrays())
-        atomic_write(out / "metrics.json", text)
-        return out
+        path = target(out_dir, "metrics.json")
+        atomic_write(path, text)
+        return path.parent
 
     @classmethod
     def load(cls, run_dir: str | Path) -> SimulationResult:

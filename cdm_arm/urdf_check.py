@@ -21,6 +21,7 @@ from pathlib import Path
 from xml.parsers import expat
 
 from .errors import ModelError
+from .names import BadName, check_text, shorten
 
 __all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "resolve_mesh"]
 
@@ -160,6 +161,21 @@ def _refuse_dtd(text: str, source: object) -> None:
         )
 
 
+def _check_name(name: str | None, element: str, source: object, optional: bool = False
+                ) -> None:
+    """A robot, link or joint name is text of at most :data:`cdm_arm.names.NAME_MAX`
+    characters without control characters (:func:`cdm_arm.names.check_text`). Any other
+    character is allowed (vendor files use ``-``, ``.``, spaces, ``/``): names are escaped
+    where shown and slugged where they name a file."""
+    if name is None and optional:
+        return
+    try:
+        check_text(name, f"<{element}> name")
+    except BadName as exc:
+        raise ModelError(str(exc), source=source, field=f"{element}.name",
+                         value=shorten(name)) from None
+
+
 def check_urdf_text(text: str, source: object) -> UrdfSummary:
     """Check URDF text; raise :class:`ModelError` naming ``source`` on the first problem."""
     _refuse_dtd(text, source)
@@ -176,11 +192,13 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
             f"not a URDF: the root element is <{root.tag}>, not <robot>", source=source
         )
 
+    _check_name(root.get("name"), "robot", source, optional=True)
     links: dict[str, ET.Element] = {}
     for link in root.findall("link"):
         name = link.get("name")
         if not name:
             raise ModelError("a <link> has no name", source=source)
+        _check_name(name, "link", source)
         if name in links:
             raise ModelError(f"duplicate link name '{name}'", source=source, value=name)
         links[name] = link
@@ -194,6 +212,7 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
         name = joint.get("name")
         if not name:
             raise ModelError("a <joint> has no name", source=source)
+        _check_name(name, "joint", source)
         if name in joints:
             raise ModelError(
                 f"duplicate joint name '{name}'", source=source, joint=name, value=name

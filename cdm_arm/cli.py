@@ -237,6 +237,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 result, code = _run_one(scenario, name, sub, not args.no_plots,
                                         None if not args.quiet else False, args.engine,
                                         args.record_every)
+                sub.mark_complete()
                 results[name] = result
                 worst = max(worst, code)
                 out.mark_partial("running (or killed)", finished=list(results),

@@ -391,7 +391,7 @@ def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
 
         cells = [f"{k} = {fmt(v)}" + (" *auto*" if k in auto else "")
                  for k, v in gains.items() if v is not None]
-        lines.append(f"| {md_escape(name)} | {md_escape(', '.join(cells))} |")
+        lines.append(f"| {md_escape(name)} | {', '.join(cells)} |")
     return [*lines, ""]
 
 

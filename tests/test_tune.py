@@ -324,8 +324,10 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
 
         # Save, then `cdm-arm run` of the saved file reproduces the page's run.
         saved = tmp_path / "ur5_tuned.toml"
-        text_field(tab, "Save as").fill(str(saved))
-        wait_until(lambda: page._save_path.value == str(saved), "path not received")
+        text_field(tab, "Save folder").fill(str(tmp_path))
+        text_field(tab, "Save as").fill(saved.name)
+        wait_until(lambda: page._save_path.value == saved.name
+                   and page._save_dir.value == str(tmp_path), "path not received")
         tab.get_by_role("button", name="Save scenario").click()
         tab.get_by_text(f"saved {saved}").first.wait_for(timeout=TIMEOUT_MS)
         content = saved.read_text()

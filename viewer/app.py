@@ -36,6 +36,9 @@ import pinocchio as pin
 import viser
 from viser.extras import ViserUrdf
 
+from cdm_arm.names import html_escape, md_escape
+
+from . import connection_log
 from .data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
 from .plots import PlotSpec, TimeGrid, build_plots, run_styles
 
@@ -91,9 +94,9 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
     if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{v['joint']}** at t = {_fmt(v.get('t'))} s (e = {_fmt(v.get('error'))}, "
-                f"bound {_fmt(v.get('bound'))})")
-    return str(v).replace("|", "\\|")
+        return (f"**{md_escape(v['joint'])}** at t = {_fmt(v.get('t'))} s (e = "
+                f"{_fmt(v.get('error'))}, bound {_fmt(v.get('bound'))})")
+    return md_escape(v)
 
 
 _SCALARS = (
@@ -109,8 +112,9 @@ _PER_JOINT = (
 
 
 def metrics_markdown(runs: list[Run]) -> str:
-    """The runs' metrics.json as markdown tables (4 significant digits)."""
-    head = "| metric | " + " | ".join(r.label for r in runs) + " |\n"
+    """The runs' metrics.json as markdown tables (4 significant digits); every label, joint
+    name and text value escaped (:func:`cdm_arm.names.md_escape`)."""
+    head = "| metric | " + " | ".join(md_escape(r.label) for r in runs) + " |\n"
     sep = "|---|" + "---|" * len(runs) + "\n"
     rows = []
     for key, unit in _SCALARS:
@@ -123,14 +127,15 @@ def metrics_markdown(runs: list[Run]) -> str:
     for key, unit in _PER_JOINT:
         if not any(isinstance(r.metrics.get(key), list) for r in runs):
             continue
-        lines = [f"**{key}** [{unit}]\n", "| joint | " + " | ".join(r.label for r in runs) + " |",
+        lines = [f"**{key}** [{unit}]\n",
+                 "| joint | " + " | ".join(md_escape(r.label) for r in runs) + " |",
                  "|---|" + "---|" * len(runs)]
         for j, joint in enumerate(names):
             cells = []
             for r in runs:
                 vals = r.metrics.get(key)
                 cells.append(_fmt(vals[j]) if isinstance(vals, list) and j < len(vals) else "–")
-            lines.append(f"| {joint} | " + " | ".join(cells) + " |")
+            lines.append(f"| {md_escape(joint)} | " + " | ".join(cells) + " |")
         out.append("\n".join(lines))
     return "\n\n".join(out)
 
@@ -200,6 +205,7 @@ def _url(host: str, port: int) -> str:
 
 def _start_server(host: str, port: int) -> viser.ViserServer:
     check_port_free(host, port)
+    connection_log.install()  # a dropped connection: one line, not a 30-line traceback
     banner = io.StringIO()
     try:
         with contextlib.redirect_stdout(banner):  # viser's own banner; we print ours
@@ -383,10 +389,7 @@ class ViewerApp:
         arm, runs = self.arm, self.runs
         gui.main_panel.dock_left()
         gui.main_panel.set_width(370)
-        gui.add_markdown(
-            f"**{arm.name}** ({arm.n_joints} joints): "
-            + ", ".join(f"<span style='color:{color}'>**{r.label}**</span>"
-                        for r, (color, _) in zip(runs, run_styles(runs), strict=True)))
+        gui.add_markdown(self._header_text(runs))
         with gui.add_folder("Playback"):
             self._play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self._time_md = gui.add_markdown(self._time_text(self._t))
@@ -434,6 +437,15 @@ class ViewerApp:
         self._paths_cb.on_update(lambda _: self._update_visibility())
         self._usage_cb.on_update(lambda _: self._update_visibility())
         self._log_cb.on_update(lambda _: self._set_log_like(bool(self._log_cb.value)))
+
+    def _header_text(self, runs: list[Run]) -> str:
+        """The arm and the runs, in their colours; a run whose command did not finish
+        (``partial.json``, or a manifest not ``complete``) is marked partial."""
+        text = f"**{md_escape(self.arm.name)}** ({self.arm.n_joints} joints): " + ", ".join(
+            f"<span style='color:{html_escape(color)}'>**{md_escape(r.label)}**</span>"
+            + (" (**partial**: its command did not finish)" if r.partial else "")
+            for r, (color, _) in zip(runs, run_styles(runs), strict=True))
+        return text
 
     @staticmethod
     def _metrics_text(runs: list[Run]) -> str:
@@ -695,8 +707,9 @@ class ViewerApp:
         for j, name in enumerate(run.joint_names):
             u = usage[j]
             pct = "unconstrained" if not math.isfinite(u) else f"{100 * u:.1f} %"
-            lines.append(f"| {name} | {run.e[k, j]:.3g} | {pct} |")
-        return f"run **{run.label}**, sample t = {run.t[k]:.3f} s\n\n" + "\n".join(lines)
+            lines.append(f"| {md_escape(name)} | {run.e[k, j]:.3g} | {pct} |")
+        return (f"run **{md_escape(run.label)}**, sample t = {run.t[k]:.3f} s\n\n"
+                + "\n".join(lines))
 
     def _run_loop(self) -> None:
         last = time.monotonic()

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
+from cdm_arm.outdir import is_complete
 
 __all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
            "check_same_arm", "run_from_result", "PackageResolver", "capsule_visuals",
@@ -50,6 +51,8 @@ class Run:
         arm_source: ``meta.arm`` of the run (URDF path or example-robot-data name).
         ghost: Drawn as a ghost for comparison (translucent, dashed): the run before the
             last change on a ``cdm-arm tune`` page.
+        partial: The command that wrote the folder did not finish (``partial.json``, or a
+            manifest whose state is not ``complete``: :func:`cdm_arm.outdir.is_complete`).
     """
 
     label: str
@@ -66,6 +69,7 @@ class Run:
     arm_source: str
     arm: Arm | None = field(default=None, repr=False)
     ghost: bool = False
+    partial: bool = False
 
     @property
     def controller(self) -> str:
@@ -189,7 +193,7 @@ def load_run(run_dir: str | Path) -> Run:
     if not isinstance(source, str) or not source:
         raise ViewerError(f"{mpath}: no meta.arm: cannot tell which arm the run is of")
     return Run(label=d.name, path=d, metrics=metrics, joint_names=names,
-               arm_source=source, **arrays)
+               arm_source=source, partial=not is_complete(d), **arrays)
 
 
 # ---------------------------------------------------------------------- the arm

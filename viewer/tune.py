@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import sys
 import threading
 import time
@@ -26,6 +27,7 @@ from typing import Any
 
 import viser
 
+from cdm_arm.names import md_escape, shorten, slug
 from cdm_arm.scenario import load_scenario
 
 from .app import ViewerApp, _start_server, _url, check_port_free
@@ -33,8 +35,10 @@ from .data import Run, ViewerError, actuated_index, load_visual_urdf
 from .tune_settings import Knob, TuneError, TuneSettings
 from .tune_worker import Job, WarmPool
 
-__all__ = ["TuneServer", "TunePage", "start_tune", "serve_tune"]
+__all__ = ["TuneServer", "TunePage", "start_tune", "serve_tune", "save_target",
+           "default_save_name"]
 
+_SAVE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*\.toml")
 #: How long the server waits for the first runs before it gives up [s].
 FIRST_RUN_TIMEOUT = 300.0
 PREVIOUS = " (previous)"
@@ -49,12 +53,31 @@ def _summary(label: str, metrics: dict[str, Any], note: str | None = None) -> st
     rms = ", ".join(f"{x:.4g}" for x in metrics["rms_error"])
     v = metrics.get("envelope_violation")
     if note or metrics.get("diverged"):
-        status = f"DIVERGED ({note or metrics['diverged']})"
+        status = f"DIVERGED ({md_escape(note or metrics['diverged'])})"
     elif v is None:
         status = "envelope kept"
     else:
-        status = f"ENVELOPE VIOLATED at t = {v['t']:.4f} s on {v['joint']}"
-    return f"**{label}**: {status}; RMS error [{rms}] rad"
+        status = f"ENVELOPE VIOLATED at t = {v['t']:.4f} s on {md_escape(v['joint'])}"
+    return f"**{md_escape(label)}**: {status}; RMS error [{rms}] rad"
+
+
+def default_save_name(scenario_name: str) -> str:
+    """``<slug of the scenario name>_tuned.toml``: a plain file name whatever the name holds
+    (a name of ``../../x`` cannot lead the file out of its folder)."""
+    return f"{slug(scenario_name)}_tuned.toml"
+
+
+def save_target(name: str, folder: str | Path) -> Path:
+    """``folder / name`` for a save: ``name`` a plain file name ending in ``.toml`` (no
+    separator, no leading dot), ``folder`` an existing folder; else :class:`TuneError`."""
+    name = str(name).strip()
+    if not (_SAVE_NAME.fullmatch(name) and len(name) <= 255):
+        raise TuneError(f"save: {shorten(name)} is not a plain file name ending in .toml "
+                        "(letters, digits and ._+- only; pick the folder in 'Save folder')")
+    where = Path(str(folder).strip()).expanduser()
+    if not where.is_dir():
+        raise TuneError(f"save: {where}: no such folder")
+    return where / name
 
 
 class TuneServer:
@@ -65,7 +88,7 @@ class TuneServer:
         labels: Controllers of the page (default: the scenario's).
         host, port: Where to serve (127.0.0.1 by default; a busy port is an error).
         workers: Worker processes.
-        save_dir: Folder of the "save" default path (default: the current folder).
+        save_dir: The page's initial save folder (default: the scenario file's folder).
     """
 
     def __init__(self, scenario_path: str | Path, labels: list[str] | None = None,
@@ -82,7 +105,9 @@ class TuneServer:
         self.scenario = scenario
         self.labels = names
         self.arm = self.settings.arm
-        self.save_dir = Path(save_dir) if save_dir is not None else Path.cwd()
+        self.save_dir = (Path(save_dir) if save_dir is not None else
+                         Path(scenario.source).resolve().parent if scenario.source is not None
+                         else Path.cwd())
         self.urdf = load_visual_urdf(self.arm)
         actuated_index(self.urdf, tuple(self.arm.joint_names), Path(self.arm.urdf_path))
         self.host = host
@@ -229,10 +254,15 @@ class TunePage:
             with tabs.add_tab("scenario"):
                 for knob in self.settings.scenario_knobs():
                     self._add_field(knob)
-            default = self.tune.save_dir / f"{self.tune.scenario.name}_tuned.toml"
-            self._save_path = gui.add_text("Save as", initial_value=str(default))
+            self._save_dir = gui.add_text("Save folder", initial_value=str(self.tune.save_dir),
+                                          hint="the folder the scenario is saved in")
+            self._save_path = gui.add_text("Save as", initial_value=default_save_name(
+                self.tune.scenario.name), hint="a file name ending in .toml (no folder)")
+            self._overwrite = gui.add_checkbox("Overwrite an existing file",
+                                               initial_value=False)
             self._save_btn = gui.add_button("Save scenario", icon=viser.Icon.DEVICE_FLOPPY)
-            self._save_btn.on_click(lambda _: self.save(self._save_path.value))
+            self._save_btn.on_click(lambda _: self.save(
+                self._save_path.value, self._save_dir.value, bool(self._overwrite.value)))
             self._sweep_runs = gui.add_number("Sweep runs", initial_value=16, min=2, max=200,
                                               step=1)
             self._sweep_btn = gui.add_button("Sweep around here",
@@ -380,7 +410,7 @@ class TunePage:
             win = w["window"]
             inside = win is not None and win[0] <= w["M_bar"] <= win[1]
             text = "none" if win is None else f"[{win[0]:.2g}, {win[1]:.2g}]"
-            cells.append(f"{w['joint']} {text}" + ("" if inside else " ⚠"))
+            cells.append(f"{md_escape(w['joint'])} {text}" + ("" if inside else " ⚠"))
         text = ("stable window of M_bar per joint (cdm_arm.tuning, for these gains; ⚠: M_bar "
                 "outside it): " + "; ".join(cells))
         ceiling = self.settings.k1_ceiling.get(label)
@@ -396,13 +426,15 @@ class TunePage:
         return runs
 
     def _say(self, text: str) -> None:
+        """Show ``text`` in the page, as text (it quotes names, paths and errors from the
+        input: escaped, :func:`cdm_arm.names.md_escape`)."""
         self.message = text
-        self._message_md.content = text
+        self._message_md.content = md_escape(text)
 
     def _status_text(self, running: bool = False) -> str:
         lines = [_summary(k, self.metrics[k]) for k in self.tune.labels]
         if running:
-            head = f"running {', '.join(sorted(self.pending))} ..."
+            head = f"running {md_escape(', '.join(sorted(self.pending)))} ..."
         elif self.latency is None:
             head = "change a field: the run is repeated with it"
         else:
@@ -426,18 +458,28 @@ class TunePage:
                 win = ("no stable window" if w["window"] is None else
                        f"outside its stable window [{w['window'][0]:.2g}, "
                        f"{w['window'][1]:.2g}]")
-                out.append(f"{label}: M_bar {w['M_bar']:.3g} of {w['joint']} is {win}")
+                out.append(f"{md_escape(label)}: M_bar {w['M_bar']:.3g} of "
+                           f"{md_escape(w['joint'])} is {win}")
         return out
 
     # ------------------------------------------------------------------ save, sweep
-    def save(self, path: str) -> Path | None:
-        """Write the page's settings as a scenario file (message in the page)."""
+    def save(self, name: str, folder: str | Path | None = None,
+             overwrite: bool = False) -> Path | None:
+        """Write the page's settings as scenario file ``name`` (a plain file name ending in
+        ``.toml``, no folder) in ``folder`` (default: the server's save folder, the
+        scenario's own); an existing file only with ``overwrite`` (the page's checkbox,
+        unticked again after each save), never the scenario the page was opened on.
+        The outcome is a message in the page."""
         with self._lock:
             try:
-                out = self.settings.save(path)
+                target = save_target(name, self.tune.save_dir if not folder else folder)
+                out = self.settings.save(target, overwrite=overwrite)
             except TuneError as exc:
                 self._say(f"⚠ {exc}")
                 return None
+            finally:
+                if overwrite and hasattr(self, "_overwrite"):
+                    self._overwrite.value = False  # a confirmation is for one save
             changed = self.settings.changes()
             label = self._change_labels[0] if self._change_labels else self.tune.labels[0]
             self._say(f"saved {out} ({len(changed)} change(s)); `cdm-arm run {out} "
@@ -453,22 +495,22 @@ class TunePage:
         if label is None:
             label = self._change_labels[0] if self._change_labels else self.tune.labels[0]
         t0 = time.monotonic()
-        self.sweep_text = f"sweep of {label}: {runs} runs ..."
+        self.sweep_text = f"sweep of {md_escape(label)}: {runs} runs ..."
         self._sweep_md.content = self.sweep_text
 
         def done(reply: dict[str, Any]) -> None:
             if not reply["ok"]:
-                text = f"⚠ sweep: {reply['error']}"
+                text = f"⚠ sweep: {md_escape(reply['error'])}"
             else:
                 k, n = reply["kept"], reply["runs"]
                 s = reply["spread"]
-                text = (f"sweep of **{label}** around here: envelope kept in **{k} / {n}** "
+                text = (f"sweep of **{md_escape(label)}** around here: envelope kept in **{k} / {n}** "
                         f"runs ({100.0 * k / n:.1f} %); its tunable gains and the "
                         f"disturbance amplitude x [{1 / s:.2f}, {s:.2f}], payload "
                         f"{reply['payload']:g} + 0..{s - 1:.2f} kg; "
                         f"{time.monotonic() - t0:.1f} s")
                 if reply["left_out"]:
-                    text += "; not in the batch: " + ", ".join(reply["left_out"])
+                    text += "; not in the batch: " + md_escape(", ".join(reply["left_out"]))
             with self._lock:
                 self.sweep_text = text
                 if not self._closed:

@@ -341,17 +341,29 @@ class TuneSettings:
                             f"them): {', '.join(auto)}")
         return "\n".join(head) + "\n\n" + dump_toml(data)
 
-    def save(self, path: str | Path) -> Path:
-        """Write :meth:`toml` to ``path`` (a ``.toml`` file; atomically)."""
+    def save(self, path: str | Path, overwrite: bool = False) -> Path:
+        """Write :meth:`toml` to ``path`` (a ``.toml`` file; atomically).
+
+        Never the scenario this page was opened on (its comments would be lost), never a
+        symlink, and an existing file only with ``overwrite`` (the page's explicit
+        confirmation)."""
         from cdm_arm.outdir import atomic_write
 
         p = Path(str(path).strip()).expanduser()
         if p.suffix != ".toml":
             raise TuneError(f"save: {p}: the file name should end in .toml")
+        if p.is_symlink():
+            raise TuneError(f"save: {p}: is a symlink; refusing to write through it")
         if p.is_dir():
             raise TuneError(f"save: {p}: is a folder")
         if not p.parent.is_dir():
             raise TuneError(f"save: {p.parent}: no such folder")
+        if self.source is not None and p.exists() and os.path.samefile(p, self.source):
+            raise TuneError(f"save: {p}: is the scenario this page was opened on; save "
+                            "under another name (its comments and layout would be lost)")
+        if p.exists() and not overwrite:
+            raise TuneError(f"save: {p}: exists; tick 'Overwrite an existing file' to "
+                            "replace it, or choose another name")
         try:
             atomic_write(p, self.toml(p))
         except OSError as exc:

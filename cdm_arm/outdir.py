@@ -288,9 +288,9 @@ class OutDir:
                 "state": "running", "pid": os.getpid(),
                 "files": list((old or {}).get("files", [])),
                 "folders": list((old or {}).get("folders", []))}
-            self._save_manifest()
             if force and self.ours():
-                self.clear()
+                self.clear()  # takes the listed subfolders' locks before removing anything
+            self._save_manifest()
         except BaseException:
             self.close()
             raise

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import pytest
 
 from cdm_arm.cli import main
 from cdm_arm.errors import ScenarioError
-from cdm_arm.outdir import LOCK_NAME, OutDir
+from cdm_arm.outdir import LOCK_NAME, MANIFEST_NAME, OutDir
 from cdm_arm.scenario import load_scenario
 
 from .conftest import ROOT
@@ -168,6 +169,32 @@ def _listing(folder: Path) -> dict[str, str]:
     return out
 
 
+def _ours(out: Path, kind: str, files: dict[str, str] = {}, subs: dict[str, dict] = {}
+          ) -> None:
+    """A folder written through OutDir (so with its manifest): ``files`` {name: text},
+    ``subs`` {subfolder: {name: text}}."""
+    with OutDir(out, kind=kind) as d:
+        for name, text in files.items():
+            d.write(name, text)
+        for sub, content in subs.items():
+            child = d.sub(sub)
+            for name, text in content.items():
+                child.write(name, text)
+        d.mark_complete()
+
+
+#: Files of the user's (not written by cdm-arm) planted by the user_* setups.
+USER_FILES = {"report.md": "# my report\n", "summary.json": "{\"mine\": 1}\n",
+              "diagram.png": "my png\n", "error.png": "my error plot\n",
+              "holiday/beach.png": "sand\n"}
+
+
+def _user_files(out: Path, names: list[str]) -> None:
+    for name in names:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text(USER_FILES[name])
+
+
 def _plant(setup: str, tmp_path: Path) -> tuple[str, list]:
     """Prepare tmp_path for a folder case; returns the --out argument and what to keep open."""
     out = tmp_path / "out"
@@ -184,30 +211,42 @@ def _plant(setup: str, tmp_path: Path) -> tuple[str, list]:
     elif setup == "out_under_file":
         out.write_text("a file\n")
         return str(out / "run"), held
-    elif setup.startswith("link_"):
+    elif setup == "link_lock":
         out.mkdir()
-        if setup == "link_subfolder":
-            (out / "report.md").write_text("# old\n")
-            (out / "astmftsm").symlink_to(outside / "folder")
-        else:
-            name = {"link_metrics": "metrics.json", "link_png": "tracking.png",
-                    "link_lock": LOCK_NAME}[setup]
-            (out / name).symlink_to(outside / "victim.txt")
+        (out / LOCK_NAME).symlink_to(outside / "victim.txt")
+    elif setup == "link_subfolder":
+        _ours(out, "compare", {"report.md": "# old\n"}, {"astmftsm": {}})
+        shutil.rmtree(out / "astmftsm")
+        (out / "astmftsm").symlink_to(outside / "folder")
+    elif setup.startswith("link_"):
+        name = {"link_metrics": "metrics.json", "link_png": "tracking.png"}[setup]
+        _ours(out, "run", {name: "old\n"})
+        (out / name).unlink()
+        (out / name).symlink_to(outside / "victim.txt")
     elif setup == "used":
-        (out / "old_controller").mkdir(parents=True)
-        (out / "old_controller" / "metrics.json").write_text("{}\n")
-        (out / "report.md").write_text("# another scenario\n")
+        _ours(out, "compare", {"report.md": "# another scenario\n"},
+              {"old_controller": {"metrics.json": "{}\n"}})
     elif setup == "locked":
         held.append(OutDir(out))
+    elif setup == "locked_sub":
+        _ours(out, "compare", {"report.md": "# old\n"}, {"tdc": {"metrics.json": "{}\n"}})
+        held.append(OutDir(out / "tdc"))
     elif setup == "rerun":
-        out.mkdir()
-        for name in ("metrics.json", "trajectory.npz", "tracking.png", "error.png"):
-            (out / name).write_text("old\n")
+        _ours(out, "run", dict.fromkeys(("metrics.json", "trajectory.npz", "tracking.png",
+                                         "error.png"), "old\n"))
     elif setup == "foreign":
-        (out / "tdc").mkdir(parents=True)
-        (out / "tdc" / "metrics.json").write_text("{}\n")
-        (out / "report.md").write_text("# old\n")
+        _ours(out, "compare", {"report.md": "# old\n"}, {"tdc": {"metrics.json": "{}\n"}})
         (out / "notes.txt").write_text("someone's notes\n")
+    elif setup == "user_files":  # a folder of the user's: no manifest
+        out.mkdir()
+        _user_files(out, list(USER_FILES))
+    elif setup == "user_files_in_compare":  # the user's files beside a compare's
+        _ours(out, "compare", {"report.md": "# old\n"}, {"tdc": {"metrics.json": "{}\n"}})
+        _user_files(out, ["summary.json", "diagram.png", "holiday/beach.png"])
+        (out / "tdc" / "notes.txt").write_text("mine\n")
+    elif setup == "user_error_png":  # a run folder where the user put an error.png
+        _ours(out, "run", {"metrics.json": "{}\n"})
+        _user_files(out, ["error.png", "diagram.png"])
     return str(out), held
 
 
@@ -244,9 +283,13 @@ def test_folder_corpus(case: dict, tmp_path: Path, capsys: pytest.CaptureFixture
         assert not (folder / "partial.json").exists()
         if case["setup"] == "rerun":
             assert sorted(p.name for p in folder.iterdir()) == [
-                LOCK_NAME, "metrics.json", "trajectory.npz"]
+                LOCK_NAME, MANIFEST_NAME, "metrics.json", "trajectory.npz"]
+        for name in case.get("keep", []):  # the user's files: untouched
+            assert _listing(folder).get(name) == out_before[name], name
         if case["command"] == "compare":
-            assert sorted(p.name for p in folder.iterdir() if p.is_dir()) == ["astmftsm", "tdc"]
+            users = {Path(k).parts[0] for k in case.get("keep", [])} - {"astmftsm", "tdc"}
+            assert sorted(p.name for p in folder.iterdir() if p.is_dir()
+                          and p.name not in users) == ["astmftsm", "tdc"]
 
 
 def _popen(*args: str) -> subprocess.Popen[str]:
@@ -280,7 +323,7 @@ def test_concurrent_writers_one_refused(tmp_path: Path) -> None:
         assert "another cdm-arm is writing" in second.stderr
         assert f"pid {holder.pid}" in second.stderr
         assert len(second.stderr.strip().splitlines()) == 1
-        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME, MANIFEST_NAME]
     finally:
         holder.communicate("\n", timeout=30)
     third = run_cli(*args)

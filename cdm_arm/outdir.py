@@ -195,8 +195,9 @@ def read_manifest(folder: str | Path) -> dict[str, Any] | None:
                           "another --out") from None
     ok = (isinstance(data, dict) and data.get("manifest") == _MANIFEST_TAG
           and data.get("kind") in KINDS
-          and all(isinstance(data.get(k), list) and all(isinstance(n, str) for n in data[k])
-                  for k in ("files", "folders")))
+          and all(isinstance(data.get(k), list) and all(
+              isinstance(n, str) and _NAME.fullmatch(n) and len(n) <= 255 for n in data[k])
+              for k in ("files", "folders")))  # plain names only: nothing outside the folder
     if not ok:
         raise OutputError(f"{path}: not a manifest cdm-arm wrote; remove it, or choose "
                           "another --out")

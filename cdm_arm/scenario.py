@@ -643,7 +643,7 @@ def _check_names(data: dict[str, Any], source: Path | None) -> None:
             plain_name(name, "label")
         except BadName as exc:
             raise ScenarioError(f"{exc}: compare names a folder after it", source=source,
-                                key=f"controllers.{shorten(name)}", value=shorten(name)
+                                key=f"controllers.{name}", value=shorten(name)
                                 ) from None
 
 

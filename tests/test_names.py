@@ -221,7 +221,10 @@ def check_report(text: str) -> None:
     assert set(out.tags) <= allowed, set(out.tags) - allowed
     for key, value in out.attrs:
         assert key in ("src", "alt", "href"), key
-        assert value is not None and re.fullmatch(r"[A-Za-z0-9._+-]+\.png", value), value
+        if key == "alt":
+            assert value in ("error and envelope", "kept_by_dimension.png")
+        else:  # a link or an image: one of our figures, by its slug
+            assert value is not None and re.fullmatch(r"[A-Za-z0-9._+-]+\.png", value), value
     for block in re.findall(r"(?m)^(\|.*\|)\n\|[-|]+\|\n((?:\|.*\|\n?)*)", text):
         head, rows = block
         columns = len(re.findall(r"(?<!\\)\|", head))

@@ -433,3 +433,65 @@ def test_manifest_lists_only_plain_names(tmp_path: Path) -> None:
     with pytest.raises(OutputError, match="not a manifest cdm-arm wrote"):
         OutDir(out, kind="compare", fresh=True, force=True)
     assert (tmp_path / "victim.txt").read_text() == "precious\n"
+
+
+# ---------------------------------------------------------------------- the pages
+PWNED = "() => [window.__pwned, document.querySelectorAll('iframe, img[src=\"x\"], [onerror]')" \
+        ".length]"
+ROBOT = '<img src=x onerror="window.__pwned=1">'
+JOINT = '<iframe srcdoc="<script>parent.__pwned=1</script>"></iframe>'
+
+
+def _chromium() -> str:
+    pytest.importorskip("viser")
+    pytest.importorskip("playwright")
+    from viewer.screenshot import find_chromium
+
+    exe = find_chromium()
+    if exe is None:
+        pytest.skip("needs Debian's chromium (apt-get install chromium)")
+    return exe
+
+
+def test_hostile_names_run_no_script_in_view_and_tune(tmp_path: Path) -> None:
+    """The markup arm (robot, link and joint names holding ``<img onerror>``, ``<iframe
+    srcdoc=<script>>``, markdown and mathtext) and the markup scenario in `cdm-arm view` and
+    `cdm-arm tune` in headless Chromium: no script from them runs (``window.__pwned`` stays
+    unset, no iframe or onerror element exists), the names are shown as text, and tune's
+    Save field holds a slug in the scenario's folder; nothing is saved without a click."""
+    exe = _chromium()
+    from viewer.app import start_viewer
+    from viewer.screenshot import browser_page
+    from viewer.tune import default_save_name, start_tune
+
+    scenario = HOSTILE / "markup_scenario.toml"
+    out = tmp_path / "cmp"
+    assert main(["compare", str(scenario), "--out", str(out), "--quiet", "--no-plots"]) == 0
+    timeout = 120_000
+    app = start_viewer([out], port=0)
+    try:
+        with browser_page(1280, 800, exe, max_fps=5) as page:
+            page.goto(app.url, wait_until="domcontentloaded", timeout=timeout)
+            page.get_by_text("Envelope usage now").first.wait_for(timeout=timeout)
+            page.get_by_text(JOINT).first.wait_for(timeout=timeout)  # shown, as text
+            text = page.locator("body").inner_text()
+            assert ROBOT in text and "x/../../../ESCAPED" in text
+            assert page.evaluate(PWNED) == [None, 0]
+    finally:
+        app.stop()
+
+    before = sorted(p.name for p in HOSTILE.iterdir())
+    save_dir = tmp_path / "save"
+    save_dir.mkdir()
+    with start_tune(scenario, ["tdc"], port=0, workers=1, save_dir=save_dir) as tune, \
+            browser_page(1280, 800, exe, max_fps=5) as page:
+        page.goto(tune.url, wait_until="domcontentloaded", timeout=timeout)
+        page.get_by_text("change a field").first.wait_for(timeout=timeout)
+        page.get_by_text(JOINT).first.wait_for(timeout=timeout)
+        assert page.evaluate(PWNED) == [None, 0]
+        (p,) = tune.pages.values()
+        assert p._save_path.value == default_save_name(tune.scenario.name)  # noqa: SLF001
+        assert "/" not in p._save_path.value and p._save_dir.value == str(save_dir)  # noqa: SLF001
+        assert page.locator("body").inner_text().count(ROBOT) >= 1
+    assert list(save_dir.iterdir()) == []
+    assert sorted(p.name for p in HOSTILE.iterdir()) == before

@@ -440,6 +440,7 @@ PWNED = "() => [window.__pwned, document.querySelectorAll('iframe, img[src=\"x\"
         ".length]"
 ROBOT = '<img src=x onerror="window.__pwned=1">'
 JOINT = '<iframe srcdoc="<script>parent.__pwned=1</script>"></iframe>'
+FOLDER = '<img src=x onerror="window.__pwned=2"> run'
 
 
 def _chromium() -> str:
@@ -460,6 +461,8 @@ def test_hostile_names_run_no_script_in_view_and_tune(tmp_path: Path) -> None:
     unset, no iframe or onerror element exists), the names are shown as text, and tune's
     Save field holds a slug in the scenario's folder; nothing is saved without a click."""
     exe = _chromium()
+    import shutil
+
     from viewer.app import start_viewer
     from viewer.screenshot import browser_page
     from viewer.tune import default_save_name, start_tune
@@ -467,15 +470,18 @@ def test_hostile_names_run_no_script_in_view_and_tune(tmp_path: Path) -> None:
     scenario = HOSTILE / "markup_scenario.toml"
     out = tmp_path / "cmp"
     assert main(["compare", str(scenario), "--out", str(out), "--quiet", "--no-plots"]) == 0
+    # A run folder whose own name is markup (folder names are shown as run labels).
+    folder = tmp_path / FOLDER
+    shutil.copytree(out / "tdc", folder)
     timeout = 120_000
-    app = start_viewer([out], port=0)
+    app = start_viewer([out, folder], port=0)
     try:
         with browser_page(1280, 800, exe, max_fps=5) as page:
             page.goto(app.url, wait_until="domcontentloaded", timeout=timeout)
             page.get_by_text("Envelope usage now").first.wait_for(timeout=timeout)
             page.get_by_text(JOINT).first.wait_for(timeout=timeout)  # shown, as text
             text = page.locator("body").inner_text()
-            assert ROBOT in text and "x/../../../ESCAPED" in text
+            assert ROBOT in text and "x/../../../ESCAPED" in text and FOLDER in text
             assert page.evaluate(PWNED) == [None, 0]
     finally:
         app.stop()

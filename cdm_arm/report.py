@@ -8,7 +8,8 @@ Colours come from :mod:`cdm_arm.palette`: one per controller, the same in the vi
 Compare figures follow the paper's layout, per joint j (1-based), controllers overlaid:
 ``fig{3j-2}_tracking_<joint>.png``, ``fig{3j-1}_error_<joint>.png`` (with the envelope band),
 ``fig{3j}_torque_<joint>.png`` (``<joint>``: the joint name's slug,
-:func:`cdm_arm.names.unique_slugs`: a name is never a path); plus ``error_envelope.png`` (every joint, a grid that grows with
+:func:`cdm_arm.names.unique_slugs`: a name is never a path); plus ``error_envelope.png``
+(every joint, a grid that grows with
 the number of joints). Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
 actually varied, and ``kept_by_dimension.png`` with all of them.
 """
@@ -275,7 +276,8 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
             kept = f"diverged at t = {r.t[-1]:.3f} s"
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
-                md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]), _fmt(m["max_abs_error"][j]),
+                md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]),
+                _fmt(m["max_abs_error"][j]),
                 _fmt(m["final_abs_error"][j]), _fmt(m["convergence_time"][j]),
                 _fmt(m["rms_torque"][j]), _fmt(m["peak_torque"][j]),
                 _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]), kept,

@@ -169,14 +169,14 @@ def _listing(folder: Path) -> dict[str, str]:
     return out
 
 
-def _ours(out: Path, kind: str, files: dict[str, str] = {}, subs: dict[str, dict] = {}
+def _ours(out: Path, kind: str, files: dict[str, str], subs: dict[str, dict] | None = None
           ) -> None:
     """A folder written through OutDir (so with its manifest): ``files`` {name: text},
     ``subs`` {subfolder: {name: text}}."""
     with OutDir(out, kind=kind) as d:
         for name, text in files.items():
             d.write(name, text)
-        for sub, content in subs.items():
+        for sub, content in (subs or {}).items():
             child = d.sub(sub)
             for name, text in content.items():
                 child.write(name, text)

@@ -349,10 +349,9 @@ def test_tune_save_rules(tmp_path: Path) -> None:
     pytest.importorskip("viser")
     import shutil
 
+    from cdm_arm.scenario import load_scenario
     from viewer.tune import default_save_name, save_target
     from viewer.tune_settings import TuneError, TuneSettings
-
-    from cdm_arm.scenario import load_scenario
 
     assert default_save_name("../../x") == f"{slug('../../x')}_tuned.toml"
     assert "/" not in default_save_name("../../x") and not default_save_name("..").startswith(

@@ -386,7 +386,7 @@ class ViewerApp:
 
     def _build_gui(self) -> None:
         gui = self.ui.gui
-        arm, runs = self.arm, self.runs
+        runs = self.runs
         gui.main_panel.dock_left()
         gui.main_panel.set_width(370)
         gui.add_markdown(self._header_text(runs))

@@ -504,7 +504,8 @@ class TunePage:
             else:
                 k, n = reply["kept"], reply["runs"]
                 s = reply["spread"]
-                text = (f"sweep of **{md_escape(label)}** around here: envelope kept in **{k} / {n}** "
+                text = (f"sweep of **{md_escape(label)}** around here: envelope kept in "
+                        f"**{k} / {n}** "
                         f"runs ({100.0 * k / n:.1f} %); its tunable gains and the "
                         f"disturbance amplitude x [{1 / s:.2f}, {s:.2f}], payload "
                         f"{reply['payload']:g} + 0..{s - 1:.2f} kg; "

@@ -500,3 +500,27 @@ def test_hostile_names_run_no_script_in_view_and_tune(tmp_path: Path) -> None:
         assert page.locator("body").inner_text().count(ROBOT) >= 1
     assert list(save_dir.iterdir()) == []
     assert sorted(p.name for p in HOSTILE.iterdir()) == before
+
+
+def test_view_tells_a_partial_folder(tmp_path: Path) -> None:
+    """`view` reads the manifest's state: a run whose command was interrupted (partial.json)
+    or killed (the manifest still says running) is partial; a finished one is not."""
+    pytest.importorskip("viser")
+    from viewer.data import load_run
+
+    from cdm_arm.outdir import OutDir
+
+    out = tmp_path / "run"
+    sc = HOSTILE / "sc_name_traversal.toml"
+    assert main(["run", str(sc), "--controller", "tdc", "--out", str(out), "--quiet",
+                 "--no-plots"]) == 0
+    assert not load_run(out).partial
+    with OutDir(out, kind="run") as d:  # a command that was killed: never marked complete
+        pass
+    assert read_manifest(out)["state"] == "running" and load_run(out).partial
+    with OutDir(out, kind="run") as d:
+        d.mark_partial("interrupted (SIGTERM)")
+    assert load_run(out).partial
+    with OutDir(out, kind="run") as d:
+        d.mark_complete()
+    assert not load_run(out).partial and not (out / "partial.json").exists()

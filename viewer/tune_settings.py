@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from cdm_arm.control import controller_class, is_path_spec
-from cdm_arm.errors import CdmArmError
+from cdm_arm.errors import CdmArmError, one_line
 from cdm_arm.scenario import Scenario, scenario_from_mapping
 from cdm_arm.tuning import TUNABLE, is_auto
 
@@ -339,6 +339,8 @@ class TuneSettings:
             if auto:
                 head.append(f"# Automatic gains pinned for {label} (as cdm_arm.tuning chose "
                             f"them): {', '.join(auto)}")
+        # Comment lines stay comments: a newline in a path or a value cannot start a key.
+        head = [f"#{one_line(h[1:], 2000)}" for h in head]
         return "\n".join(head) + "\n\n" + dump_toml(data)
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:

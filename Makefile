@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,viewer]'
 	@# The fast engine's compiled Pinocchio calls (needs a C++ compiler; without one the
 	@# engine calls Pinocchio from Python, same results, slower).
-	-$(PY) -m cdm_arm.native
+	-$(PY) -m cdm_arm.plant.native
 	touch $(STAMP)
 
 venv: $(STAMP)

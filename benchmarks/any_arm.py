@@ -5,7 +5,7 @@ Each arm gets the scenario of the issue's acceptance, generated here: from the m
 joint's range (0 for an unbounded joint), a 0.3 rad quintic per joint over 3 s, held for 1 s;
 envelope Ω_L = 0.05 e^(−1.5 t) + 0.005, Ω_H = 0.075 e^(−1.5 t) + 0.005 rad (0.055 / 0.08 at
 t = 0, 5.6 / 5.8 mrad at the end of the move); disturbance 0.3 (J + M_ii(q0)) cos(5 t) N·m per
-joint; no [controllers] gains, so every tunable gain is automatic (cdm_arm.tuning).
+joint; no [controllers] gains, so every tunable gain is automatic (cdm_arm.control.tuning).
 
     .venv/bin/python benchmarks/any_arm.py [--arms ur10,z1,...] [--duration 4] [--engine fast]
 """
@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from cdm_arm.arm import DefaultTransmissionWarning, load_arm
 from cdm_arm.errors import CdmArmError, SimulationDiverged
-from cdm_arm.scenario import run_scenario, scenario_from_mapping
+from cdm_arm.experiment.scenario import run_scenario, scenario_from_mapping
+from cdm_arm.model.arm import DefaultTransmissionWarning, load_arm
 
 ROOT = Path(__file__).resolve().parent.parent
 #: example-robot-data arms (fixed base; kinova and bravo7 with continuous joints, talos_arm
@@ -41,7 +41,7 @@ CONTROLLERS = ("astmftsm", "astmftsm_robust", "nftsm", "tdc")
 def any_arm_scenario(arm_source: str, duration: float = 4.0, move: float = 0.3,
                      t1: float = 3.0, decay: float = 1.5) -> dict[str, Any]:
     """The acceptance scenario of issue 10 for ``arm_source`` (a mapping for
-    :func:`cdm_arm.scenario.scenario_from_mapping`); ``decay`` [1/s] of the envelope."""
+    :func:`cdm_arm.experiment.scenario.scenario_from_mapping`); ``decay`` [1/s] of the envelope."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DefaultTransmissionWarning)
         arm = load_arm(arm_source)

@@ -21,10 +21,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdm_arm.batch import load_sweep, variation_inputs  # noqa: E402
-from cdm_arm.control.astmftsm_robust import k1_ceiling  # noqa: E402
+from cdm_arm.control.tuning import RunModel, k1_ceiling  # noqa: E402
 from cdm_arm.engine import simulate_fast  # noqa: E402
-from cdm_arm.tuning import RunModel  # noqa: E402
+from cdm_arm.runs.batch import load_sweep, variation_inputs  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,8 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdm_arm.envelope import barrier_partials  # noqa: E402
-from cdm_arm.scenario import run_scenario, scenario_from_mapping  # noqa: E402
+from cdm_arm.experiment.scenario import run_scenario, scenario_from_mapping  # noqa: E402
+from cdm_arm.signals.envelope import barrier_partials  # noqa: E402
 
 BASE = ROOT / "benchmarks" / "binding_envelope.toml"
 RATES = (3.0, 5.0, 8.0, 10.0, 15.0)

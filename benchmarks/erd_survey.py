@@ -4,7 +4,7 @@ Prints a Markdown table, one row per robot of the installed example-robot-data l
 network): whether cdm_arm loads it (joints, what the loader changed) or refuses it and why,
 and, for comparison, whether Pinocchio's own fixed-base build of the same URDF (continuous
 joints as Pinocchio models them, nothing locked) has a positive definite M(q) at the neutral
-pose and 16 random poses (eig_min > 1e-9 eig_max, the criterion of cdm_arm.model_check).
+pose and 16 random poses (eig_min > 1e-9 eig_max, the criterion of cdm_arm.model.model_check).
 
     python benchmarks/erd_survey.py            # the table in the README ("Arms that load")
 """
@@ -19,8 +19,8 @@ import numpy as np
 import pinocchio as pin
 
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
-from cdm_arm.model_check import MASS_MATRIX_REL_TOL
-from cdm_arm.urdf_check import check_urdf_text
+from cdm_arm.model.model_check import MASS_MATRIX_REL_TOL
+from cdm_arm.model.urdf_check import check_urdf_text
 
 
 def raw_pinocchio_pd(urdf: Path, samples: int = 16) -> str:

@@ -8,13 +8,14 @@ v_s = 0.01 rad/s, ZOH at 1 ms; the reference restarted at every sample with the 
   swing tens of degrees and reverse several times (issue 12's problem).
 * ``open-loop``: the same without the disturbance (the problem of tests/test_plant.py).
 * ``closed-loop``: the paper case (benchmarks/paper_2dof.toml, AST-MFTSM) for its first 5 s;
-  the reference runs the same controller on :class:`cdm_arm.plant_reference.ReferencePlant`.
+  the reference runs the same controller on
+  :class:`cdm_arm.plant.reference_solution.ReferencePlant`.
 
 Rows: every integrator mode measured in this run: error-controlled (``ec``, rtol = atol as
 given), fixed steps (``xN``: N equal steps per period), classical RK4 with N sub-steps.
 Columns: max |q − q_ref| [rad] over the run, accepted sub-steps (total and most in one period),
 rejected sub-steps, Pinocchio calls per period (``aba`` + ``computeABADerivatives``), the floor
-those calls cost (µs per period, each call's cost measured through cdm_arm.native), the NumPy
+those calls cost (µs per period, each call's cost measured through cdm_arm.plant.native), the NumPy
 plant's measured µs per period (``step_info``, the reference) and the compiled plant's
 (``FlexiblePlant.rollout``, the fused engine's kernels; open loop only).
 
@@ -40,10 +41,10 @@ import numpy as np
 from scipy.linalg import lu_factor, lu_solve
 
 from cdm_arm import FlexiblePlant, load_arm
-from cdm_arm.plant import DEFAULT_METHOD, DEFAULT_SUBSTEPS, TABLEAUS, StepControl
-from cdm_arm.plant_reference import ReferencePlant, integrate_reference, sub_stepped_rk4
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import simulate
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, TABLEAUS, StepControl
+from cdm_arm.plant.reference_solution import ReferencePlant, integrate_reference, sub_stepped_rk4
+from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 DT, DURATION = 1e-3, 5.0
@@ -151,8 +152,8 @@ def call_costs(arm) -> tuple[float, float, float] | None:
     None."""
     import numba as nb
 
-    from cdm_arm import native
-    from cdm_arm.engine.pointers import _c_call6
+    from cdm_arm.plant import native
+    from cdm_arm.plant.kernels.pointers import _c_call6
 
     lib = native.load()
     if lib is None:

@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from cdm_arm.engine import simulate_fast, warmup
-from cdm_arm.plant import FlexiblePlant
-from cdm_arm.scenario import load_scenario
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.plant.flexible import FlexiblePlant
 
 warmup()
 sc = load_scenario(Path(__file__).resolve().parent / "paper_2dof.toml")

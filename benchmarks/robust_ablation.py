@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdm_arm.batch import load_sweep, simulate_batch, stop_pool, worker_pool  # noqa: E402
+from cdm_arm.runs.batch import load_sweep, simulate_batch, stop_pool, worker_pool  # noqa: E402
 
 #: name -> (controller, gain overrides)
 CASES = {
@@ -46,7 +46,7 @@ PAPER_CASES = {
 
 
 def paper() -> None:
-    from cdm_arm.scenario import load_scenario, run_scenario
+    from cdm_arm.experiment.scenario import load_scenario, run_scenario
 
     for name, cases in PAPER_CASES.items():
         sc = load_scenario(ROOT / "benchmarks" / name)

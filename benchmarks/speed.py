@@ -4,8 +4,8 @@ Run: `.venv/bin/python benchmarks/speed.py [--batch-duration 1.0] [--skip-batch]
 Rows, all measured in this run (shared machine: compare rows of one run):
 
 * single run, per arm and controller: wall time and real-time factor (RTF) of
-  `cdm_arm.fast.simulate_fast` (whole call, incl. checks and sampling) and of the reference
-  `cdm_arm.simulate.simulate` (2-DOF only for the slow loop; UR5/Panda on a shorter run);
+  `cdm_arm.engine.simulate_fast` (whole call, incl. checks and sampling) and of the reference
+  `cdm_arm.simulate` (2-DOF only for the slow loop; UR5/Panda on a shorter run);
 * your own controller from Python: a NumPy PD + TDE law in a Python loop over
   `FlexiblePlant.step` (the compiled plant, and backend="numpy"), next to the fused engine's
   TDC on the same 20 s paper case (issue 13, item 5);
@@ -13,7 +13,7 @@ Rows, all measured in this run (shared machine: compare rows of one run):
   one controller `compute`, and the fused engine's time per control step;
 * the plain reference point: `plant_reference.sub_stepped_rk4` of the same plant, with the
   sub-steps an explicit method needs to be stable (20 per ms on the paper's arm);
-* the floor: the Pinocchio calls of one Rosenbrock step alone through cdm_arm.native, in a
+* the floor: the Pinocchio calls of one Rosenbrock step alone through cdm_arm.plant.native, in a
   compiled loop, and the real-time factors they allow at best, single and on every core:
   the default (ROS34PW2 reusing the link derivatives: 1 ``aba`` + ``computeMinverse``, 3
   ``aba``), the same with the exact Jacobian (1 ``computeABADerivatives`` + 3 ``aba``) and
@@ -39,13 +39,13 @@ from pathlib import Path
 import numpy as np
 
 from cdm_arm import DefaultTransmissionWarning
-from cdm_arm.batch import Variation, load_sweep, simulate_batch
 from cdm_arm.control.base import Observation
 from cdm_arm.engine import simulate_fast, warmup
-from cdm_arm.plant import FlexiblePlant
-from cdm_arm.plant_reference import sub_stepped_rk4
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import simulate
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.plant.flexible import FlexiblePlant
+from cdm_arm.plant.reference_solution import sub_stepped_rk4
+from cdm_arm.runs.batch import Variation, load_sweep, simulate_batch
+from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
@@ -145,8 +145,8 @@ def pinocchio_floor(arm, first="derivatives", n_aba=5, reps=20000):
     computeMinverse, the link derivatives reused) and ``n_aba`` aba."""
     import numba as nb
 
-    from cdm_arm import native
-    from cdm_arm.engine.pointers import _c_call6
+    from cdm_arm.plant import native
+    from cdm_arm.plant.kernels.pointers import _c_call6
 
     lib = native.load()
     if lib is None:

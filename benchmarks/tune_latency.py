@@ -38,7 +38,7 @@ def _cold(path: str, controller: str, queue: mp.Queue) -> None:
     import warnings
 
     warnings.simplefilter("ignore")
-    from cdm_arm.scenario import load_scenario, run_scenario
+    from cdm_arm.experiment.scenario import load_scenario, run_scenario
 
     scenario = load_scenario(path)
     scenario.validate()

@@ -1,11 +1,41 @@
 """cdm_arm: simulation and control of cable-driven manipulators.
 
-Arms from URDF or example-robot-data on Pinocchio (:func:`load_arm`), the cable-driven plant
-(:class:`FlexiblePlant`), the paper's AST-MFTSM controller and baselines
-(:mod:`cdm_arm.control`), the closed loop (:func:`simulate`), scenario files
-(:func:`load_scenario`, :func:`run_scenario`), batches (:func:`simulate_batch`,
-:class:`Variation`). ``cdm_arm.viewer.show(result_or_folder)`` serves a result in the web
-viewer (the ``viewer`` extra; imported on first use only).
+The public API, all importable from ``cdm_arm`` itself (``__all__``):
+
+* the arm: :func:`load_arm`, :class:`Arm`, :class:`Transmission` (and the notices
+  :class:`ArmNotice`, :class:`DefaultTransmissionWarning`, :class:`MissingMeshWarning`);
+* the plant: :class:`FlexiblePlant`, :class:`PlantState`;
+* the closed loop: :func:`simulate` (Python), :func:`simulate_fast` (the fused engine, imported
+  on first use), :class:`SimulationResult`, :class:`Faults`;
+* scenario files: :func:`load_scenario`, :func:`run_scenario`, :class:`Scenario`;
+* batches: :func:`simulate_batch`, :class:`Variation` (imported on first use);
+* errors: :class:`CdmArmError` (the base of every error of ours), :class:`ModelError`,
+  :class:`ScenarioError`, :class:`EnvelopeViolation`, :class:`SimulationDiverged`.
+
+Controllers are :mod:`cdm_arm.control` (``make_controller``, ``CONTROLLERS``, one module per
+law, the gain tuner :mod:`cdm_arm.control.tuning`); the command line is ``cdm-arm``
+(:mod:`cdm_arm.cli`). ``viewer.show.show(result_or_folder)`` serves a result in the web viewer
+(the ``viewer`` package and extra; the library never imports it).
+
+The layers, one package each; a module imports only from its own layer and the layers below
+(``tests/test_layout.py`` walks every import, module-level and inside functions)::
+
+    10  cli.py, scenario_doc.py  the application: `cdm-arm`; the generated docs/scenario.md
+     9  runs/                   batches and sweeps on the engine, reports, plot palette
+     8  experiment/             scenario files: schema, loading, run_scenario
+     7  engine/                 the fused, compiled closed loop (simulate_fast, Engine)
+     6  simulation/             the closed loop in Python, its result and faults
+     5  control/tuning.py       the automatic gain tuner (linearised loops, stable windows)
+     4  control/                the controller interface, TDE, one module per law
+     3  signals/                reference trajectory, error envelope, disturbance
+     2  plant/                  coupled dynamics, integrators, compiled kernels, native
+                                calls, the slow reference solution
+     1  model/                  URDF reading and checks, the arm, transmissions
+     0  errors.py, notices.py,  our exceptions; messages to the user; output folders
+        outdir.py               written atomically
+
+The ``viewer/`` package (the web viewer and the tune page) sits above all of them: it imports
+``cdm_arm``, and only the application layer (``cdm-arm view``, ``cdm-arm tune``) imports it.
 """
 
 from __future__ import annotations
@@ -15,12 +45,12 @@ from typing import Any
 #: The package version (pyproject.toml reads it from here).
 __version__ = "0.1.0"
 
-from .arm import Arm, ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .errors import CdmArmError, EnvelopeViolation, ModelError, ScenarioError, SimulationDiverged
-from .plant import FlexiblePlant, PlantState
-from .scenario import Scenario, load_scenario, run_scenario
-from .simulate import Faults, SimulationResult, simulate
-from .transmission import Transmission
+from .experiment.scenario import Scenario, load_scenario, run_scenario
+from .model.arm import Arm, ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
+from .model.transmission import Transmission
+from .plant.flexible import FlexiblePlant, PlantState
+from .simulation.closed_loop import Faults, SimulationResult, simulate
 
 __all__ = [
     "Arm", "ArmNotice", "CdmArmError", "DefaultTransmissionWarning", "EnvelopeViolation",
@@ -34,11 +64,11 @@ __all__ = [
 def __getattr__(name: str) -> Any:
     # The numba engine is imported on first use only (importing numba takes a while).
     if name in ("simulate_batch", "Variation"):
-        from . import batch
+        from .runs import batch
 
         return getattr(batch, name)
     if name == "simulate_fast":
-        from .fast import simulate_fast
+        from .engine import simulate_fast
 
         return simulate_fast
     raise AttributeError(f"module 'cdm_arm' has no attribute {name!r}")

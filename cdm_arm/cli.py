@@ -12,7 +12,6 @@ written atomically (:mod:`cdm_arm.outdir`).
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 import signal
 import sys
@@ -21,7 +20,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from .arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .control import CONTROLLERS
 from .errors import (
     CdmArmError,
@@ -30,10 +28,12 @@ from .errors import (
     describe_file_kind,
     read_toml,
 )
+from .experiment.scenario import ENGINES, Scenario, load_scenario, run_scenario
+from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
+from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
-from .report import plot_compare, plot_run, write_report
-from .scenario import ENGINES, Scenario, load_scenario, run_scenario
-from .simulate import SimulationResult
+from .runs.report import plot_compare, plot_run, write_report
+from .simulation.closed_loop import SimulationResult
 
 __all__ = ["main"]
 
@@ -90,23 +90,6 @@ def _on_signal(signum: int, frame: object) -> None:
 
 def _exit_code(exc: KeyboardInterrupt) -> int:
     return 128 + (exc.signum if isinstance(exc, Interrupted) else signal.SIGINT)
-
-
-def say(text: str) -> None:
-    """Print to stdout; a closed or full stdout is not an error (the files are written)."""
-    try:
-        print(text, flush=True)
-    except OSError:
-        _silence_stdout()
-
-
-def _silence_stdout() -> None:
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError):
-        pass
 
 
 RUN_FILES = ("metrics.json", "trajectory.npz", "tracking.png", "error.png", "torque.png",
@@ -256,7 +239,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .batch import sweep_command
+    from .runs.batch import sweep_command
 
     try:
         return sweep_command(args.sweep, out=args.out, runs=args.runs, workers=args.workers,
@@ -290,7 +273,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         data = read_toml(target, "TOML", ScenarioError)
         if "arm" not in data and set(data) & {"scenario", "runs", "sample", "gains", "seed",
                                               "chunk_size"}:  # a sweep file
-            from .batch import load_sweep
+            from .runs.batch import load_sweep
 
             sweep = load_sweep(target)
             say(f"{target}: valid sweep '{sweep.name}': {sweep.runs} runs of "
@@ -497,7 +480,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             sys.stdout.flush()
         except OSError:
-            _silence_stdout()
+            silence_stdout()
 
 
 def _in_main_thread() -> bool:

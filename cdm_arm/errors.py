@@ -70,6 +70,11 @@ class ScenarioError(CdmArmError, ValueError):
         self.value = value
 
 
+#: A state entry or torque larger than this in magnitude is treated as divergence
+#: (:class:`SimulationDiverged`; the plant, the closed loop and the compiled kernels).
+DIVERGENCE_LIMIT = 1e10
+
+
 class SimulationDiverged(CdmArmError, RuntimeError):
     """The integrated state or a commanded torque became non-finite or absurdly large.
 

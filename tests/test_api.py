@@ -11,7 +11,7 @@ import pytest
 
 import cdm_arm
 from cdm_arm.cli import main
-from cdm_arm.scenario import load_scenario, run_scenario
+from cdm_arm.experiment.scenario import load_scenario, run_scenario
 
 from .conftest import ROOT
 
@@ -61,7 +61,7 @@ def test_metrics_in_python_equal_metrics_json(tmp_path: Path, threshold: str) ->
 
 
 def test_default_threshold_is_the_scenarios() -> None:
-    from cdm_arm.simulate import DEFAULT_CONVERGENCE_THRESHOLD
+    from cdm_arm.simulation.closed_loop import DEFAULT_CONVERGENCE_THRESHOLD
 
     data = tomllib.loads((ROOT / "benchmarks" / "paper_2dof.toml").read_text())
     assert DEFAULT_CONVERGENCE_THRESHOLD == data["convergence_threshold"]
@@ -77,7 +77,7 @@ def test_version_and_public_names() -> None:
         installed = None
     if installed is not None:
         assert installed == cdm_arm.__version__
-    from cdm_arm.batch import Variation
+    from cdm_arm.runs.batch import Variation
 
     assert cdm_arm.Variation is Variation
     for name in cdm_arm.__all__:
@@ -98,7 +98,7 @@ def test_library_does_not_import_the_viewer() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, cdm_arm, cdm_arm.viewer; "
+    code = ("import sys, cdm_arm, viewer.show; "
             "print(any(m == 'viser' or m.startswith(('viser.', 'viewer')) for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=ROOT, timeout=120, check=True)

@@ -14,15 +14,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cdm_arm import Arm, DefaultTransmissionWarning, ModelError, load_arm
-from cdm_arm.arm import ArmNotice, MissingMeshWarning
-from cdm_arm.model_check import (
+from cdm_arm.model.arm import ArmNotice, MissingMeshWarning
+from cdm_arm.model.model_check import (
     INERTIA_REL_TOL,
     MASS_MATRIX_REL_TOL,
     check_mass_matrix,
     sample_poses,
 )
-from cdm_arm.urdf_check import check_urdf_text
-from cdm_arm.urdf_model import end_effector_joints, name_words
+from cdm_arm.model.urdf_check import check_urdf_text
+from cdm_arm.model.urdf_model import end_effector_joints, name_words
 
 from .conftest import ARM_2DOF, load_quiet
 

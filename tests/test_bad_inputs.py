@@ -17,7 +17,7 @@ import pytest
 import cdm_arm
 import cdm_arm.cli
 from cdm_arm import SimulationResult, load_arm
-from cdm_arm.scenario import load_scenario, run_scenario
+from cdm_arm.experiment.scenario import load_scenario, run_scenario
 
 from .conftest import ARM_2DOF
 

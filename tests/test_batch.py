@@ -1,4 +1,4 @@
-"""Batched runs (cdm_arm.batch): each variation's numbers are those of running it alone."""
+"""Batched runs (cdm_arm.runs.batch): each variation's numbers are those of running it alone."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdm_arm.batch import Variation, load_sweep, run_sweep, simulate_batch, variation_inputs
 from cdm_arm.cli import main as cli_main
+from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import SimulationDiverged
-from cdm_arm.fast import simulate_fast
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import simulate
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.runs.batch import Variation, load_sweep, run_sweep, simulate_batch, variation_inputs
+from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"

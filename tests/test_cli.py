@@ -17,8 +17,8 @@ import pytest
 
 from cdm_arm.cli import main
 from cdm_arm.errors import ScenarioError
+from cdm_arm.experiment.scenario import load_scenario
 from cdm_arm.outdir import LOCK_NAME, OutDir
-from cdm_arm.scenario import load_scenario
 
 from .conftest import ROOT
 

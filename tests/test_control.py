@@ -16,9 +16,9 @@ from cdm_arm.control import (
     make_controller,
 )
 from cdm_arm.control.astmftsm import xi1, xi2
-from cdm_arm.envelope import Envelope, ExponentialBound
 from cdm_arm.errors import ScenarioError
-from cdm_arm.reference import Quintic
+from cdm_arm.signals.envelope import Envelope, ExponentialBound
+from cdm_arm.signals.trajectory import Quintic
 
 
 def jacobian_fd(f, S: np.ndarray, h: float = 1e-7) -> np.ndarray:

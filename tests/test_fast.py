@@ -1,4 +1,4 @@
-"""The fused engine (cdm_arm.fast) against the reference loop (cdm_arm.simulate)."""
+"""The fused engine (cdm_arm.engine) against the reference loop (cdm_arm.simulate)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdm_arm.engine import sample_envelope, sample_reference, simulate_fast
 from cdm_arm.errors import SimulationDiverged, StepSizeTooSmall
-from cdm_arm.fast import sample_envelope, sample_reference, simulate_fast
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import Faults, simulate
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.simulation.closed_loop import Faults, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
@@ -98,11 +98,11 @@ def test_violation_and_divergence_like_simulate(arm2):
     """A too-narrow envelope stops AST-MFTSM at the same sample; a diverging run raises
     SimulationDiverged with the same partial result."""
     from cdm_arm.control import make_controller
-    from cdm_arm.envelope import ConstantBound, Envelope
+    from cdm_arm.signals.envelope import ConstantBound, Envelope
 
     sc = load_scenario(PAPER)
     inp = _inputs(sc, "astmftsm")
-    from cdm_arm.disturbance import CosineDisturbance
+    from cdm_arm.signals.disturbance import CosineDisturbance
 
     inp.update(duration=1.0, envelope=Envelope(ConstantBound(2e-4, 2), ConstantBound(2e-4, 2)),
                disturbance=CosineDisturbance(30.0, 5.0, 2))

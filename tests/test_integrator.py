@@ -15,9 +15,9 @@ import pytest
 from cdm_arm import FlexiblePlant, PlantState, ScenarioError, SimulationDiverged, load_scenario
 from cdm_arm.engine import Element, Engine, simulate_fast
 from cdm_arm.errors import StepSizeTooSmall
-from cdm_arm.plant import StepControl
-from cdm_arm.scenario import run_scenario, scenario_from_mapping
-from cdm_arm.simulate import simulate
+from cdm_arm.experiment.scenario import run_scenario, scenario_from_mapping
+from cdm_arm.plant.flexible import StepControl
+from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
@@ -106,7 +106,7 @@ def test_memory_serves_only_a_continuing_step(arm2) -> None:
     step only when it starts where the last one ended: stepping again from an earlier state
     gives the same numbers as a plant that never stepped, in both backends; a continuing
     loop evaluates the link derivatives once per DEFAULT_JACOBIAN_REUSE steps."""
-    from cdm_arm.plant import DEFAULT_JACOBIAN_REUSE
+    from cdm_arm.plant.flexible import DEFAULT_JACOBIAN_REUSE
 
     q0, taus, tds = disturbed(arm2, 0.3)
     for backend in ("compiled", "numpy"):

@@ -17,8 +17,8 @@ from cdm_arm.control import AstMftsm, Observation, TimeDelayEstimator, make_cont
 from cdm_arm.control.tde import tde_state_size
 from cdm_arm.engine import ReferenceEngineNotice, simulate_fast
 from cdm_arm.errors import ScenarioError
-from cdm_arm.scenario import load_scenario, run_scenario
-from cdm_arm.simulate import simulate
+from cdm_arm.experiment.scenario import load_scenario, run_scenario
+from cdm_arm.simulation.closed_loop import simulate
 
 from .test_control import _obs, rigid_1dof
 
@@ -200,7 +200,7 @@ def test_observation_still_a_plain_value() -> None:
 
 def test_compiled_barrier_equals_the_reference_barrier() -> None:
     """The laws' scalar barrier_terms is envelope.barrier_partials (FD-checked elsewhere)."""
-    from cdm_arm.envelope import barrier_partials, barrier_terms
+    from cdm_arm.signals.envelope import barrier_partials, barrier_terms
 
     rng = np.random.default_rng(3)
     hi, lo = rng.uniform(0.01, 0.5, 50), rng.uniform(0.01, 0.5, 50)

@@ -1,4 +1,4 @@
-"""The native Pinocchio calls (cdm_arm.native) and the fused engine's compiled time loop.
+"""The native Pinocchio calls (cdm_arm.plant.native) and the fused engine's compiled time loop.
 
 The shim must give Pinocchio's own numbers (it calls the same compiled library), and the
 engine must give the same trajectories whether it calls Pinocchio natively or from Python.
@@ -14,10 +14,10 @@ import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 
-from cdm_arm import native
-from cdm_arm.fast import Element, Engine
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import Faults
+from cdm_arm.engine import Element, Engine
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.plant import native
+from cdm_arm.simulation.closed_loop import Faults
 
 from .conftest import load_quiet
 from .strategies import random_q, serial_arm_urdf
@@ -88,7 +88,7 @@ def _engine(scenario, name, native_calls, faults=None):
     eng = Engine([el], inp["reference"], inp["envelope"], inp["duration"], inp["dt"],
                  inp["reference"](0.0).q.copy(), record=True, parallel=False,
                  native=native_calls)
-    from cdm_arm.plant import FlexiblePlant
+    from cdm_arm.plant.flexible import FlexiblePlant
 
     switches = [(t, [FlexiblePlant(a)]) for t, a in faults.arm_schedule(inp["arm"])]
     eng.run(switches=switches)

@@ -1,4 +1,4 @@
-"""The native shim's cache (cdm_arm.native): a damaged cached .so is detected by the checksum
+"""The native shim's cache (cdm_arm.plant.native): a damaged cached .so is detected by the checksum
 beside it and rebuilt, never loaded (a truncated one used to crash the process with SIGBUS).
 
 The "compiler" here is a script that copies the real shim, so the rebuild takes no time."""
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from cdm_arm import native
+from cdm_arm.plant import native
 
 LIB = native.load()
 pytestmark = pytest.mark.skipif(
@@ -27,7 +27,7 @@ cp "$GOOD_SO" "$out"
 
 
 def _load(env: dict[str, str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-c", "from cdm_arm import native; "
+    return subprocess.run([sys.executable, "-c", "from cdm_arm.plant import native; "
                            "lib = native.load(); print(lib.path if lib else native.status())"],
                           capture_output=True, text=True, timeout=120, env=env)
 

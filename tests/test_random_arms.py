@@ -12,9 +12,9 @@ from hypothesis import HealthCheck, given, settings
 
 from cdm_arm import DefaultTransmissionWarning, FlexiblePlant, PlantState, load_arm
 from cdm_arm.control import make_controller
-from cdm_arm.envelope import ConstantBound, Envelope
-from cdm_arm.reference import Quintic
-from cdm_arm.simulate import simulate
+from cdm_arm.signals.envelope import ConstantBound, Envelope
+from cdm_arm.signals.trajectory import Quintic
+from cdm_arm.simulation.closed_loop import simulate
 
 from .strategies import serial_arm_urdf
 

@@ -8,7 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdm_arm.envelope import (
+from cdm_arm.errors import ScenarioError
+from cdm_arm.signals.envelope import (
     CallableBound,
     ConstantBound,
     Envelope,
@@ -16,8 +17,7 @@ from cdm_arm.envelope import (
     barrier,
     barrier_partials,
 )
-from cdm_arm.errors import ScenarioError
-from cdm_arm.reference import Quintic
+from cdm_arm.signals.trajectory import Quintic
 
 
 # ---------------------------------------------------------------------- quintic

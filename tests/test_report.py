@@ -11,8 +11,9 @@ import pytest
 from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 
-from cdm_arm.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
-from cdm_arm.report import (
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.runs.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
+from cdm_arm.runs.report import (
     Plot,
     plot_compare,
     plot_error_envelope,
@@ -21,8 +22,7 @@ from cdm_arm.report import (
     varied_dimensions,
     write_report,
 )
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import SimulationResult
+from cdm_arm.simulation.closed_loop import SimulationResult
 
 from .conftest import ROOT
 

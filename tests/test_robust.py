@@ -12,11 +12,12 @@ import pytest
 
 from cdm_arm.control import AstMftsm, AstMftsmGains, make_controller
 from cdm_arm.control.astmftsm import xi_terms
-from cdm_arm.control.astmftsm_robust import _implicit_step, k1_ceiling, st_solve
+from cdm_arm.control.astmftsm_robust import _implicit_step, st_solve
+from cdm_arm.control.tuning import k1_ceiling
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
-from cdm_arm.scenario import load_scenario
-from cdm_arm.simulate import Faults, simulate
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.simulation.closed_loop import Faults, simulate
 
 from .test_control import _obs
 from .test_law import PAPER
@@ -171,8 +172,8 @@ def test_gains_checked() -> None:
 
 
 def test_k1_ceiling_of_the_paper_arm_is_above_the_default() -> None:
-    """The linearised loop's critical k1 on the paper's arm, from cdm_arm.tuning."""
-    from cdm_arm.tuning import RunModel
+    """The linearised loop's critical k1 on the paper's arm, from cdm_arm.control.tuning."""
+    from cdm_arm.control.tuning import RunModel
 
     inp = load_scenario(PAPER).simulation_inputs("astmftsm")
     run = RunModel.of(inp["arm"], inp["reference"], inp["envelope"], inp["duration"],

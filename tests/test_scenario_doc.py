@@ -6,8 +6,8 @@ from __future__ import annotations
 import dataclasses
 
 from cdm_arm import scenario_doc
-from cdm_arm.scenario import scenario_from_mapping
-from cdm_arm.simulate import DEFAULT_CONVERGENCE_THRESHOLD
+from cdm_arm.experiment.scenario import scenario_from_mapping
+from cdm_arm.simulation.closed_loop import DEFAULT_CONVERGENCE_THRESHOLD
 
 FIX = "add its doc line in cdm_arm/scenario_doc.py, then python -m cdm_arm.scenario_doc --write"
 
@@ -44,7 +44,7 @@ def test_documented_defaults_are_the_parsers() -> None:
 
 
 def test_a_new_key_without_doc_line_is_caught(monkeypatch) -> None:
-    from cdm_arm import scenario
+    from cdm_arm.experiment import scenario
 
     monkeypatch.setitem(scenario._FAULTS, "backlash", ("number", False))  # noqa: SLF001
     assert scenario_doc.missing_docs() == ["faults.backlash"]

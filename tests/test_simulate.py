@@ -12,10 +12,10 @@ import pytest
 
 from cdm_arm import ScenarioError, load_arm
 from cdm_arm.control import make_controller
-from cdm_arm.envelope import ConstantBound, Envelope
-from cdm_arm.reference import Quintic
-from cdm_arm.scenario import Scenario, load_scenario, run_scenario
-from cdm_arm.simulate import SimulationResult, simulate
+from cdm_arm.experiment.scenario import Scenario, load_scenario, run_scenario
+from cdm_arm.signals.envelope import ConstantBound, Envelope
+from cdm_arm.signals.trajectory import Quintic
+from cdm_arm.simulation.closed_loop import SimulationResult, simulate
 
 from .conftest import ARM_2DOF, ROOT
 

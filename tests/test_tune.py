@@ -30,7 +30,7 @@ pytest.importorskip("viser")
 pytest.importorskip("playwright")
 
 from cdm_arm import cli  # noqa: E402
-from cdm_arm.scenario import load_scenario  # noqa: E402
+from cdm_arm.experiment.scenario import load_scenario  # noqa: E402
 from viewer.plots import TimeGrid  # noqa: E402
 from viewer.screenshot import CHROMIUM_ARGS, MARK_INPUT, find_chromium  # noqa: E402
 from viewer.tune import TuneServer, start_tune  # noqa: E402

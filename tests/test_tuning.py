@@ -1,4 +1,4 @@
-"""cdm_arm.tuning: the sampled two-mass + TDE loop against the controllers' own code, the
+"""cdm_arm.control.tuning: the sampled two-mass + TDE loop against the controllers' own code, the
 stable window of M̄ against brute-force runs, and auto gains on arms."""
 
 from __future__ import annotations
@@ -13,14 +13,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cdm_arm.arm import ArmNotice, DefaultTransmissionWarning
 from cdm_arm.control import make_controller
 from cdm_arm.control.base import Observation
-from cdm_arm.envelope import EnvelopeSample
-from cdm_arm.errors import ScenarioError
-from cdm_arm.reference import ReferenceSample
-from cdm_arm.scenario import load_scenario, run_scenario, scenario_from_mapping
-from cdm_arm.tuning import (
+from cdm_arm.control.tuning import (
     JointModel,
     OuterLoop,
     closed_loop_matrix,
@@ -29,6 +24,11 @@ from cdm_arm.tuning import (
     spectral_radius,
     stable_window,
 )
+from cdm_arm.errors import ScenarioError
+from cdm_arm.experiment.scenario import load_scenario, run_scenario, scenario_from_mapping
+from cdm_arm.model.arm import ArmNotice, DefaultTransmissionWarning
+from cdm_arm.signals.envelope import EnvelopeSample
+from cdm_arm.signals.trajectory import ReferenceSample
 
 ROOT = Path(__file__).resolve().parent.parent
 DT = 1e-3

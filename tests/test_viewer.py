@@ -27,7 +27,7 @@ pytest.importorskip("viser")
 pytest.importorskip("playwright")
 
 from cdm_arm import CdmArmError, DefaultTransmissionWarning, load_arm  # noqa: E402
-from cdm_arm.scenario import load_scenario, run_scenario  # noqa: E402
+from cdm_arm.experiment.scenario import load_scenario, run_scenario  # noqa: E402
 from viewer import ViewerError, load_runs  # noqa: E402
 from viewer.app import start_viewer, usage_color, usage_of  # noqa: E402
 from viewer.data import urdf_configuration  # noqa: E402
@@ -528,9 +528,9 @@ def test_many_tabs_and_a_disconnect(run_dir: Path, chromium: str) -> None:
 
 
 def test_show_serves_results_in_memory(run_dir: Path) -> None:
-    """cdm_arm.viewer.show: in-memory results (no folder written) on one page, labelled."""
+    """viewer.show.show: in-memory results (no folder written) on one page, labelled."""
     from cdm_arm import SimulationResult
-    from cdm_arm.viewer import show
+    from viewer.show import show
 
     result = SimulationResult.load(run_dir)
     app = show({"mine": result, "again": result}, port=0)
@@ -562,8 +562,8 @@ def test_envelope_drawn_once_for_runs_of_different_lengths(run_dir: Path) -> Non
 
 
 def test_viewer_colours_are_the_figures(run_dir: Path) -> None:
-    """One colour per controller: the viewer's lines use cdm_arm.palette, as the PNGs."""
-    from cdm_arm.palette import CONTROLLER_COLORS
+    """One colour per controller: the viewer's lines use cdm_arm.runs.palette, as the PNGs."""
+    from cdm_arm.runs.palette import CONTROLLER_COLORS
     from viewer.plots import run_styles
 
     runs, _ = load_runs([run_dir])

@@ -20,7 +20,7 @@ The library ``cdm_arm`` never imports this package.
 
 from __future__ import annotations
 
-from .data import Run, ViewerError, load_runs
+from viewer.data import Run, ViewerError, load_runs
 
 __all__ = ["Run", "ViewerError", "load_runs", "start_viewer", "serve", "ViewerApp",
            "start_tune", "serve_tune"]
@@ -28,11 +28,11 @@ __all__ = ["Run", "ViewerError", "load_runs", "start_viewer", "serve", "ViewerAp
 
 def __getattr__(name: str):  # viser is imported only when the server is wanted
     if name in ("start_viewer", "serve", "ViewerApp"):
-        from . import app
+        from viewer import app
 
         return getattr(app, name)
     if name in ("start_tune", "serve_tune"):
-        from . import tune
+        from viewer import tune
 
         return getattr(tune, name)
     raise AttributeError(name)

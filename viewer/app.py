@@ -36,8 +36,8 @@ import pinocchio as pin
 import viser
 from viser.extras import ViserUrdf
 
-from .data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
-from .plots import PlotSpec, TimeGrid, build_plots, run_styles
+from viewer.data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
+from viewer.plots import PlotSpec, TimeGrid, build_plots, run_styles
 
 __all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free", "usage_of", "usage_color",
            "inflated"]

@@ -17,9 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from cdm_arm.palette import style_of
-
-from .data import Run
+from cdm_arm.runs.palette import style_of
+from viewer.data import Run
 
 __all__ = ["MAX_POINTS", "TimeGrid", "PlotSpec", "build_plots", "run_styles"]
 
@@ -32,7 +31,7 @@ DASHES: tuple[tuple[float, ...] | None, ...] = (None, (7, 4), (2, 3), (10, 3, 2,
 
 
 def run_styles(runs: list[Run]) -> list[tuple[str, tuple[float, ...] | None]]:
-    """(colour, dash) of each run: its controller's colour (:mod:`cdm_arm.palette`, the
+    """(colour, dash) of each run: its controller's colour (:mod:`cdm_arm.runs.palette`, the
     colours of the PNG figures); runs that share a colour get distinct dash patterns; a
     ghost run (``Run.ghost``) is its colour at :data:`GHOST_ALPHA`, dashed."""
     out: list[tuple[str, tuple[float, ...] | None]] = []

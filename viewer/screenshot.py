@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .data import ViewerError
+from viewer.data import ViewerError
 
 __all__ = ["CHROMIUM_ARGS", "find_chromium", "browser_page", "open_viewer_page",
            "canvas_png", "png_pixels", "canvas_variance", "colourful_pixels", "viewer_session",
@@ -177,7 +177,7 @@ def viewer_session(dirs: Sequence[str | Path], *, at_time: float | None = None,
         port: 0 picks a free port.
         max_fps: Cap on the page's animation frames (see :func:`browser_page`).
     """
-    from .app import start_viewer
+    from viewer.app import start_viewer
 
     app = start_viewer(dirs, host=host, port=port)
     try:

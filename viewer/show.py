@@ -1,13 +1,14 @@
 """Look at results in the web viewer from Python, without writing them to disk first.
 
-    from cdm_arm.viewer import show
+    from viewer.show import show
     app = show(result)                        # a SimulationResult, or
     app = show({"astmftsm": r1, "tdc": r2})   # several, labelled; or run / compare folders
     ...                                       # app.url; app.set_time(2.0); app.play()
     app.stop()
 
-The viewer is the optional ``viewer`` package (the ``viewer`` extra: viser); this module
-imports it only when :func:`show` is called, so ``import cdm_arm`` never needs it.
+The viewer needs the ``viewer`` extra (viser); this module imports the server
+(:mod:`viewer.app`) only when :func:`show` is called. The library ``cdm_arm`` never imports
+this module (it was ``cdm_arm/viewer.py``: there is one viewer, this package).
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from .errors import CdmArmError
-from .simulate import SimulationResult
+from cdm_arm.errors import CdmArmError
+from cdm_arm.simulation.closed_loop import SimulationResult
 
 __all__ = ["show"]
 

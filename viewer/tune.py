@@ -26,12 +26,11 @@ from typing import Any
 
 import viser
 
-from cdm_arm.scenario import load_scenario
-
-from .app import ViewerApp, _start_server, _url, check_port_free
-from .data import Run, ViewerError, actuated_index, load_visual_urdf
-from .tune_settings import Knob, TuneError, TuneSettings
-from .tune_worker import Job, WarmPool
+from cdm_arm.experiment.scenario import load_scenario
+from viewer.app import ViewerApp, _start_server, _url, check_port_free
+from viewer.data import Run, ViewerError, actuated_index, load_visual_urdf
+from viewer.tune_settings import Knob, TuneError, TuneSettings
+from viewer.tune_worker import Job, WarmPool
 
 __all__ = ["TuneServer", "TunePage", "start_tune", "serve_tune"]
 
@@ -381,8 +380,8 @@ class TunePage:
             inside = win is not None and win[0] <= w["M_bar"] <= win[1]
             text = "none" if win is None else f"[{win[0]:.2g}, {win[1]:.2g}]"
             cells.append(f"{w['joint']} {text}" + ("" if inside else " ⚠"))
-        text = ("stable window of M_bar per joint (cdm_arm.tuning, for these gains; ⚠: M_bar "
-                "outside it): " + "; ".join(cells))
+        text = ("stable window of M_bar per joint (cdm_arm.control.tuning, for these gains; ⚠: "
+                "M_bar outside it): " + "; ".join(cells))
         ceiling = self.settings.k1_ceiling.get(label)
         if ceiling is not None:
             text += (f". k1 stable up to {ceiling:.3g} (k1_ceiling: the linearised law with k1 "

@@ -1,7 +1,7 @@
 """What a ``cdm-arm tune`` page can change, checked, and written back as a scenario file.
 
 :class:`TuneSettings` holds the scenario's tables (``Scenario.data``, paths made absolute and
-automatic gains pinned to the values :mod:`cdm_arm.tuning` chose) and the knobs of the page
+automatic gains pinned to the values :mod:`cdm_arm.control.tuning` chose) and the knobs of the page
 (:class:`Knob`): every gain of each controller's gains dataclass (one knob per joint for a
 per-joint gain), the envelope parameters, the disturbance amplitude and frequency, the
 payload. :meth:`TuneSettings.set` checks a new value by building the scenario's pieces with it
@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from cdm_arm.control import controller_class, is_path_spec
+from cdm_arm.control.tuning import TUNABLE, is_auto
 from cdm_arm.errors import CdmArmError
-from cdm_arm.scenario import Scenario, scenario_from_mapping
-from cdm_arm.tuning import TUNABLE, is_auto
+from cdm_arm.experiment.scenario import Scenario, scenario_from_mapping
 
 __all__ = ["Knob", "TuneSettings", "TuneError", "dump_toml"]
 
@@ -168,7 +168,7 @@ class TuneSettings:
             for i in range(self.n) if per_joint else [None]:
                 x = float(vals[0 if i is None else i])
                 if f.name == "M_bar" and windows is not None:
-                    hint = "stable window of M̄ (cdm_arm.tuning): " + "; ".join(
+                    hint = "stable window of M̄ (cdm_arm.control.tuning): " + "; ".join(
                         f"{w['joint']} {_window(w)}" for w in (
                             windows if i is None else [windows[i]]))
                 else:
@@ -337,8 +337,8 @@ class TuneSettings:
         head += [f"#   {line}" for line in self.changes()] or ["#   nothing"]
         for label, auto in self.pinned.items():
             if auto:
-                head.append(f"# Automatic gains pinned for {label} (as cdm_arm.tuning chose "
-                            f"them): {', '.join(auto)}")
+                head.append(f"# Automatic gains pinned for {label} (as cdm_arm.control.tuning "
+                            f"chose them): {', '.join(auto)}")
         return "\n".join(head) + "\n\n" + dump_toml(data)
 
     def save(self, path: str | Path) -> Path:
@@ -361,9 +361,9 @@ class TuneSettings:
 
 def k1_ceiling_of(scenario: Scenario, label: str) -> float | None:
     """For AST-MFTSM and its robust variant, the largest k1 at which the linearised law with
-    k1 held is stable on every joint (:func:`cdm_arm.control.astmftsm_robust.k1_ceiling`;
+    k1 held is stable on every joint (:func:`cdm_arm.control.tuning.k1_ceiling`;
     0: none is); ``None`` for the other controllers."""
-    from cdm_arm.control.astmftsm_robust import k1_ceiling
+    from cdm_arm.control.tuning import k1_ceiling
 
     table = scenario.data.get("controllers", {}).get(label, {})
     kind = table.get("type", label)

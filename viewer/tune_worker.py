@@ -12,9 +12,9 @@ background; one about to finish is left to finish (typing "12" cancels the run o
 
 Jobs (:class:`Job`): ``"run"`` (one run of the scenario data with one controller: the run
 for the page and its metrics), ``"windows"`` (the stable windows of M̄ of its gains,
-:mod:`cdm_arm.tuning`; the tune server sends these to a pool of its own, niced, so that they
+:mod:`cdm_arm.control.tuning`; the tune server sends these to a pool of its own, niced, so that they
 never take the CPU from a run or the page) and ``"sweep"`` (a small batch of variations
-around the current point, by :func:`cdm_arm.batch.simulate_batch`).
+around the current point, by :func:`cdm_arm.runs.batch.simulate_batch`).
 A job's errors come back as one-line messages (our :class:`~cdm_arm.errors.CdmArmError`
 text), never as tracebacks.
 """
@@ -77,7 +77,7 @@ def _scenario(data: dict[str, Any]) -> Any:
     """The scenario of ``data``, its arm built once per worker."""
     import copy
 
-    from cdm_arm.scenario import scenario_from_mapping
+    from cdm_arm.experiment.scenario import scenario_from_mapping
 
     scenario = scenario_from_mapping(copy.deepcopy(data))
     key = (scenario.arm, scenario.transmission)
@@ -89,7 +89,7 @@ def _scenario(data: dict[str, Any]) -> Any:
 
 def _windows(scenario: Any, label: str) -> list[dict[str, Any]] | None:
     """Per joint, M̄ and its stable window for the gains of ``label`` (None: no analysis)."""
-    from cdm_arm.tuning import TUNABLE
+    from cdm_arm.control.tuning import TUNABLE
 
     table = scenario.data.get("controllers", {}).get(label, {})
     if table.get("type", label) not in TUNABLE:
@@ -117,7 +117,7 @@ def run_job(kind: str, data: dict[str, Any], label: str, extra: dict[str, Any]
 
                 return {"ok": True, "windows": _windows(scenario, label),
                         "k1_ceiling": k1_ceiling_of(scenario, label)}
-            from cdm_arm.scenario import run_scenario
+            from cdm_arm.experiment.scenario import run_scenario
             from viewer.data import run_from_result
 
             note = None
@@ -143,14 +143,14 @@ def _sweep(scenario: Any, label: str, extra: dict[str, Any]) -> dict[str, Any]:
     disturbance amplitude scaled by log-uniform factors within ``spread`` (e.g. 1.25:
     [0.8, 1.25]), the payload (the scenario's, from t = 0) plus up to ``spread - 1`` kg, the
     scenario's encoder noise and seed kept; the envelope-kept rate. The batch runs the
-    variations of :class:`cdm_arm.batch.Variation` only: the scenario's other faults are
+    variations of :class:`cdm_arm.runs.batch.Variation` only: the scenario's other faults are
     left out (named in ``left_out``)."""
     import numpy as np
 
-    from cdm_arm.batch import Variation, simulate_batch
     from cdm_arm.control import CONTROLLERS
-    from cdm_arm.disturbance import CosineDisturbance
-    from cdm_arm.tuning import TUNABLE
+    from cdm_arm.control.tuning import TUNABLE
+    from cdm_arm.runs.batch import Variation, simulate_batch
+    from cdm_arm.signals.disturbance import CosineDisturbance
 
     if label not in CONTROLLERS:
         from cdm_arm.errors import ScenarioError
@@ -204,7 +204,7 @@ def _worker_main(conn: Any, data: dict[str, Any], labels: list[str], nice: int) 
     """A worker: warm up, say "ready", then answer jobs until the pipe closes."""
     import os
 
-    from cdm_arm.batch import _worker_init
+    from cdm_arm.runs.batch import _worker_init
 
     _worker_init()  # SIGTERM kills it, Ctrl-C is the parent's, dies with its parent
     if nice:
@@ -277,7 +277,7 @@ class WarmPool:
     def _slot(self) -> None:
         """One worker at a time, replaced when it dies, until the pool closes. The worker is
         started from this thread, which lives as long as the pool: a worker dies with the
-        thread that started it (``PR_SET_PDEATHSIG``, see :mod:`cdm_arm.batch`)."""
+        thread that started it (``PR_SET_PDEATHSIG``, see :mod:`cdm_arm.runs.batch`)."""
         while True:
             with self._lock:
                 if self._closed or self.failed >= 3:

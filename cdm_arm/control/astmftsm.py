@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 import numba as nb
 import numpy as np
 
-from ..envelope import barrier_terms
+from ..signals.envelope import barrier_terms
 from .base import Gains, per_joint
 from .law import CompiledController
 from .tde import (

@@ -15,8 +15,8 @@ Changes (h = Δt, the control period)
 1. **Bounded adaptive gain** [fix] (``k1_max``, ``None``: no ceiling, the paper's law):
    k1 ← min(k1 + h k̇1, k1_max). The paper's (27) has no ceiling: with noise or low cable
    damping ‖S‖ stays above ε and k1 grows without end until the loop's linearisation at the
-   shoulder cable mode goes unstable (issue 11). :func:`k1_ceiling` computes that critical
-   gain for an arm and a run from :mod:`cdm_arm.tuning` (the sampled two-mass joint closed
+   shoulder cable mode goes unstable (issue 11). :func:`cdm_arm.control.tuning.k1_ceiling`
+   computes that critical gain for an arm and a run (the sampled two-mass joint closed
    with the TDE and the describing-function linearisation of this law); on the paper's arm
    (S amplitude half the tightest envelope width) it is 37 with the plain TDE (L = 1), 66
    with the averaged one (L = 1) and 116 (averaged, L = 2); the plain form at L = 2 has no
@@ -84,15 +84,14 @@ engines run it.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numba as nb
 import numpy as np
 
-from ..envelope import barrier_terms
 from ..errors import ScenarioError
+from ..signals.envelope import barrier_terms
 from .astmftsm import BARRIER_CLAMP, AstMftsmGains, sign, xi_terms
 from .base import per_joint
 from .law import CompiledController
@@ -105,8 +104,7 @@ from .tde import (
     tde_state_size,
 )
 
-__all__ = ["AstMftsmRobustGains", "AstMftsmRobust", "astmftsm_robust_law", "k1_ceiling",
-           "st_solve"]
+__all__ = ["AstMftsmRobustGains", "AstMftsmRobust", "astmftsm_robust_law", "st_solve"]
 
 
 @dataclass(frozen=True)
@@ -378,39 +376,3 @@ class AstMftsmRobust(CompiledController):
         """The adaptive gain k1, ``(n,)``."""
         ts = tde_state_size(self.n, self.delay_steps)
         return self.X[ts + self.n:ts + 2 * self.n].copy()
-
-
-def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 1e3,
-               rtol: float = 1e-2) -> float:
-    """The largest k1 at which the linearised explicit law (:func:`cdm_arm.tuning.outer_loops`
-    with k1 held) is stable on every joint and inertia of ``run`` (a
-    :class:`cdm_arm.tuning.RunModel`) at the given M̃ and TDE form; 0 if none is."""
-    from ..tuning import JointModel, _delay, _joint_loop, closed_loop_matrix, outer_loops
-    from ..tuning import spectral_radius as rho
-
-    g = {**AstMftsmGains().as_dict(), **dict(gains or {})}
-    n = run.n
-    Mb = np.broadcast_to(np.asarray(g["M_bar"], dtype=float), (n,))
-
-    def stable(k1: float) -> bool:
-        loop = outer_loops("astmftsm", {**g, "k1_init": k1, "mu": k1}, n, run.amplitude)[1]
-        for i in range(n):
-            for m in run.m_range[i]:
-                model = JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
-                                          run.f_v[i])
-                A, _, _ = closed_loop_matrix(model, Mb[i], _joint_loop(loop, i), run.dt,
-                                             _delay(g), g.get("tde_filter_hz"),
-                                             averaged=bool(g.get("tde_averaged")))
-                if rho(A) >= 1.0 - 1e-12:
-                    return False
-        return True
-
-    lo, hi = 1e-3, k1_hi
-    if not stable(lo):
-        return 0.0
-    if stable(hi):
-        return hi
-    while hi / lo > 1 + rtol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-    return lo

@@ -14,9 +14,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..envelope import EnvelopeSample
 from ..errors import ScenarioError
-from ..reference import ReferenceSample
+from ..signals.envelope import EnvelopeSample
+from ..signals.trajectory import ReferenceSample
 
 __all__ = ["Observation", "Controller", "Gains"]
 

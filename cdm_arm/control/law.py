@@ -20,7 +20,7 @@ A compiled law is two numba functions over plain float64 arrays::
 A :class:`CompiledController` names the two functions (class attributes ``law`` and
 ``applied_law``) and packs its gains into ``P`` (:meth:`~CompiledController.params`) and its initial
 state into ``X`` (:meth:`~CompiledController.initial_state`). The reference engine
-(:func:`cdm_arm.simulate.simulate`) calls the law through :meth:`compute`; the fused engine
+(:func:`cdm_arm.simulate`) calls the law through :meth:`compute`; the fused engine
 (:mod:`cdm_arm.engine`) calls the very same compiled code through C function pointers made by
 :func:`law_addresses`, so it knows no controller by name.
 

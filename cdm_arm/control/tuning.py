@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 __all__ = [
     "JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",
@@ -504,7 +504,7 @@ class RunModel:
     @classmethod
     def of(cls, arm: Any, reference: Any, envelope: Any, duration: float, dt: float,
            poses: int = 5) -> RunModel:
-        """From an :class:`~cdm_arm.arm.Arm`, a reference q_d(t), an envelope (or ``None``),
+        """From an :class:`~cdm_arm.model.arm.Arm`, a reference q_d(t), an envelope (or ``None``),
         the run's duration [s] and control period [s]: ``poses`` poses q_d(t) evenly in time."""
         times = np.linspace(0.0, float(duration), poses)
         Q = np.array([reference(float(t)).q for t in times])
@@ -770,7 +770,7 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     where the coupled arm allows (:func:`_raise_on_coupled`). TDC's K_P, K_D (per-joint
     gains) are chosen joint by joint, and made faster where M̄ was raised.
     """
-    from .control import CONTROLLERS  # the controllers' own defaults
+    from . import CONTROLLERS  # the controllers' own defaults
 
     if kind not in TUNABLE:
         raise ScenarioError(f"unknown controller {kind!r}; choose one of {sorted(TUNABLE)}",
@@ -969,7 +969,7 @@ def disturbance_problems(tuning: Tuning, run: RunModel, amplitude: np.ndarray,
 def evaluate(kind: str, run: RunModel, gains: Mapping[str, Any]) -> Tuning:
     """The windows and coupled check of gains as given (no choice made): what
     ``cdm-arm check`` reports for a scenario that pins its gains."""
-    from .control import CONTROLLERS
+    from . import CONTROLLERS
 
     full = {**CONTROLLERS[kind].gains_class().as_dict(), **gains}
     windows = run.windows(kind, full)
@@ -977,4 +977,40 @@ def evaluate(kind: str, run: RunModel, gains: Mapping[str, Any]) -> Tuning:
 
 
 __all__ += ["RunModel", "Tuning", "tune", "evaluate", "disturbance_problems", "is_auto",
-            "TUNABLE", "AUTO", "GAIN_MARGIN"]
+            "TUNABLE", "AUTO", "GAIN_MARGIN", "k1_ceiling"]
+
+
+def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 1e3,
+               rtol: float = 1e-2) -> float:
+    """The largest k1 at which the linearised explicit law (:func:`outer_loops` with k1 held)
+    is stable on every joint and inertia of ``run`` (a :class:`RunModel`) at the given M̃ and
+    TDE form; 0 if none is: the critical gain of the adaptive laws
+    (:mod:`cdm_arm.control.astmftsm_robust`, issue 11)."""
+    from .astmftsm import AstMftsmGains
+
+    g = {**AstMftsmGains().as_dict(), **dict(gains or {})}
+    n = run.n
+    Mb = np.broadcast_to(np.asarray(g["M_bar"], dtype=float), (n,))
+
+    def stable(k1: float) -> bool:
+        loop = outer_loops("astmftsm", {**g, "k1_init": k1, "mu": k1}, n, run.amplitude)[1]
+        for i in range(n):
+            for m in run.m_range[i]:
+                model = JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
+                                          run.f_v[i])
+                A, _, _ = closed_loop_matrix(model, Mb[i], _joint_loop(loop, i), run.dt,
+                                             _delay(g), g.get("tde_filter_hz"),
+                                             averaged=bool(g.get("tde_averaged")))
+                if spectral_radius(A) >= 1.0 - 1e-12:
+                    return False
+        return True
+
+    lo, hi = 1e-3, k1_hi
+    if not stable(lo):
+        return 0.0
+    if stable(hi):
+        return hi
+    while hi / lo > 1 + rtol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo

@@ -1,6 +1,6 @@
 """How the fused engine reaches Pinocchio: per element, the addresses of its Data buffers
 (Python-call fallback) or a C++ copy of its model and Data for the native shim
-(:mod:`cdm_arm.native`), and the plant parameters of the kernels; also used when a scheduled
+(:mod:`cdm_arm.plant.native`), and the plant parameters of the kernels; also used when a scheduled
 fault swaps an element's plant."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import native as _native
-from ..plant import FlexiblePlant
-from .layout import (
+from ..plant import native as _native
+from ..plant.flexible import FlexiblePlant
+from ..plant.kernels.layout import (
     _J_AGE,
     _J_CARRY,
     _OUT,

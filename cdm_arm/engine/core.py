@@ -1,6 +1,6 @@
 """The fused engine: B closed loops stepped in lockstep on a leading batch axis, their state in
 one workspace (:mod:`.layout`), advanced by the compiled kernels of :mod:`.loop`; Pinocchio is
-called through the native shim (:mod:`cdm_arm.native`) from compiled code, or from Python
+called through the native shim (:mod:`cdm_arm.plant.native`) from compiled code, or from Python
 between the kernels when the shim is unavailable.
 """
 
@@ -13,13 +13,12 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from .. import native as _native
-from ..arm import Arm
 from ..control.base import Controller
 from ..control.law import CompiledController, law_addresses
-from ..envelope import Envelope
 from ..errors import ScenarioError
-from ..plant import (
+from ..model.arm import Arm
+from ..plant import native as _native
+from ..plant.flexible import (
     DEFAULT_METHOD,
     DEFAULT_SUBSTEPS,
     DIVERGENCE_LIMIT,
@@ -27,9 +26,7 @@ from ..plant import (
     RosenbrockTableau,
     StepControl,
 )
-from ..reference import Quintic
-from .bridge import PinocchioBridge
-from .layout import (
+from ..plant.kernels.layout import (
     _A_MARG,
     _E_ATOL,
     _E_EXP,
@@ -65,6 +62,10 @@ from .layout import (
     f_shapes,
     i_shapes,
 )
+from ..plant.kernels.rosenbrock import _jacobian_aged
+from ..signals.envelope import Envelope
+from ..signals.trajectory import Quintic
+from .bridge import PinocchioBridge
 from .loop import (
     _k_control,
     _k_final,
@@ -75,7 +76,6 @@ from .loop import (
 )
 from .pyperiod import PythonCallPeriod
 from .results import EngineResults
-from .rosenbrock import _jacobian_aged
 from .sampling import disturbance_params, sample_envelope, sample_reference
 
 __all__ = ["Element", "Engine"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from .layout import (
+from ..plant.kernels.layout import (
     _ACC,
     _ACCA,
     _ACCSEL,
@@ -88,9 +88,9 @@ from .layout import (
     _XI,
     _XN,
 )
-from .period import _period
-from .pointers import _v1, _v2, _v3, _v4
-from .rosenbrock import (
+from ..plant.kernels.period import _period
+from ..plant.kernels.pointers import _v1, _v2, _v3, _v4
+from ..plant.kernels.rosenbrock import (
     _after_step,
     _ec_clip,
     _ec_decide,
@@ -235,9 +235,9 @@ def _k_final(wf, wi, off, i, k, control_next, stepped):
 @nb.njit(cache=True)
 def _k_run(wf, wi, off, k0, k1, fuse_last):
     """Steps k0 .. k1-1 of every active element in one call, Pinocchio called through the
-    native shim (``cdm_arm.native``): per Rosenbrock step and element one
+    native shim (``cdm_arm.plant.native``): per Rosenbrock step and element one
     ``computeABADerivatives`` and one ``aba`` per further stage evaluation
-    (:func:`~cdm_arm.engine.period._period`: fixed steps or error-controlled sub-steps),
+    (:func:`~cdm_arm.plant.kernels.period._period`: fixed steps or error-controlled sub-steps),
     between the same kernels as :meth:`Engine.run`'s Python loop (the workspace views are
     made once per call, not per kernel). The controller of sample k1 runs when
     ``fuse_last``. Returns the first step not taken (k1, or earlier once no element is

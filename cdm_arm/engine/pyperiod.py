@@ -1,7 +1,7 @@
 """The error-controlled control period of the fused engine when Pinocchio is called from
 Python (no native shim): the kernels of :mod:`.loop` between ``pinocchio`` calls for the
 elements still stepping. The native path does the same in compiled code
-(:func:`cdm_arm.engine.period._period`)."""
+(:func:`cdm_arm.plant.kernels.period._period`)."""
 
 from __future__ import annotations
 

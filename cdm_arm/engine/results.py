@@ -1,5 +1,5 @@
 """What the fused engine hands back: the envelope violation, the divergence, the full
-:class:`~cdm_arm.simulate.SimulationResult` of a recorded element, and the metrics of
+:class:`~cdm_arm.SimulationResult` of a recorded element, and the metrics of
 :meth:`SimulationResult.metrics` from the running accumulators (batches that do not record).
 """
 
@@ -11,8 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import EnvelopeViolation, SimulationDiverged, StepSizeTooSmall
-from ..simulate import SimulationResult
-from .layout import (
+from ..plant.kernels.layout import (
     _A_FINE,
     _A_MARG,
     _A_MAXE,
@@ -42,6 +41,7 @@ from .layout import (
     _S_VJ,
     _S_VK,
 )
+from ..simulation.closed_loop import SimulationResult
 
 
 class EngineResults:

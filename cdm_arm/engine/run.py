@@ -1,5 +1,5 @@
 """Single runs on the fused engine: :func:`simulate_fast`, the same arguments, checks, result
-and exceptions as :func:`cdm_arm.simulate.simulate`; and the one-time compilation."""
+and exceptions as :func:`cdm_arm.simulate`; and the one-time compilation."""
 
 from __future__ import annotations
 
@@ -10,15 +10,21 @@ from typing import Any
 
 import numpy as np
 
-from ..arm import Arm
 from ..control.base import Controller
 from ..control.law import CompiledController
-from ..disturbance import Disturbance
-from ..envelope import Envelope
 from ..errors import ScenarioError, SimulationDiverged
-from ..plant import FlexiblePlant
-from ..reference import Quintic
-from ..simulate import Faults, SimulationResult, check_feasible, check_run_inputs, simulate
+from ..model.arm import Arm
+from ..plant.flexible import FlexiblePlant
+from ..signals.disturbance import Disturbance
+from ..signals.envelope import Envelope
+from ..signals.trajectory import Quintic
+from ..simulation.closed_loop import (
+    Faults,
+    SimulationResult,
+    check_feasible,
+    check_run_inputs,
+    simulate,
+)
 from .core import Element, Engine
 from .sampling import disturbance_params
 
@@ -44,7 +50,7 @@ def simulate_fast(
     faults: Faults | None = None,
     record_every: int = 1,
 ) -> SimulationResult:
-    """:func:`cdm_arm.simulate.simulate` on the fused engine: same arguments, same checks,
+    """:func:`cdm_arm.simulate` on the fused engine: same arguments, same checks,
     same :class:`SimulationResult` (to round-off), same exceptions.
 
     ``plant`` only selects the integrator (``FlexiblePlant(arm, method, substeps, control,
@@ -145,9 +151,9 @@ def warmup() -> None:
     """Compile (or load from the numba cache) every kernel: a 20-sample run per law."""
     from pathlib import Path
 
-    from ..arm import load_arm
     from ..control import CONTROLLERS, make_controller
-    from ..envelope import ConstantBound
+    from ..model.arm import load_arm
+    from ..signals.envelope import ConstantBound
 
     urdf = Path(__file__).resolve().parents[2] / "urdf" / "cable_arm_2dof.urdf"
     if not urdf.is_file():

@@ -1,5 +1,5 @@
 """One control sample of every element of a batch: the loop body of
-:func:`cdm_arm.simulate.simulate` (the readable definition), compiled."""
+:func:`cdm_arm.simulate` (the readable definition), compiled."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import numba as nb
 
-from .layout import (
+from ..plant.kernels.layout import (
     _A_FINE,
     _A_MARG,
     _A_MAXE,
@@ -37,8 +37,8 @@ from .layout import (
     _W_S,
     _W_TAU,
 )
-from .pointers import _addr, _call_applied, _call_law
-from .rosenbrock import _pin_inputs, _stop
+from ..plant.kernels.pointers import _addr, _call_applied, _call_law
+from ..plant.kernels.rosenbrock import _pin_inputs, _stop
 
 
 @nb.njit(cache=True)

@@ -7,9 +7,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..disturbance import CosineDisturbance, Disturbance, NoDisturbance
-from ..envelope import Envelope
-from ..reference import Quintic
+from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
+from ..signals.envelope import Envelope
+from ..signals.trajectory import Quintic
 
 __all__ = ["sample_reference", "sample_envelope", "disturbance_params"]
 

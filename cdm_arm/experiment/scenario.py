@@ -32,21 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from .arm import Arm, load_arm
-from .control import CONTROLLERS, Controller, is_path_spec, make_controller
-from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
-from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
-from .errors import CdmArmError, ModelError, ScenarioError, read_toml
-from .reference import Quintic
-from .simulate import (
-    DEFAULT_CONVERGENCE_THRESHOLD,
-    TRAJECTORY_ARRAYS,
-    Faults,
-    SimulationResult,
-    check_feasible,
-    simulate,
-)
-from .tuning import (
+from ..control import CONTROLLERS, Controller, is_path_spec, make_controller
+from ..control.tuning import (
     TUNABLE,
     RunModel,
     Tuning,
@@ -54,6 +41,19 @@ from .tuning import (
     evaluate,
     is_auto,
     tune,
+)
+from ..errors import CdmArmError, ModelError, ScenarioError, read_toml
+from ..model.arm import Arm, load_arm
+from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
+from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
+from ..signals.trajectory import Quintic
+from ..simulation.closed_loop import (
+    DEFAULT_CONVERGENCE_THRESHOLD,
+    TRAJECTORY_ARRAYS,
+    Faults,
+    SimulationResult,
+    check_feasible,
+    simulate,
 )
 
 __all__ = ["Scenario", "load_scenario", "run_scenario"]
@@ -341,7 +341,7 @@ class Scenario:
                 source=self.source, key=f"{prefix}.tde_filter_hz", value=fc)
 
     def tuning(self, name: str) -> Tuning | None:
-        """The automatic gains of controller label ``name`` (:mod:`cdm_arm.tuning`), or
+        """The automatic gains of controller label ``name`` (:mod:`cdm_arm.control.tuning`), or
         ``None`` when the file pins every tunable gain (those of ``tuning.TUNABLE``): a gain
         given as ``"auto"``, or not given, is derived from the arm, the reference, the
         envelope and the control period. Cached: compare, run and check share it."""
@@ -364,7 +364,7 @@ class Scenario:
         return self._tuning_cache[name]
 
     def run_model(self) -> RunModel:
-        """The arm and run as :mod:`cdm_arm.tuning` sees them (cached)."""
+        """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached)."""
         if not self._run_cache:
             arm = self.build_arm()
             n = arm.n_joints
@@ -445,7 +445,7 @@ class Scenario:
         """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
         integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
-        from .plant import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
+        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
 
         t = self.data.get("integrator", {})
         sub = t.get("substeps", DEFAULT_SUBSTEPS)
@@ -466,9 +466,9 @@ class Scenario:
                 "jacobian_reuse": t.get("jacobian_reuse")}
 
     def build_plant(self, arm: Arm) -> Any:
-        """The :class:`~cdm_arm.plant.FlexiblePlant` of ``arm`` with this scenario's
+        """The :class:`~cdm_arm.plant.flexible.FlexiblePlant` of ``arm`` with this scenario's
         integrator ([integrator])."""
-        from .plant import FlexiblePlant
+        from ..plant.flexible import FlexiblePlant
 
         settings = self.integrator_settings()
         try:
@@ -484,7 +484,7 @@ class Scenario:
         return self._vec(self.data["q0"], n, "q0", s)
 
     def simulation_inputs(self, controller: str) -> dict[str, Any]:
-        """The keyword arguments of :func:`~cdm_arm.simulate.simulate` (and of
+        """The keyword arguments of :func:`~cdm_arm.simulate` (and of
         ``simulate_fast``) for ``controller`` on this scenario: ``arm``, ``controller``,
         ``reference``, ``envelope``, ``duration``, ``dt``, ``disturbance``, ``q0``, ``faults``,
         ``plant`` (the integrator of [integrator])."""
@@ -536,8 +536,8 @@ class Scenario:
         """Memory [bytes] a recorded run of ``n`` joints needs, as (per-step part, recording):
         the engine's per-sample buffers (time, reference, envelope, sample-fault flags and
         noise: 8 + 8 n float64 per sample, whatever the recording), and the recorded samples
-        of :data:`~cdm_arm.simulate.TRAJECTORY_ARRAYS` (``t`` and eleven of width n) twice
-        (the engine's buffers and the result's copy)."""
+        of :data:`~cdm_arm.simulation.closed_loop.TRAJECTORY_ARRAYS` (``t`` and eleven of width
+        n) twice (the engine's buffers and the result's copy)."""
         every = self.record_every if record_every is None else record_every
         steps = self.steps()
         per_step = (steps + 1) * (3 + 8 * n) * 8
@@ -606,7 +606,7 @@ def engine_records_every() -> bool:
     """Whether the engines accept ``record_every`` (recording decimation)."""
     import inspect
 
-    from .engine import simulate_fast
+    from ..engine import simulate_fast
 
     return all("record_every" in inspect.signature(f).parameters
                for f in (simulate, simulate_fast))
@@ -741,7 +741,7 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
 
     ``engine``: ``"fast"`` (the default, as the CLI: :func:`cdm_arm.engine.simulate_fast`, the
     equations fused and compiled with numba; a controller without a compiled law runs in the
-    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulate.simulate`,
+    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulate`,
     the plain NumPy loop, the definition; agrees to round-off, ~50x slower).
     ``record_every``: keep every N-th sample (default: the scenario's ``record_every``, 1).
     """
@@ -762,7 +762,7 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
     inputs = scenario.simulation_inputs(controller)
     scenario.check_memory(inputs["arm"].n_joints, every)
     if engine == "fast":
-        from .engine import simulate_fast as run
+        from ..engine import simulate_fast as run
     else:
         run = simulate
     try:

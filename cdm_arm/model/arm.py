@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import ModelError, read_text_file
+from ..errors import ModelError, read_text_file
 from .model_check import check_mass_matrix, check_moving_bodies
 from .transmission import Transmission
 from .urdf_check import check_urdf_text, missing_meshes
@@ -370,11 +370,11 @@ def load_arm(
         package_dirs: Folders where ``package://`` mesh URIs are looked up first (then the
             URDF's folder and example-robot-data's share folder).
 
-    What the loader changes, by the rules of :mod:`cdm_arm.urdf_model` (gripper and finger
+    What the loader changes, by the rules of :mod:`cdm_arm.model.urdf_model` (gripper and finger
     joints locked: the Panda becomes 7 joints; continuous joints as unbounded revolute
     joints; [0, 0] limits dropped), is issued as :class:`ArmNotice` warnings and kept in
     :attr:`Arm.notices`; each missing mesh is a :class:`MissingMeshWarning`. The built model
-    is checked by :mod:`cdm_arm.model_check` (physical moving bodies, M(q) positive definite).
+    is checked by :mod:`cdm_arm.model.model_check` (physical moving bodies, M(q) positive definite).
 
     Raises:
         ModelError: the file is missing or malformed, the robot unknown or floating-base,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .errors import ModelError
+from ..errors import ModelError
 
 __all__ = ["INERTIA_REL_TOL", "MASS_MATRIX_REL_TOL", "MASS_MATRIX_SAMPLES", "body_links",
            "check_moving_bodies", "check_mass_matrix", "sample_poses"]

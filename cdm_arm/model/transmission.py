@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError, read_toml
+from ..errors import ModelError, read_toml
 
 __all__ = ["Transmission", "FIELDS", "DEFAULT_CABLE_FREQUENCY_HZ", "DEFAULT_CABLE_DAMPING_RATIO"]
 

@@ -8,7 +8,7 @@ links exist, a tree (no link with two parents, no loop), limits on revolute and 
 joints, finite origins and axes, finite non-negative masses and finite inertia entries.
 
 Whether the inertias make a physical, simulable arm is decided on the model Pinocchio builds
-(:mod:`cdm_arm.model_check`): a massless frame link on a fixed joint is fine once merged into
+(:mod:`cdm_arm.model.model_check`): a massless frame link on a fixed joint is fine once merged into
 its moving parent, so it is not refused here.
 """
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.parsers import expat
 
-from .errors import ModelError
+from ..errors import ModelError
 
 __all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "resolve_mesh"]
 

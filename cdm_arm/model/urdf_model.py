@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import pinocchio as pin
 
-from .errors import ModelError
+from ..errors import ModelError
 from .urdf_check import UrdfSummary
 
 __all__ = ["END_EFFECTOR_WORDS", "BuiltModel", "build_model", "end_effector_joints",
@@ -278,7 +278,7 @@ def build_model(
 
     Args:
         text: The URDF text (already checked into ``summary``).
-        summary: :func:`cdm_arm.urdf_check.check_urdf_text`'s result for ``text``.
+        summary: :func:`cdm_arm.model.urdf_check.check_urdf_text`'s result for ``text``.
         source: File or robot name, for messages.
         lock: Joints to lock besides the end-effector rule's.
         keep: Joints the end-effector rule would lock, to keep in the model.

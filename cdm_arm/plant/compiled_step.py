@@ -1,7 +1,7 @@
 """The plant alone on the engine's kernels (issue 13, item 5): :meth:`FlexiblePlant.step` and
 :meth:`FlexiblePlant.rollout` from Python run the same compiled control period as the fused
-loop (:func:`cdm_arm.engine.period._period`, batch of one, Pinocchio through the native shim),
-so a user's own Python controller gets the engine's plant speed. A workspace laid out as the
+loop (:func:`cdm_arm.plant.kernels.period._period`, batch of one, Pinocchio through the native
+shim), so a user's own Python controller gets the engine's plant speed. A workspace laid out as the
 engine's (:mod:`.layout`, B = 1, one sample) keeps the dispatch to a few arguments.
 """
 
@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numba as nb
 import numpy as np
 
-from .. import native as _native
-from ..errors import SimulationDiverged, StepSizeTooSmall
-from ..plant import DIVERGENCE_LIMIT, FlexiblePlant
-from .layout import (
+from ..errors import DIVERGENCE_LIMIT, SimulationDiverged, StepSizeTooSmall
+from . import native as _native
+from .kernels.layout import (
     _ACCA,
     _ACCSEL,
     _ACTIVE,
@@ -81,9 +80,12 @@ from .layout import (
     f_shapes,
     i_shapes,
 )
-from .period import _period
-from .pointers import _v1, _v2, _v3
-from .rosenbrock import _after_step, _pin_inputs
+from .kernels.period import _period
+from .kernels.pointers import _v1, _v2, _v3
+from .kernels.rosenbrock import _after_step, _pin_inputs
+
+if TYPE_CHECKING:  # annotations only: flexible imports this module on first use
+    from .flexible import FlexiblePlant
 
 __all__ = ["CompiledStepper", "native_library"]
 
@@ -152,7 +154,7 @@ class CompiledStepper:
 
     Args:
         plant: The plant whose integrator and parameters it runs.
-        lib: The native shim (:func:`cdm_arm.native.load`).
+        lib: The native shim (:func:`cdm_arm.plant.native.load`).
     """
 
     def __init__(self, plant: FlexiblePlant, lib: Any) -> None:

@@ -49,15 +49,13 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lu_factor, lu_solve
 
-from .arm import Arm
-from .errors import ModelError, SimulationDiverged, StepSizeTooSmall
+from ..errors import DIVERGENCE_LIMIT, ModelError, SimulationDiverged, StepSizeTooSmall
+from ..model.arm import Arm
 
 __all__ = ["FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
            "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS",
            "DEFAULT_JACOBIAN_REUSE"]
 
-#: A state entry or torque larger than this in magnitude is treated as divergence.
-DIVERGENCE_LIMIT = 1e10
 #: The default integrator (FlexiblePlant, the engines, scenario files): its tableau and its
 #: mode (None: error-controlled sub-steps with :class:`StepControl`'s defaults).
 DEFAULT_METHOD = "ros34pw2"
@@ -393,7 +391,7 @@ class FlexiblePlant:
         control: Tolerances and step-size rules of the error-controlled mode (default
             :class:`StepControl`'s); unused in fixed-step mode.
         backend: What :meth:`step` and :meth:`rollout` run: ``"compiled"`` (default) the
-            fused engine's kernels (:mod:`cdm_arm.engine.stepper`, Pinocchio through the native
+            fused engine's kernels (:mod:`cdm_arm.plant.compiled_step`, Pinocchio through the native
             shim; the NumPy step where the shim is unavailable), ``"numpy"`` the NumPy
             reference (:meth:`step_info`, which the reference engine uses). Equal to
             round-off.
@@ -693,7 +691,7 @@ class FlexiblePlant:
         if self.backend != "compiled":
             return None
         if self._stepper is None:
-            from .engine import stepper
+            from . import compiled_step as stepper
 
             lib = stepper.native_library()
             self._stepper = False if lib is None else stepper.CompiledStepper(self, lib)

@@ -1,11 +1,12 @@
 """A slow, plain reference solution of the plant, to check :class:`FlexiblePlant` against.
 
 It writes SPEC section 1 out again, directly from the Pinocchio model and the transmission
-arrays (no code shared with :mod:`cdm_arm.plant`), and integrates each zero-order-hold interval
-with SciPy's ``solve_ivp`` (DOP853 or Radau) at a tight tolerance, restarting at every sample
-so that the piecewise-constant torques are honoured exactly. :class:`ReferencePlant` does the
-same one control period at a time behind :meth:`FlexiblePlant.step`'s interface, so that a
-closed loop (:func:`cdm_arm.simulate.simulate`) can run on the reference solution.
+arrays (no code shared with :mod:`cdm_arm.plant.flexible`), and integrates each
+zero-order-hold interval with SciPy's ``solve_ivp`` (DOP853 or Radau) at a tight tolerance,
+restarting at every sample so that the piecewise-constant torques are honoured exactly.
+:class:`ReferencePlant` does the same one control period at a time behind
+:meth:`FlexiblePlant.step`'s interface, so that a closed loop (:func:`cdm_arm.simulate`) can
+run on the reference solution.
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.integrate import solve_ivp
 
-from .arm import Arm
-from .plant import PlantState
-from .transmission import Transmission
+from ..model.arm import Arm
+from ..model.transmission import Transmission
+from .flexible import PlantState
 
 __all__ = ["reference_rhs", "integrate_reference", "sub_stepped_rk4", "ReferencePlant"]
 
@@ -101,7 +102,7 @@ def sub_stepped_rk4(
 class ReferencePlant:
     """The plant integrated by SciPy (DOP853 by default) at a tight tolerance, one control
     period per :meth:`step` (restarted at every sample, inputs held): the independent
-    reference of closed-loop accuracy checks. Has the methods :func:`~cdm_arm.simulate.simulate`
+    reference of closed-loop accuracy checks. Has the methods :func:`~cdm_arm.simulate`
     calls (``equilibrium_state``, ``holding_torque``, ``step``); slow (about 2 ms per step on
     the 2-DOF arm).
 

@@ -1,15 +1,15 @@
 """Batched runs of one scenario (issue 5, parts 2-4): B variations stepped in lockstep by the
-fused engine of :mod:`cdm_arm.fast`, in chunks handed to any ``concurrent.futures``-style
+fused engine of :mod:`cdm_arm.engine`, in chunks handed to any ``concurrent.futures``-style
 executor (a process pool by default; ``dask.distributed`` for a cluster).
 
 A :class:`Variation` changes any of: payload and link mass scale, cable stiffness and damping
 scale, disturbance amplitude and frequency, measurement noise on q (with its seed), TDE delay
 and controller gains. Each variation's numbers are those of running it alone with
-:func:`cdm_arm.fast.simulate_fast` (or :func:`cdm_arm.simulate.simulate`), to round-off:
+:func:`cdm_arm.engine.simulate_fast` (or :func:`cdm_arm.simulate`), to round-off:
 ``tests/test_batch.py`` checks it.
 
-Each chunk is one :class:`~cdm_arm.fast.Engine`: with the native Pinocchio calls
-(:mod:`cdm_arm.native`, the default where a C++ compiler is present) its whole time loop is
+Each chunk is one :class:`~cdm_arm.engine.Engine`: with the native Pinocchio calls
+(:mod:`cdm_arm.plant.native`, the default where a C++ compiler is present) its whole time loop is
 one compiled call, Pinocchio's ``aba`` / ``computeABADerivatives`` called per element and
 stage from compiled code. Without them, ``parallel=True`` groups the variations of a chunk that
 share the link model (same payload and mass scale) and sends their stage ABAs to one
@@ -20,7 +20,7 @@ Cluster (optional extra ``cluster`` = ``dask[distributed]``)::
 
     dask scheduler &                       # or: dask scheduler --port 8786
     dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &
-    python -c "from distributed import Client; from cdm_arm.batch import run_sweep; \\
+    python -c "from distributed import Client; from cdm_arm.runs.batch import run_sweep; \\
                run_sweep('benchmarks/robustness_2dof.toml', 'out/robustness', \\
                          executor=Client('tcp://127.0.0.1:8786'))"
 
@@ -43,13 +43,13 @@ from typing import Any
 
 import numpy as np
 
-from .arm import Arm
-from .control import CONTROLLERS, make_controller
-from .disturbance import CosineDisturbance, NoDisturbance
-from .engine import Element, Engine
-from .errors import ScenarioError, read_toml
-from .outdir import OutDir, atomic_write, dumps
-from .scenario import Scenario, ctrl_gains, load_scenario
+from ..control import CONTROLLERS, make_controller
+from ..engine import Element, Engine
+from ..errors import ScenarioError, read_toml
+from ..experiment.scenario import Scenario, ctrl_gains, load_scenario
+from ..model.arm import Arm
+from ..outdir import OutDir, atomic_write, dumps
+from ..signals.disturbance import CosineDisturbance, NoDisturbance
 
 #: Seed index per controller (the sorted order of the first three): frozen, see Sweep.
 _SEED_INDEX = {"astmftsm": 0, "nftsm": 1, "tdc": 2}
@@ -125,15 +125,15 @@ def _variant_arm(scenario: Scenario, v: Variation) -> Arm:
 
 
 def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[str, Any]:
-    """The arguments of :func:`~cdm_arm.simulate.simulate` (and ``simulate_fast``) that run
+    """The arguments of :func:`~cdm_arm.simulate` (and ``simulate_fast``) that run
     variation ``v`` alone: ``arm``, ``controller``, ``reference``, ``envelope``, ``duration``,
     ``dt``, ``disturbance``, ``q0``, ``faults``."""
-    from .simulate import Faults
+    from ..simulation.closed_loop import Faults
 
     arm = _variant_arm(scenario, v)
     n = arm.n_joints
-    # Automatic gains (cdm_arm.tuning) are chosen once, on the nominal arm, and shared by the
-    # variations, as a deployed controller's gains would be.
+    # Automatic gains (cdm_arm.control.tuning) are chosen once, on the nominal arm, and shared by
+    # the variations, as a deployed controller's gains would be.
     tuning = scenario.tuning(controller)
     gains = (dict(tuning.gains) if tuning is not None
              else dict(scenario.data.get("controllers", {}).get(controller, {})))
@@ -163,7 +163,7 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
 def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variation],
                record: bool, threads: int, parallel: bool = True) -> tuple[list[Any], float]:
     """Run one chunk in this process: (summaries or SimulationResults, wall time [s])."""
-    from .simulate import check_feasible
+    from ..simulation.closed_loop import check_feasible
 
     t0 = time.perf_counter()
     inputs = [variation_inputs(scenario, controller, v) for v in variations]
@@ -224,7 +224,7 @@ def simulate_batch(
             ``distributed.Client``).
         chunk_size: Variations per chunk (default: at least four chunks per worker of the
             executor, at most 100 variations each).
-        record: Return full :class:`~cdm_arm.simulate.SimulationResult` objects (memory:
+        record: Return full :class:`~cdm_arm.SimulationResult` objects (memory:
             about 3.5 MB per 20 s run) instead of metric summaries.
         threads: Threads of ``abaInParallel`` inside a chunk.
         parallel: Stage ABAs of variations sharing a link model by ``abaInParallel``
@@ -232,7 +232,7 @@ def simulate_batch(
             from ``pinocchio.aba`` by ~1e-14 relative, which the sign() switching of the
             sliding-mode laws can amplify, and the groups depend on the chunking).
             Default False: ``pinocchio.aba`` per element, bit-identical to
-            :func:`~cdm_arm.fast.simulate_fast` of each variation alone, whatever the
+            :func:`~cdm_arm.engine.simulate_fast` of each variation alone, whatever the
             chunking or executor.
         progress: Progress bar over runs (with an ETA).
         on_chunk: Called with each chunk's entries as soon as the chunk finishes (in
@@ -832,7 +832,7 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
 
 def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                        summary: Mapping[str, Any], out_dir: str | Path) -> Path:
-    """``report.md`` plus the plots of :func:`cdm_arm.report.plot_sweep` (envelope kept
+    """``report.md`` plus the plots of :func:`cdm_arm.runs.report.plot_sweep` (envelope kept
     against each dimension the sweep varied)."""
     from .report import plot_sweep
 
@@ -882,7 +882,7 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
                   say: Callable[[str], None] = print,
                   ready: Callable[[], None] | None = None) -> int:
     """What ``cdm-arm sweep`` runs: validate everything, check the output folder, run."""
-    from .outdir import check_out_arg
+    from ..outdir import check_out_arg
 
     out_path = check_out_arg(out) if out is not None else None
     sweep = load_sweep(sweep_file)
@@ -927,17 +927,3 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
             f"{c['aggregate_real_time_factor']:.0f}x real time")
     say(f"wrote {out_path / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m cdm_arm.batch SWEEP.toml [--out DIR] [--runs N] [--workers W]``: the same
-    as ``cdm-arm sweep`` (one-line errors, exit 2 on bad input)."""
-    import sys
-
-    from .cli import main as cli_main
-
-    return cli_main(["sweep", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

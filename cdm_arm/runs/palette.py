@@ -1,5 +1,5 @@
 """One colour per controller, for every picture of the project: the PNG figures
-(:mod:`cdm_arm.report`), the sweep plots and the web viewer (``viewer/``).
+(:mod:`cdm_arm.runs.report`), the sweep plots and the web viewer (``viewer/``).
 
 A controller of the package has its own colour; a labelled variant of one
 (``[controllers.astmftsm_lpf]`` with ``type = "astmftsm"``, or a label that starts with the

@@ -3,7 +3,7 @@
 Every plotting function returns its figures (:class:`Plot`: the matplotlib ``Figure`` and,
 when an output folder is given, the PNG written), so a notebook can show them without files.
 The figures are built without pyplot (no backend is switched, no global figure kept).
-Colours come from :mod:`cdm_arm.palette`: one per controller, the same in the viewer.
+Colours come from :mod:`cdm_arm.runs.palette`: one per controller, the same in the viewer.
 
 Compare figures follow the paper's layout, per joint j (1-based), controllers overlaid:
 ``fig{3j-2}_tracking_<joint>.png``, ``fig{3j-1}_error_<joint>.png`` (with the envelope band),
@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .outdir import atomic_write
+from ..outdir import atomic_write
+from ..simulation.closed_loop import SimulationResult
 from .palette import style_of
-from .simulate import SimulationResult
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
            "varied_dimensions", "write_report", "paper_claims", "Claim", "metrics_table",
@@ -57,7 +57,7 @@ def new_figure(width: float, height: float) -> Any:
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     """Write ``fig`` to ``path`` (atomically, :func:`cdm_arm.outdir.atomic_open`); returns
     ``path``."""
-    from .outdir import atomic_open
+    from ..outdir import atomic_open
 
     with atomic_open(path) as fh:
         fig.savefig(fh, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
@@ -355,10 +355,11 @@ def paper_claims(results: Mapping[str, SimulationResult], threshold: float, t1: 
 
 
 def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
-    """report.md's gains: every controller's gains as run, the automatic ones (cdm_arm.tuning)
-    marked, so that a reader sees what was chosen and can pin it."""
-    lines = ["## Gains", "", "Automatic gains (chosen from the arm by `cdm_arm.tuning`; pin them "
-             "in the scenario's `[controllers.<name>]` to keep them) are marked *auto*.", "",
+    """report.md's gains: every controller's gains as run, the automatic ones
+    (cdm_arm.control.tuning) marked, so that a reader sees what was chosen and can pin it."""
+    lines = ["## Gains", "", "Automatic gains (chosen from the arm by `cdm_arm.control.tuning`; "
+             "pin them in the scenario's `[controllers.<name>]` to keep them) are marked "
+             "*auto*.", "",
              "| controller | gains |", "|---|---|"]
     for name, r in results.items():
         gains = r.meta.get("gains") or {}
@@ -511,7 +512,7 @@ def plot_sweep(rows: Mapping[str, list[dict[str, Any]]], out_dir: str | Path | N
     all of them in one figure (``kept_by_dimension.png``).
 
     Args:
-        rows: Per controller, the rows of :func:`cdm_arm.batch.simulate_batch`.
+        rows: Per controller, the rows of :func:`cdm_arm.runs.batch.simulate_batch`.
         out_dir: Folder to write the PNGs to (``None``: figures only).
         title: Sweep name for the titles.
         base: The scenario's value of a dimension a variation leaves unset

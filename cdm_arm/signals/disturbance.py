@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 __all__ = ["Disturbance", "NoDisturbance", "CosineDisturbance"]
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 __all__ = [
     "Bound", "ExponentialBound", "ConstantBound", "CallableBound", "Envelope", "EnvelopeSample",

@@ -19,13 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from .arm import Arm
-from .control.base import Controller, Observation
-from .disturbance import Disturbance, NoDisturbance
-from .envelope import Envelope
-from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
-from .plant import DIVERGENCE_LIMIT, FlexiblePlant
-from .reference import Quintic
+from ..control.base import Controller, Observation
+from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from ..model.arm import Arm
+from ..plant.flexible import DIVERGENCE_LIMIT, FlexiblePlant
+from ..signals.disturbance import Disturbance, NoDisturbance
+from ..signals.envelope import Envelope
+from ..signals.trajectory import Quintic
 
 __all__ = [
     "simulate",
@@ -130,7 +130,7 @@ class SimulationResult:
     # ------------------------------------------------------------------ metrics
     def _own_threshold(self, threshold: float | None) -> float:
         """``threshold``, else the run's own (``meta["convergence_threshold"]``, set by
-        :func:`~cdm_arm.scenario.run_scenario` from the scenario), else the default."""
+        :func:`~cdm_arm.experiment.scenario.run_scenario` from the scenario), else the default."""
         if threshold is not None:
             return float(threshold)
         return float(self.meta.get("convergence_threshold", DEFAULT_CONVERGENCE_THRESHOLD))
@@ -201,7 +201,7 @@ class SimulationResult:
         / ``"-inf"`` (``"nan"`` for NaN), which :meth:`load` reads back as floats; per-joint
         metrics that have no finite value (a convergence time never reached, the margin of
         an unconstrained joint) are ``null``."""
-        from .outdir import atomic_open, atomic_write, dumps
+        from ..outdir import atomic_open, atomic_write, dumps
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -219,7 +219,7 @@ class SimulationResult:
     @classmethod
     def load(cls, run_dir: str | Path) -> SimulationResult:
         """Read a run folder written by :meth:`save`."""
-        from .outdir import json_restore
+        from ..outdir import json_restore
 
         run_dir = Path(run_dir)
         metrics = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))

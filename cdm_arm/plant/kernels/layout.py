@@ -1,6 +1,7 @@
-"""The fused engine's memory: every buffer lives in one float64 and one int64 workspace, laid
-out by name; a kernel call from Python passes (wf, wi, off, ...) only, since numba's dispatch
-costs grow with the number of arguments. This module names the buffers, their shapes and the
+"""The fused engine's memory (and that of the plant's compiled step, a batch of one): every
+buffer lives in one float64 and one int64 workspace, laid out by name; a kernel call from
+Python passes (wf, wi, off, ...) only, since numba's dispatch costs grow with the number of
+arguments. This module names the buffers, their shapes and the
 indices of the channels inside them; and :func:`allocate` makes them.
 """
 

@@ -1,9 +1,9 @@
 """One control period of the plant for every active element, with Pinocchio called through the
 native shim: fixed steps (``substeps`` equal Rosenbrock steps) or error-controlled sub-steps
-(the rule of :meth:`cdm_arm.plant.FlexiblePlant.step_info`: each element its own step size,
+(the rule of :meth:`cdm_arm.plant.flexible.FlexiblePlant.step_info`: each element its own step size,
 accepted or rejected on the embedded estimate, until it reaches the end of the period). Used
 by the time loop (:func:`cdm_arm.engine.loop._k_run`) and by the compiled plant
-(:mod:`cdm_arm.engine.plant`)."""
+(:mod:`cdm_arm.plant.compiled_step`)."""
 
 from __future__ import annotations
 
@@ -61,7 +61,7 @@ def _period(ec, substeps, active, STEPM, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD
     """Advance every active element from t0 to t0 + dt with its inputs held (Pinocchio's
     inputs at X prepared by the caller). Error control (``ec``) may stop elements (the floor,
     or a diverged intermediate state): returns their number. The caller checks the final
-    states (:func:`~cdm_arm.engine.rosenbrock._after_step`)."""
+    states (:func:`~cdm_arm.plant.kernels.rosenbrock._after_step`)."""
     if ec:
         _ec_start(active, STEPM, HB, DONE, REJL, SUBC, JW, dt)
         stopped = 0

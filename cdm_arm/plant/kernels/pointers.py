@@ -17,7 +17,8 @@ from numba.extending import intrinsic
 @intrinsic
 def _c_call6(typingctx, fn, a0, a1, a2, a3, a4, a5):  # noqa: ARG001 - intrinsic signature
     """Call the C function at address ``fn`` with six intptr_t arguments (the ABI of
-    ``cdm_arm/native/pinocchio_calls.cpp``); the address is data, so kernels stay cacheable."""
+    ``cdm_arm/plant/native/pinocchio_calls.cpp``); the address is data, so kernels stay
+    cacheable."""
     sig = types.void(types.int64, types.int64, types.int64, types.int64, types.int64,
                      types.int64, types.int64)
 

@@ -1,5 +1,5 @@
 """The plant's Rosenbrock step as kernels over a batch of elements (the tableaus and the
-equations of :class:`cdm_arm.plant.FlexiblePlant`, which is the readable definition): the
+equations of :class:`cdm_arm.plant.flexible.FlexiblePlant`, which is the readable definition): the
 cable / motor / friction terms, the 4n × 4n Jacobian with Pinocchio's derivatives read in
 place, its LU, the stage solves, and the divergence check of the new state.
 

@@ -1,6 +1,6 @@
 """Pinocchio's ABA and ABA derivatives callable from compiled (numba) code.
 
-The fused engine (:mod:`cdm_arm.fast`) spends most of a step calling Pinocchio from Python
+The fused engine (:mod:`cdm_arm.engine`) spends most of a step calling Pinocchio from Python
 (about 1–2 µs of binding overhead per call, six calls per step). ``pinocchio_calls.cpp`` puts
 ``pinocchio::aba`` and ``pinocchio::computeABADerivatives`` behind a plain C ABI so that the
 whole time loop can run in one numba call. The dynamics are still Pinocchio's: the shim links
@@ -10,7 +10,7 @@ The shim is built once per machine with the system C++ compiler (about 10 s), ag
 headers shipped by the ``pin`` and ``cmeel-eigen`` wheels, and cached in
 ``$CDM_ARM_CACHE`` (default ``~/.cache/cdm_arm``) under a name that hashes the source, the
 flags, the compiler and the Pinocchio version, with its SHA-256 beside it (``.so.sha256``; a
-damaged cached file is rebuilt, not loaded). ``python -m cdm_arm.native`` builds it ahead of
+damaged cached file is rebuilt, not loaded). ``python -m cdm_arm.plant.native`` builds it ahead of
 time (``make`` does). Without a compiler, or with ``CDM_ARM_NATIVE=0``, :func:`load` returns
 None and the engine calls Pinocchio from Python as before (same results, slower).
 

@@ -1,4 +1,4 @@
-"""``python -m cdm_arm.native``: build the Pinocchio call shim now (``make`` runs it)."""
+"""``python -m cdm_arm.plant.native``: build the Pinocchio call shim now (``make`` runs it)."""
 
 import sys
 

@@ -1,0 +1,15 @@
+"""The plant: the coupled link + cable + motor dynamics and their integrators.
+
+=======================  ====================================================================
+``flexible``             :class:`FlexiblePlant`: the dynamics (SPEC section 2), the
+                         Rosenbrock / W-method tableaus, fixed and error-controlled steps
+``compiled_step``        the same step on the compiled kernels (``backend="compiled"``)
+``kernels/``             numba kernels shared with the fused engine: workspace layout, C calls
+                         by address, LU, Rosenbrock stages, one control period
+``native/``              Pinocchio's ABA and its derivatives behind a C ABI (built once)
+``reference_solution``   the slow, tight reference solution (SciPy ``solve_ivp``) the
+                         integrators are tested against
+=======================  ====================================================================
+
+Imports the model layer (:mod:`cdm_arm.model`) and below, never a controller or the engine.
+"""

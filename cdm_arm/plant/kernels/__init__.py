@@ -1,0 +1,13 @@
+"""Numba kernels of the compiled integrator, shared by the plant's compiled step
+(:mod:`cdm_arm.plant.compiled_step`) and the fused engine (:mod:`cdm_arm.engine`).
+
+=================  ==========================================================================
+``layout``         names and shapes of the workspace buffers (plant and engine)
+``pointers``       calling C functions by address, views from raw addresses
+``linalg``         the in-place LU of the stage systems
+``rosenbrock``     the plant's Rosenbrock stages and the divergence check
+``period``         one control period of the plant for every active element
+=================  ==========================================================================
+
+They import nothing of cdm_arm (numba and llvmlite only).
+"""

@@ -48,7 +48,7 @@ def no_simulation(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     import importlib
 
     core = importlib.import_module("cdm_arm.engine.core")
-    loop = importlib.import_module("cdm_arm.simulate")  # the package exports a same-named function
+    loop = importlib.import_module("cdm_arm.simulation.closed_loop")
 
     started: list[str] = []
     run, simulate = core.Engine.run, loop.simulate

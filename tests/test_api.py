@@ -94,12 +94,15 @@ def test_scenario_repr_is_short() -> None:
 
 
 def test_library_does_not_import_the_viewer() -> None:
-    """`import cdm_arm` (and its viewer hook) never imports viser or the viewer package."""
+    """`import cdm_arm` never imports viser or the viewer package; the viewer's Python hook
+    (`viewer.show`) imports viser only when it is called."""
     import subprocess
     import sys
 
-    code = ("import sys, cdm_arm, viewer.show; "
-            "print(any(m == 'viser' or m.startswith(('viser.', 'viewer')) for m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, timeout=120, check=True)
-    assert out.stdout.strip() == "False", out.stdout + out.stderr
+    for imports, prefixes in (("cdm_arm", ("viser", "viewer")),
+                              ("cdm_arm, viewer.show", ("viser",))):
+        code = (f"import sys, {imports}; "
+                f"print(sorted(m for m in sys.modules if m.split('.')[0] in {prefixes!r}))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             cwd=ROOT, timeout=120, check=True)
+        assert out.stdout.strip() == "[]", (imports, out.stdout + out.stderr)

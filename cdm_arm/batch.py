@@ -45,6 +45,7 @@ import numpy as np
 
 from .arm import Arm
 from .control import CONTROLLERS, make_controller
+from .control.tde import describe_estimator, estimator
 from .disturbance import CosineDisturbance, NoDisturbance
 from .engine import Element, Engine
 from .errors import ScenarioError, read_toml
@@ -136,7 +137,7 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
     # variations, as a deployed controller's gains would be.
     tuning = scenario.tuning(controller)
     gains = (dict(tuning.gains) if tuning is not None
-             else dict(scenario.data.get("controllers", {}).get(controller, {})))
+             else scenario.controller_gains(controller)[1])
     gains.update(v.gains)
     if v.tde_delay_steps is not None:
         gains["tde_delay_steps"] = int(v.tde_delay_steps)
@@ -409,6 +410,17 @@ class Sweep:
     gains: dict[str, dict[str, Any]]
     source: Path | None = None
 
+    def unequal_estimators(self) -> str | None:
+        """``"unequal estimators: ..."`` when the controllers of the sweep do not share one TDE
+        setting (a ``tde_*`` override in the scenario's controller tables, or a ``tde_*`` gain
+        distribution of the sweep for some controllers); ``None`` when they do."""
+        line = self.scenario.unequal_estimators(self.controllers)
+        drawn = [f"[gains.{c}] draws {', '.join(k for k in g if k.startswith('tde_'))}"
+                 for c, g in self.gains.items() if any(k.startswith("tde_") for k in g)]
+        if not drawn:
+            return line
+        return (line or "unequal estimators:") + " " + "; ".join(drawn)
+
     def draws(self, controller: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray],
                                               np.ndarray]:
         """The sampled values: (variation fields, gains of ``controller``, noise seeds),
@@ -504,7 +516,7 @@ _FIELD_RANGE: dict[str, tuple[float, bool, bool]] = {
     "tde_delay_steps": (1.0, True, True),
 }
 _SWEEP_KEYS = ("name", "description", "scenario", "controllers", "runs", "seed", "chunk_size",
-               "sample", "gains")
+               "sample", "gains", "tde")
 _FOLDER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
@@ -632,6 +644,9 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ScenarioError(f"expected a file name, got {data['scenario']!r}", source=path,
                             key="scenario", value=data["scenario"])
     scenario = load_scenario((path.parent / data["scenario"]).resolve())
+    if "tde" in data:
+        # The sweep's estimator for every controller: the scenario's [tde] replaced.
+        scenario = scenario.with_tde(data["tde"], source=path)
     scenario.validate()
     if "controllers" in data:
         controllers = data["controllers"]
@@ -693,8 +708,7 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
         raise ScenarioError("expected a table of gain distributions", source=path, key=key,
                             value=table)
     names = {f.name for f in fields(CONTROLLERS[ctrl].gains_class)}
-    base = dict(scenario.data.get("controllers", {}).get(ctrl, {}))
-    base.pop("type", None)
+    base = scenario.controller_gains(ctrl)[1]
     n = scenario.build_arm().n_joints
     for gain, spec in table.items():
         if gain not in names:
@@ -862,6 +876,14 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
             f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
             f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
             f"{c['wall_time_s']:.1f} | {f(c['aggregate_real_time_factor'])}x |")
+    unequal = sweep.unequal_estimators()
+    if unequal:
+        lines += ["", f"**{unequal}**"]
+    else:
+        est = describe_estimator(estimator(sweep.scenario.tde_gains()))
+        delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
+            "tde_delay_steps" in sweep.sample) else ""
+        lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
     lines += ["", "Error and torque statistics over the runs that did not diverge (a violating "
               "AST-MFTSM run stops at its violation, so they cover the samples up to it); "
               "'envelope kept' counts a diverged run as not kept.", ""]
@@ -895,6 +917,9 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
     if chunk_size is not None:
         sweep = dataclasses.replace(sweep, chunk_size=chunk_size)
     out_path = out_path or Path("out") / sweep.name
+    unequal = sweep.unequal_estimators()
+    if unequal:
+        say(unequal)
     if ready is not None:
         ready()  # the sweep is checked (the CLI prints the warnings it held back)
     t0 = time.perf_counter()

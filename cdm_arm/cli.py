@@ -221,6 +221,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise UsageError(f"controller listed twice in --controllers: {names}")
     _check_controllers(scenario, names)
     inputs_ok()
+    unequal = scenario.unequal_estimators(names)
+    if unequal:
+        say(unequal)
     results: dict[str, SimulationResult] = {}
     worst = EXIT_OK
     with OutDir(out_path, fresh=True, force=args.force, names=("report.md", "partial.json")

@@ -375,6 +375,21 @@ def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
     return [*lines, ""]
 
 
+def estimator_line(results: Mapping[str, SimulationResult]) -> str:
+    """One line: the TDE every controller used (``plain, L = 1``), or ``unequal estimators:
+    ...`` when they did not share one (from each run's ``meta["gains"]``)."""
+    from .control.tde import describe_estimator, estimator, unequal_estimators
+
+    gains = {c: r.meta.get("gains") or {} for c, r in results.items()}
+    unequal = unequal_estimators(gains)
+    if unequal is not None:
+        return f"**{unequal}**"
+    ests = [e for e in (estimator(g) for g in gains.values()) if e is not None]
+    if not ests:
+        return "No controller uses a time-delay estimator."
+    return f"Estimator: every TDE-based controller uses the same TDE ({describe_estimator(ests[0])})."
+
+
 def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, title: str,
                  threshold: float, t1: float | None = None, command: str | None = None,
                  claims: bool = False) -> Path:
@@ -385,7 +400,8 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
     lines = [f"# {title}", ""]
     if command:
         lines += ["Made by:", "", "```", command, "```", ""]
-    lines += ["## Metrics", "", metrics_table(results, threshold), ""]
+    lines += ["## Metrics", "", estimator_line(results), "", metrics_table(results, threshold),
+              ""]
     wall = ", ".join(f"{c}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x real "
                      "time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:

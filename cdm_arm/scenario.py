@@ -22,11 +22,12 @@ file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,7 @@ import numpy as np
 
 from .arm import Arm, load_arm
 from .control import CONTROLLERS, Controller, is_path_spec, make_controller
+from .control.tde import TDE_DEFAULTS, TDE_KEYS, unequal_estimators, uses_tde
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError, read_toml
@@ -111,8 +113,12 @@ _TOP = {
     "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
     "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
     "record_every": (NUMBER, False),
-    "report": (TABLE, False), "integrator": (TABLE, False),
+    "report": (TABLE, False), "integrator": (TABLE, False), "tde": (TABLE, False),
 }
+#: ``[tde]``: the one estimator every TDE-based controller uses (keys of
+#: :data:`cdm_arm.control.tde.TDE_KEYS`).
+_TDE = {"delay_steps": (NUMBER, False), "averaged": (BOOLEAN, False),
+        "filter_hz": (NUMBER, False), "startup": (NUMBER, False)}
 _INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
                "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
 _REPORT = {"paper_claims": (BOOLEAN, False)}
@@ -284,6 +290,63 @@ class Scenario:
         named = list(self.data.get("controllers", {}))
         return named or list(CONTROLLERS)
 
+    def tde_gains(self) -> dict[str, Any]:
+        """The scenario's estimator as gains (``tde_delay_steps``, ``tde_averaged``,
+        ``tde_filter_hz``, ``tde_startup``): its ``[tde]`` table, the paper's form
+        (:data:`~cdm_arm.control.tde.TDE_DEFAULTS`: plain, L = 1) for what it leaves out."""
+        table = self.data.get("tde", {})
+        return {**TDE_DEFAULTS, **{TDE_KEYS[k]: v for k, v in table.items()}}
+
+    def controller_gains(self, name: str) -> tuple[str, dict[str, Any]]:
+        """(controller type, gains as the file gives them) of label ``name``, the scenario's
+        estimator (:meth:`tde_gains`) filled in for a TDE-based controller whose table does
+        not set a ``tde_*`` gain itself (an explicit override, see :meth:`tde_overrides`)."""
+        gains = dict(self.data.get("controllers", {}).get(name, {}))
+        kind = gains.pop("type", name)
+        cls = CONTROLLERS.get(kind) if isinstance(kind, str) else None
+        if cls is not None and cls.gains_class is not None and uses_tde(
+                f.name for f in fields(cls.gains_class)):
+            for k, v in self.tde_gains().items():
+                gains.setdefault(k, v)
+            gains = {k: v for k, v in gains.items() if v is not None or k not in TDE_DEFAULTS}
+        return kind, gains
+
+    def with_tde(self, table: object, source: object = None) -> Scenario:
+        """This scenario with its ``[tde]`` replaced by ``table`` (validated; errors name
+        ``source``, default this scenario's file): a sweep's one estimator."""
+        where = self.source if source is None else source
+        if not isinstance(table, dict):
+            raise ScenarioError("expected a table (the keys of a scenario's [tde])",
+                                source=where, key="tde", value=table)
+        _check_table(table, _TDE, "tde.", where)
+        _check_tde(table, self.duration, self.control_period, where)
+        return dataclasses.replace(self, data={**self.data, "tde": dict(table)},
+                                   _arm_cache=list(self._arm_cache), _tuning_cache={},
+                                   _run_cache=list(self._run_cache))
+
+    def tde_overrides(self) -> dict[str, dict[str, Any]]:
+        """Per controller label whose table sets a ``tde_*`` gain (overriding the scenario's
+        ``[tde]`` on purpose), those gains; empty when every controller shares it."""
+        out = {}
+        for name, table in self.data.get("controllers", {}).items():
+            own = {k: v for k, v in table.items() if k in TDE_DEFAULTS}
+            if own:
+                out[name] = own
+        return out
+
+    def unequal_estimators(self, labels: Sequence[str] | None = None) -> str | None:
+        """``"unequal estimators: ..."`` when the controllers ``labels`` (default: those of
+        :meth:`controller_names`) do not share one TDE setting (a ``tde_*`` override in a
+        controller's table), naming each group and the overrides; ``None`` when they do."""
+        labels = self.controller_names() if labels is None else list(labels)
+        line = unequal_estimators({c: self.controller_gains(c)[1] for c in labels})
+        if line is None:
+            return None
+        own = self.tde_overrides()
+        marked = [f"[controllers.{c}] sets {', '.join(f'{k} = {v}' for k, v in own[c].items())}"
+                  for c in labels if c in own]
+        return line + (f" (overrides of [tde]: {'; '.join(marked)})" if marked else "")
+
     def build_controller(self, name: str, n: int) -> Controller:
         """The controller of label ``name``: a known controller, or a variant table of the
         file (``[controllers.<label>]`` with ``type = "<controller>"``)."""
@@ -292,8 +355,7 @@ class Scenario:
             known = sorted(set(CONTROLLERS) | set(table))
             raise ScenarioError(f"unknown controller {name!r}; choose one of {known}",
                                 source=self.source, key="controller", value=name)
-        gains = dict(table.get(name, {}))
-        kind = gains.pop("type", name)
+        kind, gains = self.controller_gains(name)
         prefix = f"controllers.{name}" if name in table else "controller"
         self._check_timing_gains(gains, prefix)
         tuning = self.tuning(name)
@@ -347,8 +409,7 @@ class Scenario:
         envelope and the control period. Cached: compare, run and check share it."""
         if name not in self._tuning_cache:
             table = self.data.get("controllers", {})
-            gains = dict(table.get(name, {}))
-            kind = gains.pop("type", name)
+            kind, gains = self.controller_gains(name)
             if kind not in TUNABLE:
                 return None  # build_controller reports the unknown name
             pinned = all(k in gains and not is_auto(gains[k]) for k in TUNABLE[kind])
@@ -379,8 +440,7 @@ class Scenario:
         its window, a disturbance larger than the joint can take inside its envelope."""
         tuning = self.tuning(name)
         if tuning is None:
-            gains = dict(self.data.get("controllers", {}).get(name, {}))
-            kind = gains.pop("type", name)
+            kind, gains = self.controller_gains(name)
             tuning = evaluate(kind, self.run_model(), gains)
         run = self.run_model()
         problems = tuning.problems(self.control_period)
@@ -631,6 +691,29 @@ def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: ob
 _LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
+def _check_tde(table: Mapping[str, Any], duration: float, dt: float, source: object) -> None:
+    """``[tde]``: L an integer >= 1 shorter than the run, the low-pass cut-off in (0, Nyquist),
+    the start-up window in [(L + 1) Δt, duration)."""
+    L = table.get("delay_steps", 1)
+    if isinstance(L, bool) or not isinstance(L, int) or L < 1:
+        raise ScenarioError(f"expected an integer >= 1 (the TDE delay in control periods), "
+                            f"got {L!r}", source=source, key="tde.delay_steps", value=L)
+    if L * dt >= duration:
+        raise ScenarioError(f"TDE delay of {L} control periods is not shorter than the run "
+                            f"({duration:g} s)", source=source, key="tde.delay_steps", value=L)
+    fc = table.get("filter_hz")
+    if fc is not None and not (math.isfinite(fc) and 0 < fc < 0.5 / dt):
+        raise ScenarioError(f"expected a cut-off in (0, {0.5 / dt:g}) Hz (below the Nyquist "
+                            f"frequency of the control period), got {fc!r}", source=source,
+                            key="tde.filter_hz", value=fc)
+    ts = table.get("startup")
+    if ts is not None and not (math.isfinite(ts) and (L + 1) * dt * (1 - 1e-12) <= ts
+                               < duration):
+        raise ScenarioError(f"expected a start-up window in [{(L + 1) * dt:g}, {duration:g}) "
+                            f"s ((L + 1) control periods at least, shorter than the run), got "
+                            f"{ts!r}", source=source, key="tde.startup", value=ts)
+
+
 def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
     _check_table(data, _TOP, "", source)
     _check_table(data["trajectory"], _TRAJ, "trajectory.", source)
@@ -682,6 +765,8 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         _check_table(data["report"], _REPORT, "report.", source)
     if "integrator" in data:
         _check_table(data["integrator"], _INTEGRATOR, "integrator.", source)
+    if "tde" in data:
+        _check_table(data["tde"], _TDE, "tde.", source)
     duration = float(data["duration"])
     dt = float(data.get("control_period", 1e-3))
     if not (math.isfinite(duration) and duration > 0):
@@ -700,6 +785,8 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
     if not (isinstance(every, int) and not isinstance(every, bool) and every >= 1):
         raise ScenarioError(f"expected an integer >= 1 (record every N-th sample), got "
                             f"{every!r}", source=source, key="record_every", value=every)
+    if "tde" in data:
+        _check_tde(data["tde"], duration, dt, source)
     threshold = float(data.get("convergence_threshold", DEFAULT_CONVERGENCE_THRESHOLD))
     if not threshold > 0:
         raise ScenarioError(f"must be > 0 [rad], got {threshold}", source=source,

@@ -327,7 +327,7 @@ def _arr(gains: Mapping[str, Any], name: str, n: int) -> np.ndarray:
 
 
 def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
-                ) -> list[OuterLoop]:
+                dt: float | None = None) -> list[OuterLoop]:
     """The linearised laws of controller ``kind`` with ``gains`` (every gain given), at
     S amplitude ``amplitude`` [rad] (per joint) for the non-smooth terms; one
     :class:`OuterLoop` per case of the adaptive gain (its floor and its start/ceiling).
@@ -337,8 +337,14 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
       the Euclidean one): ϖ u = −ė − k1 ξ1(S) + z, ż = −η_q k1 ξ2(S), with
       ξ1 → (k3 + DF_SQRT A^(−½)) S and ξ2 → (k3² + 1.5 k3 DF_SQRT A^(−½) + ½ DF_SIGN / A) S;
       cases k1 = μ and k1 = max(k1(0), μ). The robust variant (``astmftsm_robust``) is
-      linearised as the same law (k1(0) capped by its ``k1_max``); its implicit step only
-      damps what the explicit one would chatter, so the window is on the safe side.
+      linearised as the same law (k1(0) capped by its ``k1_max``) for its large-amplitude
+      behaviour, and, with its implicit step on (``implicit``, the default) and the control
+      period ``dt`` [s] given, as it runs near S = 0: there the implicit Euler step is a
+      one-step deadbeat (S⁺ = 0, z⁺ = −S/Δt, v = −S/Δt, whatever k1), i.e. the linear law
+      ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S⁺ = 0",
+      first). Its window is far narrower than the explicit law's (paper shoulder: upper edge
+      ≈ 0.13 against 0.60), which is why it must be modelled: linearising the explicit law
+      there picked an M̄ at which the implicit law chatters (issue 20).
     - AST-NFTSM (|e| < Δ: β ≈ r1 e, s = ė + λ e, λ = k1 + k2 r1): u = −λ ė − ρ1 sig(s)^½ + v,
       v̇ = −ρ2 sign(s), ρ2 = 2θρ1 + 4θ²; cases ρ1 = ρ1min and ρ1 = ρ1max.
     """
@@ -353,6 +359,9 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         if gains.get("k1_max") is not None:  # the robust variant's ceiling
             k1_0 = min(k1_0, float(gains["k1_max"]))
         out = []
+        if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
+            out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
+                                 label="implicit, S+ = 0"))
         for k1, label in ((mu, "k1 = mu"), (max(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
@@ -445,10 +454,14 @@ __all__ += ["joint_windows"]
 #: the controller's default).
 TUNABLE: dict[str, tuple[str, ...]] = {
     "astmftsm": ("M_bar", "k1_init", "k3"),
-    "astmftsm_robust": ("M_bar", "k1_init", "k3"),
+    "astmftsm_robust": ("M_bar", "k1_init", "k3", "k1_max"),
     "nftsm": ("M_bar", "rho1_max", "k1", "k2"),
     "tdc": ("M_bar", "Kp", "Kd"),
 }
+#: The robust AST-MFTSM's automatic k1 ceiling is the critical k1 of its linearised loop
+#: (:func:`cdm_arm.control.astmftsm_robust.k1_ceiling`) divided by this factor: 2, the same
+#: 6 dB gain margin as :data:`GAIN_MARGIN` keeps on M̄.
+K1_MARGIN = 2.0
 #: The word that asks for an automatic gain in a scenario file.
 AUTO = "auto"
 #: Smallest multiplicative margin (both window ends) the auto gains must leave M̄: 2, i.e.
@@ -535,7 +548,7 @@ class RunModel:
         """Per joint (all, or those of ``joints``), the stable window of M̄ of the one-joint
         model for the law ``kind`` with every gain given, over the inertias the reference
         visits (:func:`joint_windows`)."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         idx = list(range(self.n)) if joints is None else list(joints)
         return joint_windows([self.joint_names[i] for i in idx], self.J[idx],
                              self.m_range[idx], self.k_s[idx], self.d_s[idx],
@@ -556,7 +569,7 @@ class RunModel:
         """Largest spectral radius of the coupled linear loop (the full M(q) of each sampled
         pose, every joint with its M̄ and law) over the poses (all, or the indices ``poses``)
         and the adaptive-gain cases."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         worst = 0.0
         for k in range(len(self.M)) if poses is None else poses:
             model, sampled = self._pose(k)
@@ -572,7 +585,7 @@ class RunModel:
         ``omega`` [rad/s]: the law as it starts (AST-MFTSM at k1(0), AST-NFTSM at ρ1min, TDC
         as given; the stability cases' floor of k1 is not where the law runs), the worst of
         the held inertias M_ii the reference visits."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         nominal = loops[-1] if kind in ("astmftsm", "astmftsm_robust") else loops[0]
         Mb = np.broadcast_to(np.asarray(gains["M_bar"], dtype=float), (self.n,))
         out = np.zeros(self.n)
@@ -747,7 +760,7 @@ def _margin(windows: list[JointWindow], M_bar: Any) -> float:
 def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) -> float:
     """M̄ of joint ``i`` minimising the worst spectral radius (over cases and inertias) on the
     scan grid: the choice when no M̄ is stable."""
-    loops = outer_loops(kind, gains, run.n, run.amplitude)
+    loops = outer_loops(kind, gains, run.n, run.amplitude, run.dt)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
                        _delay(gains), gains.get("tde_filter_hz"),
@@ -855,6 +868,10 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
         windows = _raise_on_coupled(run, kind, gains, windows)
         if kind == "tdc" and {"Kp", "Kd"} <= auto:
             windows = _faster_where_raised(run, gains, windows, base)
+    if kind == "astmftsm_robust" and "k1_max" in auto:
+        from .control.astmftsm_robust import k1_ceiling
+
+        gains["k1_max"] = k1_ceiling(run, gains, rtol=0.02) / K1_MARGIN
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)
@@ -912,7 +929,7 @@ def _raise_on_coupled(run: RunModel, kind: str, gains: dict[str, Any],
     arm). Its window is widened to what the coupled check proved. Updates ``gains``."""
     Mb = np.array(gains["M_bar"], dtype=float)
     held = joint_windows(run.joint_names, run.J, run.m_range[:, 1:], run.k_s, run.d_s,
-                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude),
+                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude, run.dt),
                          run.dt, _delay(gains), gains.get("tde_filter_hz"),
                          bool(gains.get("tde_averaged", False)))
     out = list(windows)
@@ -977,4 +994,4 @@ def evaluate(kind: str, run: RunModel, gains: Mapping[str, Any]) -> Tuning:
 
 
 __all__ += ["RunModel", "Tuning", "tune", "evaluate", "disturbance_problems", "is_auto",
-            "TUNABLE", "AUTO", "GAIN_MARGIN"]
+            "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN"]

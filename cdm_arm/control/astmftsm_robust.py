@@ -16,23 +16,30 @@ Changes (h = Δt, the control period)
    k1 ← min(k1 + h k̇1, k1_max). The paper's (27) has no ceiling: with noise or low cable
    damping ‖S‖ stays above ε and k1 grows without end until the loop's linearisation at the
    shoulder cable mode goes unstable (issue 11). :func:`k1_ceiling` computes that critical
-   gain for an arm and a run from :mod:`cdm_arm.tuning` (the sampled two-mass joint closed
-   with the TDE and the describing-function linearisation of this law); on the paper's arm
-   (S amplitude half the tightest envelope width) it is 37 with the plain TDE (L = 1), 66
-   with the averaged one (L = 1) and 116 (averaged, L = 2); the plain form at L = 2 has no
-   stable k1. The default k1_max = 10 = k1(0) [choice]: 3.7x or more under each, so k1 only
-   adapts downwards from its start.
-2. **Averaged TDE** [fix] (``tde_averaged``, default on): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) −
-   M̃ q̈_{k−L} (:mod:`cdm_arm.control.tde`); the plain form has a root at z = −1 for every M̃
-   once L = 2.
-3. **Implicit ("chattering-free") discretization of the super-twisting terms** [fix]
-   (``implicit``, default on). The explicit Euler form evaluates ξ1, ξ2 at S_k: the
-   ½ S/‖S‖ term of ξ2 steps z by ½ h k2 every sample however small S is, and S/‖S‖^½ has an
-   infinite slope at 0, so the sampled loop chatters. Following the implicit discretization
-   of the super-twisting algorithm (Brogliato, Polyakov, Efimov; the proper implicit
-   discretization of Seeber & Andritsch, Automatica 173 (2025) 112027, is of this family),
-   v is chosen so that the *predicted* sliding variable S⁺ = S_k + h v of the nominal loop
-   satisfies the law at S⁺ itself::
+   gain k1_crit for an arm and a run from :mod:`cdm_arm.tuning` (the sampled two-mass joint
+   closed with the TDE and the describing-function linearisation of this law at the S
+   amplitude of half the tightest envelope width). In a scenario, ``k1_max`` is derived
+   (``"auto"``, or not given): k1_max = k1_crit / :data:`~cdm_arm.tuning.K1_MARGIN` (2, a
+   6 dB gain margin) at the run's M̃ and estimator; on the paper's arm k1_crit = 37 (plain
+   TDE, L = 1; 66 averaged, L = 1; 116 averaged, L = 2; the plain form at L = 2 has no stable
+   k1, issue 11's numbers), so k1_max ≈ 18 and k1(0) = 10 sits below it: k1 still adapts
+   both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε (issue 20;
+   tests/test_robust.py). A controller built without a scenario takes the default 20
+   [choice: about the paper arm's k1_crit / 2].
+2. **Averaged TDE** (``tde_averaged``, off by default as for every controller: a scenario
+   sets it for all in its ``[tde]`` table): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) − M̃ q̈_{k−L}
+   (:mod:`cdm_arm.control.tde`); on a rigid joint the plain form has a root at z = −1 for
+   every M̃ when L is even.
+3. **Implicit Euler discretization of the super-twisting terms** [fix] (``implicit``, default
+   on). The explicit Euler form evaluates ξ1, ξ2 at S_k: the ½ S/‖S‖ term of ξ2 steps z by
+   ½ h k2 every sample however small S is, and S/‖S‖^½ has an infinite slope at 0, so the
+   sampled loop chatters (paper case at the automatic M̃: shoulder torque variation 27-38
+   N·m/s explicit, 1.7 implicit). This is the implicit (backward) Euler discretization of
+   the super-twisting algorithm of the Brogliato-Polyakov-Efimov type (B. Brogliato, A.
+   Polyakov, D. Efimov, "The implicit discretization of the supertwisting sliding-mode
+   control algorithm", IEEE TAC 65(8), 2020; after V. Acary, B. Brogliato, Systems & Control
+   Letters 59, 2010): v is chosen so that the *predicted* sliding variable S⁺ = S_k + h v of the
+   nominal loop Ṡ = v satisfies the law at S⁺ itself::
 
        S⁺ = S_k + h (−k1 ξ1(S⁺) + z⁺),   z⁺ = z_k − h k2 ξ2(S⁺),   v = −k1 ξ1(S⁺) + z⁺
 
@@ -43,13 +50,18 @@ Changes (h = Δt, the control period)
        a r² + b r + c = ‖w‖,   a = 1 + h k1 k3 + h² k2 k3²,   b = h k1 + (3/2) h² k2 k3,
        c = ½ h² k2
 
-   If ‖w‖ <= c, S⁺ = 0 and the set-valued term is w / (h² k2): the law then cancels the
-   predicted S exactly with a bounded z step, which is what removes the chattering. The
-   closed loop keeps the continuous law's equilibria; with k1 → 0 it is the explicit form.
-   The multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is
-   then parallel to w); ``decoupled = true`` solves it per joint. [choice] The full text of
-   Seeber & Andritsch was not available to us (only its abstract): this is the implicit
-   Euler form derived here, not a copy of their equations.
+   If ‖w‖ <= c, S⁺ = 0 and the set-valued term is w / (h² k2): then z⁺ = −S_k / h and
+   v = −S_k / h, a **one-step deadbeat** of the nominal loop (whatever k1), which is what
+   removes the chattering. Order of accuracy: first order, O(h), near S = 0: z is reset
+   each sample, so a TDE error β2 leaves S_{k+1} = h β2 instead of being integrated out
+   (the explicit law's z converges to −β2). Measured on the paper case (docs/fair_comparison.md):
+   its error after the move is 2-4x the paper law's at the same M̃. Its small-signal loop
+   (ϖ u = −ė − S/h) has its own, much narrower M̃ window, which :mod:`cdm_arm.tuning`
+   models (case "implicit, S+ = 0"). With k1 → 0 it is the explicit form. The
+   multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is then
+   parallel to w); ``decoupled = true`` solves it per joint. [choice] This is the implicit
+   Euler form derived here; it is *not* the modified-sliding-variable discretization of
+   Seeber & Andritsch (Automatica 173 (2025) 112027), which an earlier docstring cited.
 4. **Conditioned super-twisting integral** (``conditioned``, default off [choice], see
    below), against saturation and dropped samples. The conditioning technique (Hanus), as Seeber &
    Reichhartinger (Automatica 116 (2020) 108921) apply it to the super-twisting algorithm:
@@ -116,15 +128,17 @@ class AstMftsmRobustGains(AstMftsmGains):
 
     Attributes:
         k1_max: Ceiling of k1 (``None``, or ``inf`` in a scenario file: none, the paper's law).
-            Default 10 [choice].
-        tde_averaged: Averaged TDE form (default on here).
+            In a scenario: derived, the critical k1 over :data:`~cdm_arm.tuning.K1_MARGIN`
+            (module docstring, change 1); built directly: 20 [choice].
+        tde_averaged: Averaged TDE form (off, as every controller's; a scenario's ``[tde]``
+            sets it for all).
         implicit: Implicit discretization of the super-twisting terms (default on).
         conditioned: Conditioned super-twisting integral (default off: see the docstring).
         barrier: The barrier transform of the envelope (off: η = e, γ = 1).
     """
 
-    k1_max: Any = 10.0
-    tde_averaged: bool = True
+    k1_max: Any = 20.0
+    tde_averaged: bool = False
     implicit: bool = True
     conditioned: bool = False
 

@@ -200,3 +200,74 @@ def tde_applied(P, X, tau):
     th = 2 * n + (int(P[0]) + 1) * n
     for j in range(n):
         X[th + j] = tau[j]
+
+
+# ---------------------------------------------------------------------- one estimator for all
+#: A scenario's ``[tde]`` key -> the gain it sets on every TDE-based controller.
+TDE_KEYS: dict[str, str] = {
+    "delay_steps": "tde_delay_steps",
+    "averaged": "tde_averaged",
+    "filter_hz": "tde_filter_hz",
+    "startup": "tde_startup",
+}
+#: The estimator a scenario gives every controller when it has no ``[tde]`` table: the
+#: paper's form (plain, L = 1, no filter, start-up (L + 1) Δt), as :func:`tde_params`.
+TDE_DEFAULTS: dict[str, object] = {"tde_delay_steps": 1, "tde_averaged": False,
+                                   "tde_filter_hz": None, "tde_startup": None}
+
+
+def uses_tde(gain_names: object) -> bool:
+    """Whether a gains class with these field names has a TDE (every ``tde_*`` gain)."""
+    names = set(gain_names)  # type: ignore[arg-type]
+    return all(k in names for k in TDE_DEFAULTS)
+
+
+def estimator(gains: object) -> dict[str, object] | None:
+    """The TDE settings of a controller's gains (a mapping), or ``None`` if it has none:
+    ``{"tde_delay_steps", "tde_averaged", "tde_filter_hz", "tde_startup"}`` with the
+    defaults of :data:`TDE_DEFAULTS` for what the gains leave out."""
+    from collections.abc import Mapping
+
+    if not isinstance(gains, Mapping) or not any(k in gains for k in TDE_DEFAULTS):
+        return None
+    out = {}
+    for k, default in TDE_DEFAULTS.items():
+        v = gains.get(k, default)
+        if k == "tde_delay_steps":
+            v = int(v or 1)
+        elif k == "tde_averaged":
+            v = bool(v)
+        elif v is not None:
+            v = float(v)
+        out[k] = v
+    return out
+
+
+def describe_estimator(est: dict[str, object]) -> str:
+    """One phrase for a TDE setting: ``plain, L = 1`` / ``averaged, L = 2, low-pass 50 Hz,
+    start-up 0.01 s``."""
+    parts = ["averaged" if est["tde_averaged"] else "plain", f"L = {est['tde_delay_steps']}"]
+    if est.get("tde_filter_hz") is not None:
+        parts.append(f"low-pass {est['tde_filter_hz']:g} Hz")
+    if est.get("tde_startup") is not None:
+        parts.append(f"start-up {est['tde_startup']:g} s")
+    return ", ".join(parts)
+
+
+def unequal_estimators(by_label: dict[str, object]) -> str | None:
+    """``"unequal estimators: astmftsm_robust (averaged, L = 1); astmftsm, nftsm (plain,
+    L = 1)"`` when the controllers of a run (label -> gains mapping) do not all share the same
+    TDE settings, else ``None``. Controllers without a TDE are left out."""
+    groups: dict[str, list[str]] = {}
+    for label, gains in by_label.items():
+        est = estimator(gains)
+        if est is not None:
+            groups.setdefault(describe_estimator(est), []).append(label)
+    if len(groups) <= 1:
+        return None
+    return "unequal estimators: " + "; ".join(
+        f"{', '.join(labels)} ({desc})" for desc, labels in groups.items())
+
+
+__all__ += ["TDE_KEYS", "TDE_DEFAULTS", "uses_tde", "estimator", "describe_estimator",
+            "unequal_estimators"]

@@ -178,19 +178,27 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
     elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
                         inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
                 for i in order]
+    # The summaries are the metrics of the full results (post-move errors, convergence at
+    # several thresholds need the samples): record, compute, drop (memory: one chunk).
     eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
-                 first["dt"], q0, record=record, parallel=parallel, threads=threads,
+                 first["dt"], q0, record=True, parallel=parallel, threads=threads,
                  threshold=scenario.convergence_threshold, **scenario.integrator_settings())
     wall = eng.run()
     out: list[Any] = [None] * len(inputs)
     for b, i in enumerate(order):
         v = variations[i]
+        meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
+                "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"]),
+                "convergence_threshold": scenario.convergence_threshold,
+                "reference_settles_at": scenario.settles_at()}
+        result = eng.result(b, wall, meta)
         if record:
-            meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
-                    "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"])}
-            out[i] = eng.result(b, wall, meta)
+            out[i] = result
         else:
-            s = eng.summary(b)
+            s = result.metrics()
+            for key in ("wall_time_s", "real_time_factor"):
+                s.pop(key)
+            s["integrator"] = result.meta["integrator"]
             s["variation"] = v.as_dict()
             out[i] = s
     return out, time.perf_counter() - t0
@@ -835,12 +843,75 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
             "envelope_kept_fraction": float(np.mean(kept)) if kept else None,
             "diverged": len(kept) - len(rs),
             "rms_error_max_joint": _stats([max(r["rms_error"]) for r in rs]),
+            "post_move_rms_error_max_joint": _stats([
+                max(r["post_move_rms_error"]) for r in rs
+                if r.get("post_move_rms_error") is not None]),
+            "torque_variation_max_joint": _stats([max(r["torque_variation"]) for r in rs]),
             "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
             "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
             "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
             "wall_time_s": wall,
             "aggregate_real_time_factor": sim / wall if wall > 0 else None,
         }
+    return out
+
+
+def comparison_table(summary: Mapping[str, Any]) -> list[str]:
+    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run
+    and post-move) and mean worst-joint torque variation."""
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] | mean worst-joint "
+           "post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
+           "|---|---|---|---|---|"]
+    for ctrl, c in summary["controllers"].items():
+        kept = c["envelope_kept_fraction"]
+        out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
+                   f"{f(c['rms_error_max_joint']['mean'])} | "
+                   f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
+                   f"{f(c['torque_variation_max_joint']['mean'])} |")
+    return out
+
+
+def breakdown(rows: Mapping[str, list[dict[str, Any]]], key: str, bins: int = 3
+              ) -> dict[str, list[tuple[str, int, float, float | None]]]:
+    """Per controller, per group of the variation field ``key`` (each value of a discrete
+    field, else ``bins`` equal-count bins): (group, runs, kept fraction, mean worst-joint
+    RMS error of the runs that did not diverge)."""
+    out: dict[str, list[tuple[str, int, float, float | None]]] = {}
+    for ctrl, rs in rows.items():
+        x = np.array([float(r["variation"][key]) for r in rs])
+        values = np.unique(x)
+        if values.size <= 6:
+            groups = [(f"{v:g}", x == v) for v in values]
+        else:
+            edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+            which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
+            groups = [(f"[{edges[i]:.3g}, {edges[i + 1]:.3g}]", which == i) for i in range(bins)]
+        lines = []
+        for label, mask in groups:
+            sel = [r for r, m in zip(rs, mask, strict=True) if m]
+            rms = [max(r["rms_error"]) for r in sel if r["diverged"] is None]
+            lines.append((label, len(sel), float(np.mean([_kept(r) for r in sel])),
+                          float(np.mean(rms)) if rms else None))
+        out[ctrl] = lines
+    return out
+
+
+def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: str
+                    ) -> list[str]:
+    """Markdown rows of :func:`breakdown`: kept % and mean worst-joint RMS per group."""
+    table = breakdown(rows, key)
+    if not table:
+        return []
+    groups = [g for g, *_ in next(iter(table.values()))]
+    out = [f"| controller | " + " | ".join(f"{label} {g}" for g in groups) + " |",
+           "|---|" + "---|" * len(groups)]
+    for ctrl, cells in table.items():
+        out.append(f"| {ctrl} | " + " | ".join(
+            f"{100 * k:.0f} % kept, RMS {'–' if m is None else f'{m:.3g}'} (n = {n})"
+            for _, n, k, m in cells) + " |")
     return out
 
 
@@ -884,6 +955,13 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
         delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
             "tde_delay_steps" in sweep.sample) else ""
         lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
+    lines += ["", "The comparison (mean over the runs of the worst joint's value; post-move: after "
+              "the move ends plus 1 s; torque variation: total variation of τ_m per second):",
+              "", *comparison_table(summary), ""]
+    for key, label in (("tde_delay_steps", "TDE delay L"),
+                       ("damping_scale", "cable damping scale")):
+        if key in sweep.sample:
+            lines += [f"By {label}:", "", *breakdown_table(rows, key, label), ""]
     lines += ["", "Error and torque statistics over the runs that did not diverge (a violating "
               "AST-MFTSM run stops at its violation, so they cover the samples up to it); "
               "'envelope kept' counts a diverged run as not kept.", ""]

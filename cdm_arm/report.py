@@ -24,7 +24,7 @@ import numpy as np
 
 from .outdir import atomic_write
 from .palette import style_of
-from .simulate import SimulationResult
+from .simulate import POST_MOVE_MARGIN, SimulationResult
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
            "varied_dimensions", "write_report", "paper_claims", "Claim", "metrics_table",
@@ -241,6 +241,35 @@ def _secs(x: float | None) -> str:
     return "never" if x is None else f"{x:.3g} s"
 
 
+def fairness_table(results: Mapping[str, SimulationResult], threshold: float) -> str:
+    """A markdown table of the numbers that flatter no law: per controller and joint, the
+    whole-run RMS error beside the post-move RMS and max (after the move plus
+    :data:`~cdm_arm.simulate.POST_MOVE_MARGIN`), the convergence time at every threshold of
+    ``convergence_thresholds`` and the torque variation."""
+    first = next(iter(results.values())).metrics(threshold)
+    levels = first["convergence_thresholds"]
+    rows = ["| controller | joint | RMS e [rad] | post-move RMS e [rad] | post-move max abs e "
+            "[rad] | " + " | ".join(f"t_conv (abs e < {x:g}) [s]" for x in levels)
+            + " | τ variation [N·m/s] |",
+            "|---|---|---|---|---|" + "---|" * len(levels) + "---|"]
+    for ctrl, r in results.items():
+        m = r.metrics(threshold)
+        pr, pm = m["post_move_rms_error"], m["post_move_max_abs_error"]
+        for j, joint in enumerate(r.joint_names):
+            rows.append("| " + " | ".join([
+                ctrl, joint, _fmt(m["rms_error"][j]), "–" if pr is None else _fmt(pr[j]),
+                "–" if pm is None else _fmt(pm[j]),
+                *(_fmt(times[j]) for times in m["convergence_times"]),
+                _fmt(m["torque_variation"][j])]) + " |")
+    frm = first["post_move_from"]
+    note = (f"Post-move: the samples after t = {frm:g} s (the end of the move plus "
+            f"{POST_MOVE_MARGIN:g} s)." if frm is not None else
+            "Post-move: not known (the runs do not say when their reference settles).")
+    return "\n".join(rows) + "\n\n" + note + " Convergence: the first time after which abs e " \
+        "stays below the threshold to the end (never: it does not); the arm starts on the " \
+        "reference, so one threshold alone compares the peak error of the move with it."
+
+
 def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> str:
     """A markdown table: one row per controller and joint."""
     rows = ["| controller | joint | RMS e [rad] | max abs e [rad] | final abs e [rad] | "
@@ -401,7 +430,8 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
     if command:
         lines += ["Made by:", "", "```", command, "```", ""]
     lines += ["## Metrics", "", estimator_line(results), "", metrics_table(results, threshold),
-              ""]
+              "", "## After the move, and convergence at several thresholds", "",
+              fairness_table(results, threshold), ""]
     wall = ", ".join(f"{c}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x real "
                      "time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:

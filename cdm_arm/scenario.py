@@ -373,6 +373,12 @@ class Scenario:
         ctrl.label = ctrl.name if is_path_spec(name) and name not in table else name
         return ctrl
 
+    def settles_at(self) -> float:
+        """When the reference settles [s]: the end t1 of the move (q_d held at q1 after it);
+        the post-move metrics of :meth:`~cdm_arm.simulate.SimulationResult.metrics` start
+        after it."""
+        return float(self.data["trajectory"]["t1"])
+
     def steps(self) -> int:
         """Control steps of the run: duration / control_period (an integer, checked)."""
         return int(round(self.duration / self.control_period))
@@ -860,6 +866,7 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
                   "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
                   "gains_auto": _tuning_meta(scenario.tuning(controller)),
                   "convergence_threshold": scenario.convergence_threshold,
+                  "reference_settles_at": scenario.settles_at(),
                   "envelope": inputs["envelope"].describe(),
                   "disturbance": inputs["disturbance"].describe()},
         )

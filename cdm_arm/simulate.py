@@ -34,6 +34,8 @@ __all__ = [
     "check_feasible",
     "DEFAULT_CONVERGENCE_THRESHOLD",
     "TRAJECTORY_ARRAYS",
+    "CONVERGENCE_LEVELS",
+    "POST_MOVE_MARGIN",
 ]
 
 #: |e| threshold [rad] of the convergence time metric (a scenario's `convergence_threshold`).
@@ -54,6 +56,15 @@ TRAJECTORY_ARRAYS = (
     "S",
     "k1",
 )
+
+
+#: Convergence times are also reported at these multiples of the run's threshold (the arm
+#: starts on the reference, so one threshold only compares the peak error of the move with
+#: it: at 1e-4 rad one law may look sooner, at 2e-5 rad another; issue 20).
+CONVERGENCE_LEVELS = (10.0, 1.0, 0.2, 0.1)
+#: Post-move metrics start this long after the reference settles (the end t1 of the move,
+#: ``meta["reference_settles_at"]``) [s]: the same second as the compare report's hold phase.
+POST_MOVE_MARGIN = 1.0
 
 
 def _jsonable(x: float) -> float | None:
@@ -153,10 +164,30 @@ class SimulationResult:
                 out[j] = self.t[idx[-1] + 1]
         return out
 
+    def post_move(self) -> np.ndarray | None:
+        """Boolean ``(N,)``: the samples after the reference settled plus
+        :data:`POST_MOVE_MARGIN` (``meta["reference_settles_at"]``, the end of the move, set
+        by :func:`~cdm_arm.scenario.run_scenario`); ``None`` when the run does not say when
+        its reference settles, or stopped before."""
+        settles = self.meta.get("reference_settles_at")
+        if settles is None:
+            return None
+        mask = self.t > float(settles) + POST_MOVE_MARGIN
+        return mask if mask.any() else None
+
     def metrics(self, threshold: float | None = None) -> dict[str, Any]:
         """The metrics of ``metrics.json`` (per-joint values as lists); ``threshold`` as for
-        :meth:`convergence_time` (default: the run's own)."""
+        :meth:`convergence_time` (default: the run's own).
+
+        Beside the whole-run numbers: ``post_move_rms_error`` and ``post_move_max_abs_error``
+        [rad], over the samples of :meth:`post_move` (from ``post_move_from`` [s]; ``None``
+        if unknown or not reached), and ``convergence_times`` [s], one list per threshold of
+        ``convergence_thresholds`` [rad] (:data:`CONVERGENCE_LEVELS` times the run's
+        threshold). ``torque_variation`` is the total variation of τ_m per second
+        [N·m/s], Σ|τ_{k+1} − τ_k| / (t_end − t_0), per joint."""
         threshold = self._own_threshold(threshold)
+        post = self.post_move()
+        levels = [threshold * f for f in CONVERGENCE_LEVELS]
         e, tau = self.e, self.tau_m
         span = float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
         variation = (
@@ -181,6 +212,15 @@ class SimulationResult:
             "rms_torque": np.sqrt(np.mean(tau**2, axis=0)).tolist(),
             "peak_torque": np.abs(tau).max(axis=0).tolist(),
             "torque_variation": variation.tolist(),
+            "post_move_from": (None if post is None else
+                               float(self.meta["reference_settles_at"]) + POST_MOVE_MARGIN),
+            "post_move_rms_error": (None if post is None else
+                                    np.sqrt(np.mean(e[post] ** 2, axis=0)).tolist()),
+            "post_move_max_abs_error": (None if post is None else
+                                        np.abs(e[post]).max(axis=0).tolist()),
+            "convergence_thresholds": levels,
+            "convergence_times": [[_jsonable(x) for x in self.convergence_time(level)]
+                                  for level in levels],
             "envelope_min_margin": [_jsonable(x) for x in margin],
             "envelope_violation": None if self.violation is None else self.violation.as_dict(),
             "diverged": self.diverged,

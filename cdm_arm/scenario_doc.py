@@ -95,6 +95,19 @@ DOC: dict[str, tuple[str, str, str]] = {
     "faults.dropped_samples": ("sample indices", "[]", "Commands lost: the drive holds the "
                                "previous torque."),
     "faults.delayed_samples": ("sample indices", "[]", "Measurements one period late."),
+    # [tde]
+    "tde": ("", "the paper's form for all (plain, L = 1)", "The one time-delay estimator "
+            "every TDE-based controller uses (a controller's own `tde_*` gain overrides it on "
+            "purpose, and compare, sweep and the report then print `unequal estimators: ...`)."),
+    "tde.delay_steps": ("control periods", "1", "L, the delay of the estimate (integer >= 1, "
+                        "shorter than the run); sets `tde_delay_steps` of every controller."),
+    "tde.averaged": ("", "false", "true: the torque averaged over the two periods the second "
+                     "difference spans (`tde_averaged`); on a rigid joint the plain form has "
+                     "a pole at z = −1 for every M̄ when L is even."),
+    "tde.filter_hz": ("Hz", "none", "Cut-off of the first-order low-pass on the acceleration "
+                      "estimate (`tde_filter_hz`), below the Nyquist frequency."),
+    "tde.startup": ("s", "(L + 1) Δt", "T_s of eq. (15): f̂ = τ before it (`tde_startup`), "
+                    "shorter than the run."),
     # [integrator]
     "integrator.method": ("", '"ros34pw2"', 'Rosenbrock tableau: `"ros34pw2"`, `"ros3pw"` '
                           '(W-methods), `"rodas4"`, `"rodas3"` or `"ros4"`.'),
@@ -139,9 +152,12 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
                            "Euclidean norm over the joints."),
     "astmftsm.barrier": ("", "false: no barrier transform (η = e, γ = 1, η_Ω = 0), the "
                          "ablation of the envelope; the run still stops outside it."),
-    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law) [choice: 10]."),
-    "astmftsm_robust.implicit": ("", "Implicit discretization of the super-twisting terms "
-                                 "(no sampled chattering)."),
+    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law); automatic: "
+                               "the critical k1 of the linearised loop / 2 (k1(0) below it, so "
+                               "k1 adapts both ways)."),
+    "astmftsm_robust.implicit": ("", "Implicit Euler discretization of the super-twisting "
+                                 "terms (no sampled chattering; O(h): a one-step deadbeat near "
+                                 "S = 0, its own M̄ window in the tuner)."),
     "astmftsm_robust.conditioned": ("", "Conditioned super-twisting integral (no wind-up of z "
                                     "while the torque saturates)."),
     "nftsm.k1": ("1/s", "Surface gain on e."),
@@ -179,6 +195,8 @@ SWEEP_DOC: dict[str, tuple[str, str]] = {
     "chunk_size": ("automatic", "Variations per engine call (a chunk is one task)."),
     "sample": ("{}", "Distributions of the variation fields below."),
     "gains": ("{}", "`[gains.<controller>]`: distributions of that controller's gains."),
+    "tde": ("the scenario's `[tde]`", "The one estimator of every controller of the sweep "
+            "(the keys of a scenario's `[tde]`); it replaces the scenario's."),
 }
 
 VARIATION_DOC: dict[str, tuple[str, str]] = {
@@ -208,6 +226,7 @@ def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
         yield f"disturbance.{kind}.", table
     yield "faults.", sc._FAULTS  # noqa: SLF001
     yield "integrator.", sc._INTEGRATOR  # noqa: SLF001
+    yield "tde.", sc._TDE  # noqa: SLF001
     report = getattr(sc, "_REPORT", None)
     if report is not None:
         yield "report.", report
@@ -370,6 +389,14 @@ def render() -> str:
         out += [f"`kind = \"{kind}\"`:", "", *_key_rows(f"disturbance.{kind}.", table), ""]
     out += ["## `[faults]`", "", "Injected into every run of the scenario (all optional, "
             "seeded).", "", *_key_rows("faults.", sc._FAULTS), ""]  # noqa: SLF001
+    out += ["## `[tde]`: one estimator for every controller", "",
+            "The time-delay estimator is a property of the experiment, not of one law: every "
+            "TDE-based controller (all four) takes these settings, unless its own table sets "
+            "a `tde_*` gain (an explicit override, reported as `unequal estimators: ...` by "
+            "compare, sweep and their reports). A sweep file may carry a `[tde]` table of its "
+            "own, which replaces the scenario's for every controller "
+            "(`benchmarks/robustness_2dof.toml`: averaged).", "",
+            *_key_rows("tde.", sc._TDE), ""]  # noqa: SLF001
     out += ["## `[integrator]`", "", "The plant's integrator in both engines (all optional). By "
             "default each control period (torques held) is covered by error-controlled "
             "Rosenbrock sub-steps, as many as `rtol` / `atol` need (most periods: one); "

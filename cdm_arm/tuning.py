@@ -469,17 +469,18 @@ AUTO = "auto"
 GAIN_MARGIN = 2.0
 #: S amplitude [rad] of the describing-function gains for a joint without an envelope.
 UNCONSTRAINED_AMPLITUDE = 1e-3
-#: Candidates, most aggressive first: AST-MFTSM (k1(0), k3) from Table 2's (10, 8) down;
-#: AST-NFTSM ρ1max from 30 down to the default ρ1min = 2; TDC natural frequency ω [rad/s]
-#: (K_P = ω², K_D = 2ω) from the default 10 down.
-_MFTSM_CANDIDATES = ((10.0, 8.0), (5.0, 8.0), (5.0, 4.0), (2.0, 4.0), (1.0, 4.0), (1.0, 2.0),
-                     (0.5, 2.0))
-_NFTSM_CANDIDATES = (30.0, 20.0, 10.0, 5.0, 3.0, 2.0)
-_TDC_CANDIDATES = (10.0, 7.0, 5.0, 3.0, 2.0, 1.0, 0.5)
-#: AST-NFTSM surface gains k1 = k2 per joint, fastest first, down to the printed 1.4 (the
-#: printed ones give the surface ṡ-slope λ = k1 + k2 r1 ≈ 4 1/s, too slow on strongly coupled
-#: joints: talos_arm's arm_left_5 left the envelope with them, kept it with 6).
-_NFTSM_SURFACE = (6.0, 3.0, 1.4)
+#: One rule for every law (issue 20): its automatic gains are the fastest of the same ladder
+#: of multiples of its own printed / default gains, from GAIN_SCALES[0] = 4x above down to
+#: 1/20, that leaves the margin :data:`GAIN_MARGIN` (else the candidate with the largest
+#: margin). No law is capped at its default while another may rise: TDC's natural frequency
+#: ω (K_P = ω², K_D = 2ω) from 4 x 10 rad/s, AST-NFTSM's ρ1max from 4 x 30 and its surface
+#: gains k1 = k2 from 4 x 1.4 (per joint), AST-MFTSM's (k1(0), k3) from 4 x Table 2's
+#: (10, 8). [choice] 4x: the largest rise the earlier NFTSM surface ladder allowed (6 / 1.4).
+GAIN_SCALES = (4.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05)
+_MFTSM_CANDIDATES = tuple((10.0 * f, 8.0 * f) for f in GAIN_SCALES)
+_NFTSM_CANDIDATES = tuple(30.0 * f for f in GAIN_SCALES)
+_TDC_CANDIDATES = tuple(10.0 * f for f in GAIN_SCALES)
+_NFTSM_SURFACE = tuple(1.4 * f for f in GAIN_SCALES)
 
 
 @dataclass(frozen=True)
@@ -653,8 +654,12 @@ class Tuning:
             if w.window is None:
                 plain_delay = (_delay(self.gains) > 1
                                and not bool(self.gains.get("tde_averaged", False)))
-                hint = ("with tde_delay_steps > 1 the plain estimator has a pole at z = -1 "
-                        "for every M_bar: set tde_averaged = true" if plain_delay else
+                even = _delay(self.gains) % 2 == 0
+                hint = (("with an even tde_delay_steps the plain estimator has a pole at "
+                         "z = -1 for every M_bar" if even else
+                         "with tde_delay_steps > 1 the plain estimator is mostly unstable on "
+                         "a flexible joint") + ": set tde_averaged = true ([tde] averaged = "
+                        "true, for every controller)" if plain_delay else
                         "lower the gains or use M_bar = \"auto\"")
                 out.append(f"joint {w.joint}: no M_bar is stable for {self.controller} with "
                            f"these gains ({inertia} at dt = {dt:g} s); {hint}")
@@ -775,8 +780,9 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     """The gains of controller ``kind`` for ``run``: those ``given`` (numbers) are kept, the
     tunable ones (:data:`TUNABLE`) given as ``"auto"`` or not given at all are chosen.
 
-    Rule: the candidates (:data:`_MFTSM_CANDIDATES` etc., the paper's values first) are tried
-    in order; the first whose every joint has a window of M̄ leaving the margin
+    Rule, the same for every controller (:data:`GAIN_SCALES`): the candidates are the law's
+    printed / default gains times 4, 2, 1, 0.5, 0.2, 0.1, 0.05 (:data:`_MFTSM_CANDIDATES`
+    etc.), tried fastest first; the first whose every joint has a window of M̄ leaving the margin
     :data:`GAIN_MARGIN` (to the given M̄, or to the one to be chosen) is taken, else the one
     with the largest margin (a candidate is dropped at its first joint that cannot beat the
     best so far). An automatic M̄ is :func:`pick_in_window` of the joint's window, raised
@@ -883,7 +889,7 @@ def _nftsm_surface(run: RunModel, gains: dict[str, Any], fixed_at: Any) -> dict[
     none does."""
     k1 = []
     for i in range(run.n):
-        pick = _NFTSM_SURFACE[-1]
+        pick = 1.4
         for k in _NFTSM_SURFACE:
             if _margin(run.windows("nftsm", {**gains, "k1": k, "k2": k}, [i]),
                        fixed_at(i)) >= GAIN_MARGIN:
@@ -994,4 +1000,4 @@ def evaluate(kind: str, run: RunModel, gains: Mapping[str, Any]) -> Tuning:
 
 
 __all__ += ["RunModel", "Tuning", "tune", "evaluate", "disturbance_problems", "is_auto",
-            "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN"]
+            "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN", "GAIN_SCALES"]

@@ -124,12 +124,27 @@ def test_lower_edge_is_the_rigid_limit_on_a_stiff_cable() -> None:
 
 
 def test_a_longer_delay_needs_the_averaged_torque() -> None:
-    """SPEC section 4: with L > 1 the plain pairing has a pole at z = -1 for every M̄ (no
-    window); averaging the torque over the second difference's two periods gives one back."""
+    """SPEC section 4: with L > 1 the plain pairing has no window on this flexible joint (L = 2:
+    a pole at z = -1 for every M̄; L = 3: unstable for another reason); averaging the torque
+    over the second difference's two periods gives one back."""
     for L in (2, 3):
         assert stable_window(JOINT, OuterLoop(100.0, 20.0), DT, L) is None
         lo, hi = stable_window(JOINT, OuterLoop(100.0, 20.0), DT, L, averaged=True)
         assert hi / lo > 50
+
+
+def test_the_plain_pairing_fails_for_every_m_bar_only_at_even_delays() -> None:
+    """SPEC section 4 on a rigid joint (a stiff cable): z^(L+1) − (1 − r/2) z + r/2 has a root
+    at z = −1 for every r when L is even, so no M̄ is stable at L = 2 or 4; at odd L = 3, 5 a
+    window remains."""
+    stiff = JointModel.single(J=0.3, m=0.05, k_s=3e7, d_s=3000.0)
+    for L in (2, 4):
+        assert stable_window(stiff, OuterLoop(100.0, 20.0), DT, L) is None
+        for r in (0.1, 0.7, 1.5):
+            assert min(abs(np.roots([1.0, *[0.0] * (L - 1), -(1 - r / 2), r / 2]) + 1)) \
+                < 1e-6
+    for L in (3, 5):
+        assert stable_window(stiff, OuterLoop(100.0, 20.0), DT, L) is not None
 
 
 def test_pick_in_window_keeps_the_margin() -> None:

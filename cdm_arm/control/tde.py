@@ -14,9 +14,12 @@ Options:
 * a first-order low-pass filter on the acceleration estimate (the paper's remedy for
   measurement noise), off by default;
 * ``averaged``: f̂ = ½ (τ(t − LΔt) + τ(t − (L+1)Δt)) − M̃ q̈(t − LΔt), the torque averaged over
-  the two periods the second difference spans [choice]. On a rigid joint the plain form with
-  L = 2 has the characteristic polynomial (z + 1)(z² − z + r/2), r = M̃/M: a root at the
-  Nyquist frequency for every M̃. The averaged form removes it.
+  the two periods the second difference spans [choice]. On a rigid joint under ZOH (r = M̃/M)
+  the plain form has the estimator polynomial z^(L+1) − (1 − r/2) z + r/2 (SPEC section 4):
+  a root at z = −1, the Nyquist frequency, for every M̃ when L is **even** (L = 2:
+  (z + 1)(z² − z + r/2)); an odd L = 3 keeps a window on a rigid joint (and is mostly
+  unstable on flexible joints, for another reason). The averaged form,
+  z^(L+1) − ½ (1 − r)(z + 1), is stable for L = 1, 2, 3.
 
 The estimator is written once, as compiled functions over a parameter block ``P`` and a
 state block ``X`` (the layout below) that every TDE-based law places at the start of its own

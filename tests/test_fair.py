@@ -1,0 +1,334 @@
+"""A fair comparison (issue 20): one estimator for every controller ([tde]), the
+'unequal estimators' line, the robust law's k1 that rises and falls under a derived ceiling,
+the tuner's model of the implicit step it runs, one tuning rule for every law, and the metrics
+that flatter no law, against hand-computed values."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdm_arm.batch import comparison_table, summarise
+from cdm_arm.cli import main
+from cdm_arm.control import CONTROLLERS
+from cdm_arm.control.astmftsm_robust import _implicit_step, k1_ceiling
+from cdm_arm.engine import simulate_fast
+from cdm_arm.errors import ScenarioError
+from cdm_arm.scenario import load_scenario, scenario_from_mapping
+from cdm_arm.simulate import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
+from cdm_arm.tuning import (
+    _MFTSM_CANDIDATES,
+    _NFTSM_CANDIDATES,
+    _NFTSM_SURFACE,
+    _TDC_CANDIDATES,
+    GAIN_SCALES,
+    K1_MARGIN,
+    outer_loops,
+    stable_window,
+    JointModel,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
+TDE = ("tde_delay_steps", "tde_averaged", "tde_filter_hz", "tde_startup")
+
+
+def _paper(**changes) -> dict:
+    data = json.loads(json.dumps(load_scenario(PAPER).data))
+    data["arm"] = load_scenario(PAPER).arm
+    data.update(changes)
+    return data
+
+
+def _paper_file(tmp_path: Path, tail: str) -> Path:
+    """benchmarks/paper_2dof.toml cut to 0.05 s, its last line (TDC's K_D) replaced by
+    ``tail``."""
+    text = PAPER.read_text(encoding="utf-8").replace('"../urdf/', f'"{ROOT}/urdf/').replace(
+        "duration = 20.0", "duration = 0.05")
+    assert text.rstrip().endswith("Kd = 20.0")
+    path = tmp_path / "s.toml"
+    path.write_text(text.rstrip()[: -len("Kd = 20.0")] + tail, encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------------- one estimator
+def test_every_controller_gets_the_scenarios_estimator() -> None:
+    sc = scenario_from_mapping(_paper(tde={"delay_steps": 2, "averaged": True,
+                                           "filter_hz": 80.0, "startup": 0.01}))
+    for name in CONTROLLERS:
+        g = sc.build_controller(name, 2).gains
+        assert (g.tde_delay_steps, g.tde_averaged, g.tde_filter_hz, g.tde_startup) == (
+            2, True, 80.0, 0.01), name
+    assert sc.tde_overrides() == {} and sc.unequal_estimators() is None
+
+
+def test_without_a_tde_table_every_controller_has_the_papers_form() -> None:
+    """The paper case: plain, L = 1 for all, astmftsm_robust included (its own default is
+    no longer the averaged form)."""
+    sc = load_scenario(PAPER)
+    for name in CONTROLLERS:
+        g = sc.build_controller(name, 2).gains
+        assert (g.tde_delay_steps, g.tde_averaged) == (1, False), name
+    assert sc.unequal_estimators() is None
+    assert CONTROLLERS["astmftsm_robust"].gains_class().tde_averaged is False
+
+
+def test_an_override_is_reported_in_one_line(tmp_path: Path, capsys) -> None:
+    data = _paper(tde={"averaged": True}, duration=0.05)
+    data["controllers"]["tdc"]["tde_averaged"] = False
+    sc = scenario_from_mapping(data)
+    assert sc.tde_overrides() == {"tdc": {"tde_averaged": False}}
+    assert sc.build_controller("tdc", 2).gains.tde_averaged is False
+    assert sc.build_controller("nftsm", 2).gains.tde_averaged is True
+    line = sc.unequal_estimators()
+    assert line == ("unequal estimators: astmftsm, astmftsm_robust, nftsm (averaged, L = 1); "
+                    "tdc (plain, L = 1) (overrides of [tde]: [controllers.tdc] sets "
+                    "tde_averaged = False)")
+    # compare prints it and the report carries it
+    path = _paper_file(tmp_path, "Kd = 20.0\ntde_averaged = false\n\n[tde]\naveraged = true\n")
+    out = tmp_path / "out"
+    assert main(["compare", str(path), "--out", str(out), "--no-plots", "--quiet"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed.count(line) == 1
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "**unequal estimators: astmftsm, astmftsm_robust, nftsm (averaged, L = 1); tdc " \
+           "(plain, L = 1)**" in report
+
+
+def test_equal_estimators_say_so_in_the_report(tmp_path: Path, capsys) -> None:
+    path = _paper_file(tmp_path, "Kd = 20.0\n")
+    out = tmp_path / "out"
+    assert main(["compare", str(path), "--out", str(out), "--no-plots", "--quiet"]) == 0
+    assert "unequal" not in capsys.readouterr().out
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "Estimator: every TDE-based controller uses the same TDE (plain, L = 1)." in report
+
+
+@pytest.mark.parametrize(("table", "key", "value"), [
+    ({"delay_steps": 0}, "tde.delay_steps", "0"),
+    ({"delay_steps": 1.5}, "tde.delay_steps", "1.5"),
+    ({"delay_steps": True}, "tde.delay_steps", "True"),
+    ({"averaged": 1}, "tde.averaged", "1"),
+    ({"filter_hz": 600.0}, "tde.filter_hz", "600"),
+    ({"filter_hz": -1.0}, "tde.filter_hz", "-1"),
+    ({"startup": 0.001}, "tde.startup", "0.001"),
+    ({"startup": 30.0}, "tde.startup", "30"),
+    ({"delay": 2}, "tde.delay", "delay"),
+])
+def test_bad_tde_values_name_the_key_and_value(table, key, value) -> None:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_mapping(_paper(tde=table))
+    assert info.value.key == key
+    assert value in str(info.value)
+
+
+def test_bad_tde_in_a_file_is_one_line_on_stderr(tmp_path: Path, capsys) -> None:
+    text = PAPER.read_text(encoding="utf-8").replace(
+        '[report]', '[tde]\ndelay_steps = -2\n\n[report]').replace(
+        '"../urdf/', f'"{ROOT}/urdf/')
+    path = tmp_path / "bad.toml"
+    path.write_text(text, encoding="utf-8")
+    assert main(["check", str(path)]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "tde.delay_steps" in err[0] and "-2" in err[0]
+
+
+def test_a_sweep_gives_every_controller_its_estimator(tmp_path: Path) -> None:
+    from cdm_arm.batch import load_sweep, variation_inputs
+
+    sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof.toml")
+    assert sweep.unequal_estimators() is None
+    for c in sweep.controllers:
+        v = sweep.variations(c)[0]
+        g = variation_inputs(sweep.scenario, c, v)["controller"].gains
+        assert g.tde_averaged is True and g.tde_delay_steps == v.tde_delay_steps, c
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROOT / "benchmarks" / "robustness_2dof.toml").read_text(
+        encoding="utf-8").replace("averaged = true", "averaged = \"yes\"").replace(
+        '"paper_2dof.toml"', f'"{PAPER}"'), encoding="utf-8")
+    with pytest.raises(ScenarioError, match="tde.averaged"):
+        load_sweep(bad)
+
+
+# ---------------------------------------------------------------------- the robust law
+@pytest.fixture(scope="module")
+def paper_run_model():
+    from cdm_arm.tuning import RunModel
+
+    inp = load_scenario(PAPER).simulation_inputs("astmftsm")
+    return RunModel.of(inp["arm"], inp["reference"], inp["envelope"], inp["duration"],
+                       inp["dt"], poses=3)
+
+
+def test_k1_max_is_the_critical_k1_over_the_margin_and_k1_0_is_below() -> None:
+    sc = load_scenario(PAPER)
+    t = sc.tuning("astmftsm_robust")
+    assert t is not None and t.auto == ("k1_max",)
+    crit = k1_ceiling(sc.run_model(), t.gains, rtol=0.02)
+    assert t.gains["k1_max"] == pytest.approx(crit / K1_MARGIN)
+    assert t.gains["k1_init"] == 10.0 < t.gains["k1_max"]
+    assert sc.build_controller("astmftsm_robust", 2).gains.k1_max == t.gains["k1_max"]
+
+
+class _Steps:
+    """τ_d: 0, then ``high`` N·m on every joint from ``t_up`` to ``t_down`` [s], then 0."""
+
+    def __init__(self, n: int, high: float, t_up: float, t_down: float) -> None:
+        self.n, self.high, self.t_up, self.t_down = n, high, t_up, t_down
+
+    def __call__(self, t: float) -> np.ndarray:
+        return np.full(self.n, self.high if self.t_up <= t < self.t_down else 0.0)
+
+
+def test_k1_rises_when_the_disturbance_steps_up_and_falls_after() -> None:
+    """A 20 N·m step on both joints at 1 s, off at 2 s: each step pushes ‖S‖ above ε for a
+    few samples (the TDE sees it one period late), so k1 rises above k1(0); once ‖S‖ is back
+    under ε it falls (k̇1 = −k̄1 ‖S‖), and it never passes its derived ceiling."""
+    sc = scenario_from_mapping(_paper(duration=3.0))
+    inp = sc.simulation_inputs("astmftsm_robust")
+    k1_max = inp["controller"].gains.k1_max
+    r = simulate_fast(**{**inp, "disturbance": _Steps(2, 20.0, 1.0, 2.0)}, progress=False)
+    assert r.completed
+    k1 = r.k1[:, 0]
+    t = r.t
+    k1_0 = 10.0
+    before = k1[(t > 0.5) & (t < 1.0)]
+    assert np.all(np.diff(before) <= 0) and before[-1] < k1_0  # falls while ‖S‖ < ε
+    during = k1[(t >= 1.0) & (t < 1.1)]
+    assert during.max() > k1_0 + 1e-3  # rose above k1(0) at the step up
+    after = k1[t > 2.2]
+    assert np.all(np.diff(after) <= 0) and after[-1] < k1.max()  # and falls again
+    assert k1.max() <= k1_max
+
+
+def test_k1_rises_to_its_ceiling_when_the_disturbance_keeps_growing() -> None:
+    """Encoder noise keeps ‖S‖ above ε: k1 rises from k1(0) (fast: k̄1 = 200) and stops at
+    the ceiling."""
+    from cdm_arm.simulate import Faults
+
+    data = _paper(duration=1.0)
+    data["controllers"]["astmftsm_robust"]["k1_rate"] = 200.0
+    sc = scenario_from_mapping(data)
+    inp = sc.simulation_inputs("astmftsm_robust")
+    k1_max = inp["controller"].gains.k1_max
+    r = simulate_fast(**{**inp, "faults": Faults(noise_std=1e-4, seed=1)}, progress=False)
+    assert r.k1[:, 0].max() == pytest.approx(k1_max) and r.k1[0, 0] == 10.0
+
+
+def test_the_implicit_step_is_a_one_step_deadbeat_near_zero() -> None:
+    """The small-signal law the tuner models: with ‖S + h z‖ <= ½ h² k2, S⁺ = 0 and
+    z⁺ = z − h k2 ξ2 = −S/h (so v = −S/h, whatever k1)."""
+    h, k1, k2, k3 = 1e-3, np.array([10.0, 10.0]), np.array([10.0, 10.0]), np.array([8.0, 8.0])
+    S = np.array([1e-6, -2e-6])
+    z = np.array([1e-4, 5e-4])
+    w = S + h * z
+    assert np.linalg.norm(w) <= 0.5 * h * h * k2[0]
+    S_plus, xi2 = np.empty(2), np.empty(2)
+    _implicit_step(w, k1, k2, k3, h, 1.0, False, S_plus, xi2)
+    np.testing.assert_array_equal(S_plus, 0.0)
+    np.testing.assert_allclose(z - h * k2 * xi2, -S / h, rtol=1e-12)
+
+
+def test_the_tuner_models_the_implicit_step_that_runs(paper_run_model) -> None:
+    """The robust law's window (implicit step on) is the explicit law's cut by the deadbeat
+    loop: a far lower upper edge. The law run at M̄ twice that edge chatters (torque
+    variation several times that at the M̄ the tuner picks), inside it it does not."""
+    run = paper_run_model
+    sc = load_scenario(PAPER)
+    gains = sc.tuning("astmftsm_robust").gains
+    explicit = run.windows("astmftsm_robust", {**gains, "implicit": False})
+    implicit = run.windows("astmftsm_robust", gains)
+    assert implicit[0].window[1] < 0.5 * explicit[0].window[1]
+    assert "implicit, S+ = 0" in next(iter(implicit[0].cases))
+    loops = outer_loops("astmftsm_robust", gains, 2, run.amplitude, run.dt)
+    assert loops[0].kp == pytest.approx(1.0 / (2.0 * run.dt))
+    assert loops[0].kd == pytest.approx(0.5 + 1.0 / run.dt)
+    top = implicit[0].window[1]
+
+    def variation(m: float) -> float:
+        data = _paper(duration=8.0)
+        data["controllers"]["astmftsm_robust"]["M_bar"] = [m, 0.06]
+        s = scenario_from_mapping(data)
+        r = simulate_fast(**s.simulation_inputs("astmftsm_robust"), progress=False)
+        assert r.completed
+        return r.metrics()["torque_variation"][0]
+
+    assert variation(2.0 * top) > 2.0 * variation(0.5 * top)
+
+
+def test_one_tuning_rule_for_every_law() -> None:
+    """The candidates of every law are its own printed / default gains times the same
+    ladder: none is capped at its default while another rises above it."""
+    from cdm_arm.control import AstMftsmGains, NftsmGains, TdcGains
+
+    a, n, t = AstMftsmGains(), NftsmGains(), TdcGains()
+    ladders = {
+        "astmftsm k1(0)": [c[0] / a.k1_init for c in _MFTSM_CANDIDATES],
+        "astmftsm k3": [c[1] / a.k3 for c in _MFTSM_CANDIDATES],
+        "nftsm rho1_max": [c / n.rho1_max for c in _NFTSM_CANDIDATES],
+        "nftsm surface": [c / n.k1 for c in _NFTSM_SURFACE],
+        "tdc omega": [c / math.sqrt(t.Kp) for c in _TDC_CANDIDATES],
+    }
+    for name, ladder in ladders.items():
+        np.testing.assert_allclose(ladder, GAIN_SCALES, err_msg=name)
+    assert max(GAIN_SCALES) > 1.0  # every law may rise, not only one
+
+
+# ---------------------------------------------------------------------- metrics
+def _tiny() -> SimulationResult:
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    e = np.array([[0.0, 3e-4], [2e-3, -1.5e-3], [5e-4, 3e-5], [-2.5e-5, 1.2e-5],
+                  [1.5e-5, -5e-6]])
+    tau = np.array([[0.0, 1.0], [1.0, 1.0], [-1.0, 2.0], [0.0, 2.0], [0.0, 0.0]])
+    z = np.zeros_like(e)
+    return SimulationResult(t=t, q=e, dq=z, q_ref=z, dq_ref=z, e=e, tau_m=tau, tau_d=z,
+                            env_low=np.ones_like(e), env_high=np.ones_like(e), S=z, k1=z,
+                            joint_names=("a", "b"), controller="x", duration=4.0, dt=1.0,
+                            meta={"reference_settles_at": 1.0,
+                                  "convergence_threshold": 1e-4})
+
+
+def test_new_metrics_against_hand_computed_values() -> None:
+    m = _tiny().metrics()
+    assert POST_MOVE_MARGIN == 1.0 and m["post_move_from"] == 2.0
+    # after t = 2 s: samples at 3 and 4 s
+    assert m["post_move_rms_error"] == pytest.approx(
+        [math.sqrt((2.5e-5**2 + 1.5e-5**2) / 2), math.sqrt((1.2e-5**2 + 5e-6**2) / 2)])
+    assert m["post_move_max_abs_error"] == pytest.approx([2.5e-5, 1.2e-5])
+    assert m["convergence_thresholds"] == pytest.approx([1e-4 * f for f in CONVERGENCE_LEVELS])
+    assert list(CONVERGENCE_LEVELS) == [10.0, 1.0, 0.2, 0.1]
+    # |e| stays below 1e-3 from t = 2 (a and b); below 1e-4 from 3 (a), 2 (b); below 2e-5
+    # from 4 (a), 3 (b); below 1e-5 never (a: 1.5e-5 at the end), from 4 (b)
+    assert m["convergence_times"] == [[2.0, 2.0], [3.0, 2.0], [4.0, 3.0], [None, 4.0]]
+    assert m["convergence_time"] == m["convergence_times"][1]
+    # total variation per second: a: 1 + 2 + 1 + 0 = 4 over 4 s; b: 0 + 1 + 0 + 2 = 3
+    assert m["torque_variation"] == pytest.approx([1.0, 0.75])
+
+
+def test_post_move_is_none_when_the_run_does_not_say() -> None:
+    r = _tiny()
+    r.meta.pop("reference_settles_at")
+    m = r.metrics()
+    assert m["post_move_from"] is None and m["post_move_rms_error"] is None
+
+
+def test_the_sweep_table_prints_kept_rms_and_torque_variation() -> None:
+    from types import SimpleNamespace
+
+    def row(rms, tv, post, kept=True):
+        return {"rms_error": rms, "torque_variation": tv, "post_move_rms_error": post,
+                "max_abs_error": rms, "rms_torque": [1.0, 1.0], "peak_torque": [1.0, 1.0],
+                "simulated_time_s": 1.0, "diverged": None,
+                "envelope_violation": None if kept else {"t": 0.5}}
+
+    rows = {"a": [row([1e-4, 3e-4], [2.0, 1.0], [1e-5, 2e-5]),
+                  row([2e-4, 1e-4], [1.0, 5.0], [3e-5, 1e-5], kept=False)]}
+    sweep = SimpleNamespace(name="s", runs=2, scenario=SimpleNamespace(name="p", duration=1.0))
+    summary = summarise(sweep, rows, {})
+    table = comparison_table(summary)
+    assert table[2] == "| a | 50.0 % | 0.00025 | 2.5e-05 | 3.5 |"
+    assert summary["controllers"]["a"]["torque_variation_max_joint"]["mean"] == 3.5

@@ -55,7 +55,7 @@ Changes (h = Δt, the control period)
    removes the chattering. Order of accuracy: first order, O(h), near S = 0: z is reset
    each sample, so a TDE error β2 leaves S_{k+1} = h β2 instead of being integrated out
    (the explicit law's z converges to −β2). Measured on the paper case (docs/fair_comparison.md):
-   its error after the move is 2-4x the paper law's at the same M̃. Its small-signal loop
+   its error after the move is 2-3x the paper law's at the same M̃. Its small-signal loop
    (ϖ u = −ė − S/h) has its own, much narrower M̃ window, which :mod:`cdm_arm.tuning`
    models (case "implicit, S+ = 0"). With k1 → 0 it is the explicit form. The
    multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is then

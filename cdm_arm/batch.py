@@ -161,6 +161,11 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
             "disturbance": dist, "faults": Faults(noise_std=v.noise_std, seed=v.seed)}
 
 
+#: Most bytes of recording one engine call of a sweep holds to compute its summaries (the
+#: chunk is split into calls below it).
+SUMMARY_MEMORY = 256 * 2**20
+
+
 def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variation],
                record: bool, threads: int, parallel: bool = True) -> tuple[list[Any], float]:
     """Run one chunk in this process: (summaries or SimulationResults, wall time [s])."""
@@ -175,32 +180,41 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
                    first["dt"])
     # Group variations sharing a link model next to each other (abaInParallel groups).
     order = sorted(range(len(inputs)), key=lambda i: id(inputs[i]["arm"].model))
-    elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
-                        inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
-                for i in order]
     # The summaries are the metrics of the full results (post-move errors, convergence at
-    # several thresholds need the samples): record, compute, drop (memory: one chunk).
-    eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
-                 first["dt"], q0, record=True, parallel=parallel, threads=threads,
-                 threshold=scenario.convergence_threshold, **scenario.integrator_settings())
-    wall = eng.run()
+    # several thresholds need the samples): recorded, measured, dropped, in engine calls of
+    # at most SUMMARY_MEMORY bytes of recording (parallel=False: bit-identical whatever the
+    # split).
+    per_run = sum(scenario.run_bytes(n, 1))
+    size = len(order) if record else max(1, int(SUMMARY_MEMORY // per_run))
     out: list[Any] = [None] * len(inputs)
-    for b, i in enumerate(order):
-        v = variations[i]
-        meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
-                "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"]),
-                "convergence_threshold": scenario.convergence_threshold,
-                "reference_settles_at": scenario.settles_at()}
-        result = eng.result(b, wall, meta)
-        if record:
-            out[i] = result
-        else:
-            s = result.metrics()
-            for key in ("wall_time_s", "real_time_factor"):
-                s.pop(key)
-            s["integrator"] = result.meta["integrator"]
-            s["variation"] = v.as_dict()
-            out[i] = s
+    wall = 0.0
+    for start in range(0, len(order), size):
+        part = order[start:start + size]
+        elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
+                            inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
+                    for i in part]
+        eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
+                     first["dt"], q0, record=True, parallel=parallel, threads=threads,
+                     threshold=scenario.convergence_threshold,
+                     **scenario.integrator_settings())
+        wall = eng.run()
+        for b, i in enumerate(part):
+            v = variations[i]
+            meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
+                    "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"]),
+                    "convergence_threshold": scenario.convergence_threshold,
+                    "reference_settles_at": scenario.settles_at()}
+            result = eng.result(b, wall, meta)
+            if record:
+                out[i] = result
+            else:
+                summary = result.metrics()
+                for key in ("wall_time_s", "real_time_factor"):
+                    summary.pop(key)
+                summary["integrator"] = result.meta["integrator"]
+                summary["variation"] = v.as_dict()
+                out[i] = summary
+        del eng
     return out, time.perf_counter() - t0
 
 

@@ -877,7 +877,12 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     if kind == "astmftsm_robust" and "k1_max" in auto:
         from .control.astmftsm_robust import k1_ceiling
 
-        gains["k1_max"] = k1_ceiling(run, gains, rtol=0.02) / K1_MARGIN
+        # No stable k1 at all (the linearised loop is unstable for every k1: e.g. an envelope
+        # far tighter than the law can hold): no ceiling can be derived; k1 is held at its
+        # start and only adapts down (k1_max = k1(0)).
+        crit = k1_ceiling(run, gains, rtol=0.02)
+        gains["k1_max"] = (crit / K1_MARGIN if crit > 0 else
+                           max(float(gains["k1_init"]), float(gains["mu"])))
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)

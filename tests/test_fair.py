@@ -332,3 +332,14 @@ def test_the_sweep_table_prints_kept_rms_and_torque_variation() -> None:
     table = comparison_table(summary)
     assert table[2] == "| a | 50.0 % | 0.00025 | 2.5e-05 | 3.5 |"
     assert summary["controllers"]["a"]["torque_variation_max_joint"]["mean"] == 3.5
+
+
+def test_no_stable_k1_holds_the_ceiling_at_k1_0() -> None:
+    """An envelope far tighter than the law can hold: the linearised loop is unstable for every
+    k1 (k1_ceiling = 0), no ceiling can be derived, k1_max = k1(0) (k1 only adapts down)."""
+    data = _paper(duration=1.0)
+    data["envelope"]["low"] = {"kind": "exponential", "a": 0.0, "b": 0.0, "c": 1e-7}
+    sc = scenario_from_mapping(data)
+    t = sc.tuning("astmftsm_robust")
+    assert k1_ceiling(sc.run_model(), t.gains, rtol=0.02) == 0.0
+    assert t.gains["k1_max"] == 10.0 == t.gains["k1_init"]

@@ -24,8 +24,9 @@ Changes (h = Δt, the control period)
    TDE, L = 1; 66 averaged, L = 1; 116 averaged, L = 2; the plain form at L = 2 has no stable
    k1, issue 11's numbers), so k1_max ≈ 18 and k1(0) = 10 sits below it: k1 still adapts
    both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε (issue 20;
-   tests/test_robust.py). A controller built without a scenario takes the default 20
-   [choice: about the paper arm's k1_crit / 2].
+   tests/test_fair.py). Where no k1 is stable (k1_crit = 0) no ceiling can be derived and
+   k1_max = k1(0): k1 only adapts down. A controller built without a scenario takes the
+   default 20 [choice: about the paper arm's k1_crit / 2].
 2. **Averaged TDE** (``tde_averaged``, off by default as for every controller: a scenario
    sets it for all in its ``[tde]`` table): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) − M̃ q̈_{k−L}
    (:mod:`cdm_arm.control.tde`); on a rigid joint the plain form has a root at z = −1 for

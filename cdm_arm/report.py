@@ -416,7 +416,8 @@ def estimator_line(results: Mapping[str, SimulationResult]) -> str:
     ests = [e for e in (estimator(g) for g in gains.values()) if e is not None]
     if not ests:
         return "No controller uses a time-delay estimator."
-    return f"Estimator: every TDE-based controller uses the same TDE ({describe_estimator(ests[0])})."
+    return ("Estimator: every TDE-based controller uses the same TDE "
+            f"({describe_estimator(ests[0])}).")
 
 
 def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, title: str,

@@ -28,13 +28,10 @@ from cdm_arm.tuning import (
     GAIN_SCALES,
     K1_MARGIN,
     outer_loops,
-    stable_window,
-    JointModel,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"
-TDE = ("tde_delay_steps", "tde_averaged", "tde_filter_hz", "tde_startup")
 
 
 def _paper(**changes) -> dict:

@@ -327,7 +327,7 @@ def _arr(gains: Mapping[str, Any], name: str, n: int) -> np.ndarray:
 
 
 def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
-                ) -> list[OuterLoop]:
+                dt: float | None = None) -> list[OuterLoop]:
     """The linearised laws of controller ``kind`` with ``gains`` (every gain given), at
     S amplitude ``amplitude`` [rad] (per joint) for the non-smooth terms; one
     :class:`OuterLoop` per case of the adaptive gain (its floor and its start/ceiling).
@@ -337,8 +337,14 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
       the Euclidean one): ϖ u = −ė − k1 ξ1(S) + z, ż = −η_q k1 ξ2(S), with
       ξ1 → (k3 + DF_SQRT A^(−½)) S and ξ2 → (k3² + 1.5 k3 DF_SQRT A^(−½) + ½ DF_SIGN / A) S;
       cases k1 = μ and k1 = max(k1(0), μ). The robust variant (``astmftsm_robust``) is
-      linearised as the same law (k1(0) capped by its ``k1_max``); its implicit step only
-      damps what the explicit one would chatter, so the window is on the safe side.
+      linearised as the same law (k1(0) capped by its ``k1_max``) for its large-amplitude
+      behaviour, and, with its implicit step on (``implicit``, the default) and the control
+      period ``dt`` [s] given, as it runs near S = 0: there the implicit Euler step is a
+      one-step deadbeat (S⁺ = 0, z⁺ = −S/Δt, v = −S/Δt, whatever k1), i.e. the linear law
+      ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S⁺ = 0",
+      first). Its window is far narrower than the explicit law's (paper shoulder: upper edge
+      ≈ 0.13 against 0.60), which is why it must be modelled: linearising the explicit law
+      there picked an M̄ at which the implicit law chatters (issue 20).
     - AST-NFTSM (|e| < Δ: β ≈ r1 e, s = ė + λ e, λ = k1 + k2 r1): u = −λ ė − ρ1 sig(s)^½ + v,
       v̇ = −ρ2 sign(s), ρ2 = 2θρ1 + 4θ²; cases ρ1 = ρ1min and ρ1 = ρ1max.
     """
@@ -353,6 +359,9 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         if gains.get("k1_max") is not None:  # the robust variant's ceiling
             k1_0 = min(k1_0, float(gains["k1_max"]))
         out = []
+        if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
+            out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
+                                 label="implicit, S+ = 0"))
         for k1, label in ((mu, "k1 = mu"), (max(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
@@ -445,10 +454,14 @@ __all__ += ["joint_windows"]
 #: the controller's default).
 TUNABLE: dict[str, tuple[str, ...]] = {
     "astmftsm": ("M_bar", "k1_init", "k3"),
-    "astmftsm_robust": ("M_bar", "k1_init", "k3"),
+    "astmftsm_robust": ("M_bar", "k1_init", "k3", "k1_max"),
     "nftsm": ("M_bar", "rho1_max", "k1", "k2"),
     "tdc": ("M_bar", "Kp", "Kd"),
 }
+#: The robust AST-MFTSM's automatic k1 ceiling is the critical k1 of its linearised loop
+#: (:func:`cdm_arm.control.astmftsm_robust.k1_ceiling`) divided by this factor: 2, the same
+#: 6 dB gain margin as :data:`GAIN_MARGIN` keeps on M̄.
+K1_MARGIN = 2.0
 #: The word that asks for an automatic gain in a scenario file.
 AUTO = "auto"
 #: Smallest multiplicative margin (both window ends) the auto gains must leave M̄: 2, i.e.
@@ -456,17 +469,18 @@ AUTO = "auto"
 GAIN_MARGIN = 2.0
 #: S amplitude [rad] of the describing-function gains for a joint without an envelope.
 UNCONSTRAINED_AMPLITUDE = 1e-3
-#: Candidates, most aggressive first: AST-MFTSM (k1(0), k3) from Table 2's (10, 8) down;
-#: AST-NFTSM ρ1max from 30 down to the default ρ1min = 2; TDC natural frequency ω [rad/s]
-#: (K_P = ω², K_D = 2ω) from the default 10 down.
-_MFTSM_CANDIDATES = ((10.0, 8.0), (5.0, 8.0), (5.0, 4.0), (2.0, 4.0), (1.0, 4.0), (1.0, 2.0),
-                     (0.5, 2.0))
-_NFTSM_CANDIDATES = (30.0, 20.0, 10.0, 5.0, 3.0, 2.0)
-_TDC_CANDIDATES = (10.0, 7.0, 5.0, 3.0, 2.0, 1.0, 0.5)
-#: AST-NFTSM surface gains k1 = k2 per joint, fastest first, down to the printed 1.4 (the
-#: printed ones give the surface ṡ-slope λ = k1 + k2 r1 ≈ 4 1/s, too slow on strongly coupled
-#: joints: talos_arm's arm_left_5 left the envelope with them, kept it with 6).
-_NFTSM_SURFACE = (6.0, 3.0, 1.4)
+#: One rule for every law (issue 20): its automatic gains are the fastest of the same ladder
+#: of multiples of its own printed / default gains, from GAIN_SCALES[0] = 4x above down to
+#: 1/20, that leaves the margin :data:`GAIN_MARGIN` (else the candidate with the largest
+#: margin). No law is capped at its default while another may rise: TDC's natural frequency
+#: ω (K_P = ω², K_D = 2ω) from 4 x 10 rad/s, AST-NFTSM's ρ1max from 4 x 30 and its surface
+#: gains k1 = k2 from 4 x 1.4 (per joint), AST-MFTSM's (k1(0), k3) from 4 x Table 2's
+#: (10, 8). [choice] 4x: the largest rise the earlier NFTSM surface ladder allowed (6 / 1.4).
+GAIN_SCALES = (4.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05)
+_MFTSM_CANDIDATES = tuple((10.0 * f, 8.0 * f) for f in GAIN_SCALES)
+_NFTSM_CANDIDATES = tuple(30.0 * f for f in GAIN_SCALES)
+_TDC_CANDIDATES = tuple(10.0 * f for f in GAIN_SCALES)
+_NFTSM_SURFACE = tuple(1.4 * f for f in GAIN_SCALES)
 
 
 @dataclass(frozen=True)
@@ -535,7 +549,7 @@ class RunModel:
         """Per joint (all, or those of ``joints``), the stable window of M̄ of the one-joint
         model for the law ``kind`` with every gain given, over the inertias the reference
         visits (:func:`joint_windows`)."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         idx = list(range(self.n)) if joints is None else list(joints)
         return joint_windows([self.joint_names[i] for i in idx], self.J[idx],
                              self.m_range[idx], self.k_s[idx], self.d_s[idx],
@@ -556,7 +570,7 @@ class RunModel:
         """Largest spectral radius of the coupled linear loop (the full M(q) of each sampled
         pose, every joint with its M̄ and law) over the poses (all, or the indices ``poses``)
         and the adaptive-gain cases."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         worst = 0.0
         for k in range(len(self.M)) if poses is None else poses:
             model, sampled = self._pose(k)
@@ -572,7 +586,7 @@ class RunModel:
         ``omega`` [rad/s]: the law as it starts (AST-MFTSM at k1(0), AST-NFTSM at ρ1min, TDC
         as given; the stability cases' floor of k1 is not where the law runs), the worst of
         the held inertias M_ii the reference visits."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude)
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         nominal = loops[-1] if kind in ("astmftsm", "astmftsm_robust") else loops[0]
         Mb = np.broadcast_to(np.asarray(gains["M_bar"], dtype=float), (self.n,))
         out = np.zeros(self.n)
@@ -640,8 +654,12 @@ class Tuning:
             if w.window is None:
                 plain_delay = (_delay(self.gains) > 1
                                and not bool(self.gains.get("tde_averaged", False)))
-                hint = ("with tde_delay_steps > 1 the plain estimator has a pole at z = -1 "
-                        "for every M_bar: set tde_averaged = true" if plain_delay else
+                even = _delay(self.gains) % 2 == 0
+                hint = (("with an even tde_delay_steps the plain estimator has a pole at "
+                         "z = -1 for every M_bar" if even else
+                         "with tde_delay_steps > 1 the plain estimator is mostly unstable on "
+                         "a flexible joint") + ": set tde_averaged = true ([tde] averaged = "
+                        "true, for every controller)" if plain_delay else
                         "lower the gains or use M_bar = \"auto\"")
                 out.append(f"joint {w.joint}: no M_bar is stable for {self.controller} with "
                            f"these gains ({inertia} at dt = {dt:g} s); {hint}")
@@ -747,7 +765,7 @@ def _margin(windows: list[JointWindow], M_bar: Any) -> float:
 def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) -> float:
     """M̄ of joint ``i`` minimising the worst spectral radius (over cases and inertias) on the
     scan grid: the choice when no M̄ is stable."""
-    loops = outer_loops(kind, gains, run.n, run.amplitude)
+    loops = outer_loops(kind, gains, run.n, run.amplitude, run.dt)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
                        _delay(gains), gains.get("tde_filter_hz"),
@@ -762,8 +780,9 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     """The gains of controller ``kind`` for ``run``: those ``given`` (numbers) are kept, the
     tunable ones (:data:`TUNABLE`) given as ``"auto"`` or not given at all are chosen.
 
-    Rule: the candidates (:data:`_MFTSM_CANDIDATES` etc., the paper's values first) are tried
-    in order; the first whose every joint has a window of M̄ leaving the margin
+    Rule, the same for every controller (:data:`GAIN_SCALES`): the candidates are the law's
+    printed / default gains times 4, 2, 1, 0.5, 0.2, 0.1, 0.05 (:data:`_MFTSM_CANDIDATES`
+    etc.), tried fastest first; the first whose every joint has a window of M̄ leaving the margin
     :data:`GAIN_MARGIN` (to the given M̄, or to the one to be chosen) is taken, else the one
     with the largest margin (a candidate is dropped at its first joint that cannot beat the
     best so far). An automatic M̄ is :func:`pick_in_window` of the joint's window, raised
@@ -855,6 +874,13 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
         windows = _raise_on_coupled(run, kind, gains, windows)
         if kind == "tdc" and {"Kp", "Kd"} <= auto:
             windows = _faster_where_raised(run, gains, windows, base)
+    if kind == "astmftsm_robust" and "k1_max" in auto:
+        # No stable k1 at all (the linearised loop is unstable for every k1: e.g. an envelope
+        # far tighter than the law can hold): no ceiling can be derived; k1 is held at its
+        # start and only adapts down (k1_max = k1(0)).
+        crit = k1_ceiling(run, gains, rtol=0.02)
+        gains["k1_max"] = (crit / K1_MARGIN if crit > 0 else
+                           max(float(gains["k1_init"]), float(gains["mu"])))
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)
@@ -866,7 +892,7 @@ def _nftsm_surface(run: RunModel, gains: dict[str, Any], fixed_at: Any) -> dict[
     none does."""
     k1 = []
     for i in range(run.n):
-        pick = _NFTSM_SURFACE[-1]
+        pick = 1.4
         for k in _NFTSM_SURFACE:
             if _margin(run.windows("nftsm", {**gains, "k1": k, "k2": k}, [i]),
                        fixed_at(i)) >= GAIN_MARGIN:
@@ -912,7 +938,7 @@ def _raise_on_coupled(run: RunModel, kind: str, gains: dict[str, Any],
     arm). Its window is widened to what the coupled check proved. Updates ``gains``."""
     Mb = np.array(gains["M_bar"], dtype=float)
     held = joint_windows(run.joint_names, run.J, run.m_range[:, 1:], run.k_s, run.d_s,
-                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude),
+                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude, run.dt),
                          run.dt, _delay(gains), gains.get("tde_filter_hz"),
                          bool(gains.get("tde_averaged", False)))
     out = list(windows)
@@ -977,7 +1003,7 @@ def evaluate(kind: str, run: RunModel, gains: Mapping[str, Any]) -> Tuning:
 
 
 __all__ += ["RunModel", "Tuning", "tune", "evaluate", "disturbance_problems", "is_auto",
-            "TUNABLE", "AUTO", "GAIN_MARGIN", "k1_ceiling"]
+            "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN", "GAIN_SCALES", "k1_ceiling"]
 
 
 def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 1e3,

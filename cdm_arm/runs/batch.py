@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ..control import CONTROLLERS, make_controller
+from ..control.tde import describe_estimator, estimator
 from ..engine import Element, Engine
 from ..errors import ScenarioError, read_toml
 from ..experiment.scenario import Scenario, ctrl_gains, load_scenario
@@ -136,7 +137,7 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
     # the variations, as a deployed controller's gains would be.
     tuning = scenario.tuning(controller)
     gains = (dict(tuning.gains) if tuning is not None
-             else dict(scenario.data.get("controllers", {}).get(controller, {})))
+             else scenario.controller_gains(controller)[1])
     gains.update(v.gains)
     if v.tde_delay_steps is not None:
         gains["tde_delay_steps"] = int(v.tde_delay_steps)
@@ -160,6 +161,11 @@ def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[
             "disturbance": dist, "faults": Faults(noise_std=v.noise_std, seed=v.seed)}
 
 
+#: Most bytes of recording one engine call of a sweep holds to compute its summaries (the
+#: chunk is split into calls below it).
+SUMMARY_MEMORY = 256 * 2**20
+
+
 def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variation],
                record: bool, threads: int, parallel: bool = True) -> tuple[list[Any], float]:
     """Run one chunk in this process: (summaries or SimulationResults, wall time [s])."""
@@ -174,24 +180,41 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
                    first["dt"])
     # Group variations sharing a link model next to each other (abaInParallel groups).
     order = sorted(range(len(inputs)), key=lambda i: id(inputs[i]["arm"].model))
-    elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
-                        inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
-                for i in order]
-    eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
-                 first["dt"], q0, record=record, parallel=parallel, threads=threads,
-                 threshold=scenario.convergence_threshold, **scenario.integrator_settings())
-    wall = eng.run()
+    # The summaries are the metrics of the full results (post-move errors, convergence at
+    # several thresholds need the samples): recorded, measured, dropped, in engine calls of
+    # at most SUMMARY_MEMORY bytes of recording (parallel=False: bit-identical whatever the
+    # split).
+    per_run = sum(scenario.run_bytes(n, 1))
+    size = len(order) if record else max(1, int(SUMMARY_MEMORY // per_run))
     out: list[Any] = [None] * len(inputs)
-    for b, i in enumerate(order):
-        v = variations[i]
-        if record:
+    wall = 0.0
+    for start in range(0, len(order), size):
+        part = order[start:start + size]
+        elements = [Element(inputs[i]["arm"], inputs[i]["controller"], inputs[i]["disturbance"],
+                            inputs[i]["faults"].noise_std, inputs[i]["faults"].seed)
+                    for i in part]
+        eng = Engine(elements, first["reference"], first["envelope"], first["duration"],
+                     first["dt"], q0, record=True, parallel=parallel, threads=threads,
+                     threshold=scenario.convergence_threshold,
+                     **scenario.integrator_settings())
+        wall = eng.run()
+        for b, i in enumerate(part):
+            v = variations[i]
             meta = {"arm": first["arm"].source, "n_joints": n, "scenario": scenario.name,
-                    "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"])}
-            out[i] = eng.result(b, wall, meta)
-        else:
-            s = eng.summary(b)
-            s["variation"] = v.as_dict()
-            out[i] = s
+                    "variation": v.as_dict(), "gains": ctrl_gains(inputs[i]["controller"]),
+                    "convergence_threshold": scenario.convergence_threshold,
+                    "reference_settles_at": scenario.settles_at()}
+            result = eng.result(b, wall, meta)
+            if record:
+                out[i] = result
+            else:
+                summary = result.metrics()
+                for key in ("wall_time_s", "real_time_factor"):
+                    summary.pop(key)
+                summary["integrator"] = result.meta["integrator"]
+                summary["variation"] = v.as_dict()
+                out[i] = summary
+        del eng
     return out, time.perf_counter() - t0
 
 
@@ -409,6 +432,17 @@ class Sweep:
     gains: dict[str, dict[str, Any]]
     source: Path | None = None
 
+    def unequal_estimators(self) -> str | None:
+        """``"unequal estimators: ..."`` when the controllers of the sweep do not share one TDE
+        setting (a ``tde_*`` override in the scenario's controller tables, or a ``tde_*`` gain
+        distribution of the sweep for some controllers); ``None`` when they do."""
+        line = self.scenario.unequal_estimators(self.controllers)
+        drawn = [f"[gains.{c}] draws {', '.join(k for k in g if k.startswith('tde_'))}"
+                 for c, g in self.gains.items() if any(k.startswith("tde_") for k in g)]
+        if not drawn:
+            return line
+        return (line or "unequal estimators:") + " " + "; ".join(drawn)
+
     def draws(self, controller: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray],
                                               np.ndarray]:
         """The sampled values: (variation fields, gains of ``controller``, noise seeds),
@@ -504,7 +538,7 @@ _FIELD_RANGE: dict[str, tuple[float, bool, bool]] = {
     "tde_delay_steps": (1.0, True, True),
 }
 _SWEEP_KEYS = ("name", "description", "scenario", "controllers", "runs", "seed", "chunk_size",
-               "sample", "gains")
+               "sample", "gains", "tde")
 _FOLDER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
@@ -632,6 +666,9 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ScenarioError(f"expected a file name, got {data['scenario']!r}", source=path,
                             key="scenario", value=data["scenario"])
     scenario = load_scenario((path.parent / data["scenario"]).resolve())
+    if "tde" in data:
+        # The sweep's estimator for every controller: the scenario's [tde] replaced.
+        scenario = scenario.with_tde(data["tde"], source=path)
     scenario.validate()
     if "controllers" in data:
         controllers = data["controllers"]
@@ -693,8 +730,7 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
         raise ScenarioError("expected a table of gain distributions", source=path, key=key,
                             value=table)
     names = {f.name for f in fields(CONTROLLERS[ctrl].gains_class)}
-    base = dict(scenario.data.get("controllers", {}).get(ctrl, {}))
-    base.pop("type", None)
+    base = scenario.controller_gains(ctrl)[1]
     n = scenario.build_arm().n_joints
     for gain, spec in table.items():
         if gain not in names:
@@ -821,12 +857,75 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
             "envelope_kept_fraction": float(np.mean(kept)) if kept else None,
             "diverged": len(kept) - len(rs),
             "rms_error_max_joint": _stats([max(r["rms_error"]) for r in rs]),
+            "post_move_rms_error_max_joint": _stats([
+                max(r["post_move_rms_error"]) for r in rs
+                if r.get("post_move_rms_error") is not None]),
+            "torque_variation_max_joint": _stats([max(r["torque_variation"]) for r in rs]),
             "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
             "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
             "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
             "wall_time_s": wall,
             "aggregate_real_time_factor": sim / wall if wall > 0 else None,
         }
+    return out
+
+
+def comparison_table(summary: Mapping[str, Any]) -> list[str]:
+    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run
+    and post-move) and mean worst-joint torque variation."""
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] | mean worst-joint "
+           "post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
+           "|---|---|---|---|---|"]
+    for ctrl, c in summary["controllers"].items():
+        kept = c["envelope_kept_fraction"]
+        out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
+                   f"{f(c['rms_error_max_joint']['mean'])} | "
+                   f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
+                   f"{f(c['torque_variation_max_joint']['mean'])} |")
+    return out
+
+
+def breakdown(rows: Mapping[str, list[dict[str, Any]]], key: str, bins: int = 3
+              ) -> dict[str, list[tuple[str, int, float, float | None]]]:
+    """Per controller, per group of the variation field ``key`` (each value of a discrete
+    field, else ``bins`` equal-count bins): (group, runs, kept fraction, mean worst-joint
+    RMS error of the runs that did not diverge)."""
+    out: dict[str, list[tuple[str, int, float, float | None]]] = {}
+    for ctrl, rs in rows.items():
+        x = np.array([float(r["variation"][key]) for r in rs])
+        values = np.unique(x)
+        if values.size <= 6:
+            groups = [(f"{v:g}", x == v) for v in values]
+        else:
+            edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+            which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
+            groups = [(f"[{edges[i]:.3g}, {edges[i + 1]:.3g}]", which == i) for i in range(bins)]
+        lines = []
+        for label, mask in groups:
+            sel = [r for r, m in zip(rs, mask, strict=True) if m]
+            rms = [max(r["rms_error"]) for r in sel if r["diverged"] is None]
+            lines.append((label, len(sel), float(np.mean([_kept(r) for r in sel])),
+                          float(np.mean(rms)) if rms else None))
+        out[ctrl] = lines
+    return out
+
+
+def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: str
+                    ) -> list[str]:
+    """Markdown rows of :func:`breakdown`: kept % and mean worst-joint RMS per group."""
+    table = breakdown(rows, key)
+    if not table:
+        return []
+    groups = [g for g, *_ in next(iter(table.values()))]
+    out = ["| controller | " + " | ".join(f"{label} {g}" for g in groups) + " |",
+           "|---|" + "---|" * len(groups)]
+    for ctrl, cells in table.items():
+        out.append(f"| {ctrl} | " + " | ".join(
+            f"{100 * k:.0f} % kept, RMS {'–' if m is None else f'{m:.3g}'} (n = {n})"
+            for _, n, k, m in cells) + " |")
     return out
 
 
@@ -862,6 +961,21 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
             f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
             f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
             f"{c['wall_time_s']:.1f} | {f(c['aggregate_real_time_factor'])}x |")
+    unequal = sweep.unequal_estimators()
+    if unequal:
+        lines += ["", f"**{unequal}**"]
+    else:
+        est = describe_estimator(estimator(sweep.scenario.tde_gains()))
+        delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
+            "tde_delay_steps" in sweep.sample) else ""
+        lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
+    lines += ["", "The comparison (mean over the runs of the worst joint's value; post-move: after "
+              "the move ends plus 1 s; torque variation: total variation of τ_m per second):",
+              "", *comparison_table(summary), ""]
+    for key, label in (("tde_delay_steps", "TDE delay L"),
+                       ("damping_scale", "cable damping scale")):
+        if key in sweep.sample:
+            lines += [f"By {label}:", "", *breakdown_table(rows, key, label), ""]
     lines += ["", "Error and torque statistics over the runs that did not diverge (a violating "
               "AST-MFTSM run stops at its violation, so they cover the samples up to it); "
               "'envelope kept' counts a diverged run as not kept.", ""]
@@ -895,6 +1009,9 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
     if chunk_size is not None:
         sweep = dataclasses.replace(sweep, chunk_size=chunk_size)
     out_path = out_path or Path("out") / sweep.name
+    unequal = sweep.unequal_estimators()
+    if unequal:
+        say(unequal)
     if ready is not None:
         ready()  # the sweep is checked (the CLI prints the warnings it held back)
     t0 = time.perf_counter()

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..outdir import atomic_write
-from ..simulation.closed_loop import SimulationResult
+from ..simulation.closed_loop import POST_MOVE_MARGIN, SimulationResult
 from .palette import style_of
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
@@ -241,6 +241,35 @@ def _secs(x: float | None) -> str:
     return "never" if x is None else f"{x:.3g} s"
 
 
+def fairness_table(results: Mapping[str, SimulationResult], threshold: float) -> str:
+    """A markdown table of the numbers that flatter no law: per controller and joint, the
+    whole-run RMS error beside the post-move RMS and max (after the move plus
+    :data:`~cdm_arm.simulate.POST_MOVE_MARGIN`), the convergence time at every threshold of
+    ``convergence_thresholds`` and the torque variation."""
+    first = next(iter(results.values())).metrics(threshold)
+    levels = first["convergence_thresholds"]
+    rows = ["| controller | joint | RMS e [rad] | post-move RMS e [rad] | post-move max abs e "
+            "[rad] | " + " | ".join(f"t_conv (abs e < {x:g}) [s]" for x in levels)
+            + " | τ variation [N·m/s] |",
+            "|---|---|---|---|---|" + "---|" * len(levels) + "---|"]
+    for ctrl, r in results.items():
+        m = r.metrics(threshold)
+        pr, pm = m["post_move_rms_error"], m["post_move_max_abs_error"]
+        for j, joint in enumerate(r.joint_names):
+            rows.append("| " + " | ".join([
+                ctrl, joint, _fmt(m["rms_error"][j]), "–" if pr is None else _fmt(pr[j]),
+                "–" if pm is None else _fmt(pm[j]),
+                *(_fmt(times[j]) for times in m["convergence_times"]),
+                _fmt(m["torque_variation"][j])]) + " |")
+    frm = first["post_move_from"]
+    note = (f"Post-move: the samples after t = {frm:g} s (the end of the move plus "
+            f"{POST_MOVE_MARGIN:g} s)." if frm is not None else
+            "Post-move: not known (the runs do not say when their reference settles).")
+    return "\n".join(rows) + "\n\n" + note + " Convergence: the first time after which abs e " \
+        "stays below the threshold to the end (never: it does not); the arm starts on the " \
+        "reference, so one threshold alone compares the peak error of the move with it."
+
+
 def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> str:
     """A markdown table: one row per controller and joint."""
     rows = ["| controller | joint | RMS e [rad] | max abs e [rad] | final abs e [rad] | "
@@ -376,6 +405,22 @@ def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
     return [*lines, ""]
 
 
+def estimator_line(results: Mapping[str, SimulationResult]) -> str:
+    """One line: the TDE every controller used (``plain, L = 1``), or ``unequal estimators:
+    ...`` when they did not share one (from each run's ``meta["gains"]``)."""
+    from ..control.tde import describe_estimator, estimator, unequal_estimators
+
+    gains = {c: r.meta.get("gains") or {} for c, r in results.items()}
+    unequal = unequal_estimators(gains)
+    if unequal is not None:
+        return f"**{unequal}**"
+    ests = [e for e in (estimator(g) for g in gains.values()) if e is not None]
+    if not ests:
+        return "No controller uses a time-delay estimator."
+    return ("Estimator: every TDE-based controller uses the same TDE "
+            f"({describe_estimator(ests[0])}).")
+
+
 def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, title: str,
                  threshold: float, t1: float | None = None, command: str | None = None,
                  claims: bool = False) -> Path:
@@ -386,7 +431,9 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
     lines = [f"# {title}", ""]
     if command:
         lines += ["Made by:", "", "```", command, "```", ""]
-    lines += ["## Metrics", "", metrics_table(results, threshold), ""]
+    lines += ["## Metrics", "", estimator_line(results), "", metrics_table(results, threshold),
+              "", "## After the move, and convergence at several thresholds", "",
+              fairness_table(results, threshold), ""]
     wall = ", ".join(f"{c}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x real "
                      "time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:

@@ -349,7 +349,7 @@ def test_tune_save_rules(tmp_path: Path) -> None:
     pytest.importorskip("viser")
     import shutil
 
-    from cdm_arm.scenario import load_scenario
+    from cdm_arm.experiment.scenario import load_scenario
     from viewer.tune import default_save_name, save_target
     from viewer.tune_settings import TuneError, TuneSettings
 
@@ -506,9 +506,8 @@ def test_view_tells_a_partial_folder(tmp_path: Path) -> None:
     """`view` reads the manifest's state: a run whose command was interrupted (partial.json)
     or killed (the manifest still says running) is partial; a finished one is not."""
     pytest.importorskip("viser")
-    from viewer.data import load_run
-
     from cdm_arm.outdir import OutDir
+    from viewer.data import load_run
 
     out = tmp_path / "run"
     sc = HOSTILE / "sc_name_traversal.toml"

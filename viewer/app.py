@@ -37,10 +37,9 @@ import viser
 from viser.extras import ViserUrdf
 
 from cdm_arm.names import html_escape, md_escape
-
-from . import connection_log
-from .data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
-from .plots import PlotSpec, TimeGrid, build_plots, run_styles
+from viewer import connection_log
+from viewer.data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
+from viewer.plots import PlotSpec, TimeGrid, build_plots, run_styles
 
 __all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free", "usage_of", "usage_color",
            "inflated"]

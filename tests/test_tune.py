@@ -93,6 +93,9 @@ def open_tab(b: Any, tune: TuneServer) -> tuple[Any, Any]:
     """A new tab on the tune page, loaded; (playwright page, its TunePage)."""
     before = set(tune.pages)
     tab = b.new_page(viewport={"width": 1280, "height": 800})
+    # Every action (click, fill) waits as long as the explicit waits: playwright's default
+    # 30 s ran out on a machine at load 20 (a failure guard, not a speed bound).
+    tab.set_default_timeout(TIMEOUT_MS)
     tab.add_init_script(MARK_INPUT)
     tab.goto(tune.url, wait_until="domcontentloaded", timeout=TIMEOUT_MS)
     tab.get_by_text("change a field").first.wait_for(timeout=TIMEOUT_MS)

@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import ModelError, read_text_file
+from .link_inertia import InertiaOptions, physical_text
 from .model_check import check_mass_matrix, check_moving_bodies
 from .transmission import Transmission
 from .urdf_check import check_urdf_text, missing_meshes
@@ -355,6 +356,7 @@ def load_arm(
     lock: Iterable[str] | str = (),
     keep: Iterable[str] | str = (),
     package_dirs: Iterable[str | Path] | str | Path = (),
+    inertia: InertiaOptions | None = None,
 ) -> Arm:
     """Load a fixed-base arm.
 
@@ -369,6 +371,10 @@ def load_arm(
         keep: Joint names the end-effector rule would lock, to simulate instead.
         package_dirs: Folders where ``package://`` mesh URIs are looked up first (then the
             URDF's folder and example-robot-data's share folder).
+        inertia: How link inertias are made physical (:class:`~cdm_arm.link_inertia.
+            InertiaOptions`): by default a triangle-inequality deficit up to 2 % of a link's
+            largest moment is repaired to the nearest physical inertia, and no inertia is
+            computed from geometry; every change is a notice.
 
     What the loader changes, by the rules of :mod:`cdm_arm.urdf_model` (gripper and finger
     joints locked: the Panda becomes 7 joints; continuous joints as unbounded revolute
@@ -398,9 +404,14 @@ def load_arm(
         text = read_text_file(urdf_path, "URDF", ModelError, limit=MAX_URDF_BYTES)
         summary = check_urdf_text(text, urdf_path)
         name, label, dirs = src, src, (*extra_dirs, *erd_dirs)
+    notices += summary.notices
+    options = InertiaOptions() if inertia is None else inertia
+    text, fixes = physical_text(text, options, urdf_path, dirs, label, summary.inertials)
+    notices += fixes
     built = build_model(text, summary, label, lock=lock, keep=keep)
-    check_moving_bodies(built.model, label)
-    check_mass_matrix(built.model, label)
+    check_moving_bodies(built.model, label, options.repair)
+    check_mass_matrix(built.model, label, inertials=summary.inertials,
+                      from_geometry=options.from_geometry)
     notices += built.notices
     for line in notices:
         warnings.warn(f"{label}: {line}", ArmNotice, stacklevel=2)

@@ -19,6 +19,8 @@ Two checks, each raising :class:`ModelError` naming the body (its links) and the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -55,8 +57,9 @@ def principal_moments(inertia: pin.Inertia) -> np.ndarray:
     return np.linalg.eigvalsh(np.asarray(inertia.inertia, dtype=float))
 
 
-def check_moving_bodies(model: pin.Model, source: object) -> None:
-    """Refuse a moving body whose (merged) inertia is not physical."""
+def check_moving_bodies(model: pin.Model, source: object, repair_bound: float = 0.0) -> None:
+    """Refuse a moving body whose (merged) inertia is not physical (``repair_bound``: the
+    loader's repair bound, :mod:`cdm_arm.link_inertia`, for the message)."""
     per_body = [principal_moments(model.inertias[j]) for j in range(1, model.njoints)]
     tol = INERTIA_REL_TOL * max((float(np.max(np.abs(e))) for e in per_body), default=0.0)
     for jid in range(1, model.njoints):
@@ -73,18 +76,27 @@ def check_moving_bodies(model: pin.Model, source: object) -> None:
                     source=source, field="mass", value=mass,
                 )
             continue
+        a, b, c = eig
+        deficit = 100.0 * (c - a - b) / largest  # per cent of the body's largest moment
+        fix = (f"; the triangle deficit is {deficit:.3g} % of its largest moment, beyond the "
+               f"repair bound of {100 * repair_bound:g} %: fix the file, or raise the bound "
+               f"to {min(25.0, math.ceil(deficit * 1.01 * 10) / 10):g} % (repair_inertia = "
+               f"{min(0.25, math.ceil(deficit * 1.01 * 10) / 1000):g}, [inertia] repair in a "
+               "scenario, cdm-arm check --repair-inertia) if that is rounding in the file"
+               if deficit <= 25.0 else
+               f"; the triangle deficit is {deficit:.3g} % of its largest moment, more than "
+               "any repair takes (25 %): fix the file")
         if eig[0] < -tol:
             raise ModelError(
                 f"{_body_name(model, jid)}: inertia is not positive definite (principal "
                 f"moments {moments} kg·m², below -{tol:.3g} = -{INERTIA_REL_TOL:g} x the "
-                "arm's largest)",
+                f"arm's largest){fix}",
                 source=source, field="inertia", value=eig.tolist(),
             )
-        a, b, c = eig
         if a + b < c - tol:
             raise ModelError(
                 f"{_body_name(model, jid)}: inertia breaks the triangle inequality "
-                f"(principal moments {moments} kg·m²: {a:.6g} + {b:.6g} < {c:.6g})",
+                f"(principal moments {moments} kg·m²: {a:.6g} + {b:.6g} < {c:.6g}){fix}",
                 source=source, field="inertia", value=eig.tolist(),
             )
 
@@ -101,10 +113,32 @@ def sample_poses(model: pin.Model, count: int = MASS_MATRIX_SAMPLES, seed: int =
     return np.vstack([neutral, rng.uniform(lo, hi, size=(count, model.nq))])
 
 
+def _what_links_have(model: pin.Model, jid: int,
+                     inertials: dict[str, tuple[float, tuple[float, ...]] | None]) -> str:
+    """What the file gives the links of body ``jid``: no ``<inertial>``, or zero moments."""
+    said = []
+    for link in body_links(model, jid):
+        if link not in inertials:
+            continue
+        got = inertials[link]
+        if got is None:
+            said.append(f"link '{link}' has no <inertial>")
+        elif got[0] == 0.0:
+            said.append(f"link '{link}' has an <inertial> of mass 0")
+        elif not any(got[1]):
+            said.append(f"link '{link}' has an <inertial> of mass {got[0]:g} kg whose moments "
+                        "are all 0 (a point mass on the joint axis moves no inertia)")
+    return "; ".join(said)
+
+
 def check_mass_matrix(model: pin.Model, source: object,
-                      poses: np.ndarray | None = None) -> float:
+                      poses: np.ndarray | None = None,
+                      inertials: dict[str, tuple[float, tuple[float, ...]] | None] | None = None,
+                      from_geometry: bool = False) -> float:
     """Refuse an M(q) that is not positive definite at the sampled poses; return the
-    smallest ratio eig_min / eig_max seen."""
+    smallest ratio eig_min / eig_max seen. ``inertials`` (the file's, per link) lets the
+    message say what the file gives the joint's links; ``from_geometry``: whether the loader
+    already computed missing inertias from the geometry (the hint then differs)."""
     data = model.createData()
     worst = np.inf
     for q in sample_poses(model) if poses is None else poses:
@@ -118,12 +152,19 @@ def check_mass_matrix(model: pin.Model, source: object,
         jid = int(np.argmax(np.abs(vec[:, 0]))) + 1
         inertia = model.inertias[jid]
         moments = ", ".join(f"{x:.6g}" for x in principal_moments(inertia))
+        said = _what_links_have(model, jid, inertials or {})
+        hint = ("give its links an inertia (no collision or visual shape to compute one from),"
+                " or lock the joint" if from_geometry else
+                "give it an inertia, or compute one from its geometry (inertia_from_geometry, "
+                "[inertia] from_geometry = true in a scenario, cdm-arm check "
+                "--inertia-from-geometry), or lock the joint")
         raise ModelError(
             f"M(q) is not positive definite: smallest eigenvalue {eig[0]:.3g} <= "
             f"{MASS_MATRIX_REL_TOL:g} x the largest ({eig[-1]:.3g}) at q = "
             f"[{', '.join(f'{x:.4g}' for x in q)}]; joint '{model.names[jid]}' moves (almost) "
             f"no inertia: {_body_name(model, jid)} has mass {float(inertia.mass)!r} and "
-            f"principal moments [{moments}] kg·m² (give it an <inertial>, or lock the joint)",
+            f"principal moments [{moments}] kg·m²" + (f" ({said})" if said else "")
+            + f": {hint}",
             source=source, joint=model.names[jid], value=float(eig[0]),
         )
     return float(worst)

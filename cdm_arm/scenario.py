@@ -33,11 +33,14 @@ from typing import Any
 import numpy as np
 
 from .arm import Arm, load_arm
+from .transmission import Transmission
 from .control import CONTROLLERS, Controller, is_path_spec, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError, read_toml
+from .link_inertia import InertiaOptions
 from .reference import Quintic
+from .run_poses import inertia_over, move_poses
 from .simulate import (
     DEFAULT_CONVERGENCE_THRESHOLD,
     TRAJECTORY_ARRAYS,
@@ -111,8 +114,10 @@ _TOP = {
     "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
     "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
     "record_every": (NUMBER, False),
-    "report": (TABLE, False), "integrator": (TABLE, False),
+    "report": (TABLE, False), "integrator": (TABLE, False), "inertia": (TABLE, False),
 }
+_INERTIA = {"repair": (NUMBER, False), "from_geometry": (BOOLEAN, False),
+            "density": (NUMBER, False)}
 _INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
                "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
 _REPORT = {"paper_claims": (BOOLEAN, False)}
@@ -198,10 +203,33 @@ class Scenario:
         """Load the arm (cached: every controller of a compare shares it)."""
         if not self._arm_cache:
             try:
-                self._arm_cache.append(load_arm(self.arm, self.transmission))
+                arm = load_arm(self.arm, self.transmission, inertia=self.inertia_options())
             except ModelError as exc:
                 raise ScenarioError(str(exc), source=self.source, key="arm") from exc
+            if arm.transmission.source == "default":
+                # The default rule at the largest link inertia of the run's poses, not at the
+                # neutral pose (an arm upright at q = 0 folds during the move).
+                n = arm.n_joints
+                poses = move_poses(self.build_reference(n), self.initial_position(n))
+                arm = arm.with_transmission(Transmission.default_for(
+                    arm.joint_names, inertia_over(arm, poses)[1],
+                    source="default (rule at the largest M_ii over the scenario's poses)"))
+            self._arm_cache.append(arm)
         return self._arm_cache[0]
+
+    def inertia_options(self) -> InertiaOptions:
+        """The [inertia] table: how link inertias are made physical
+        (:class:`~cdm_arm.link_inertia.InertiaOptions`)."""
+        table = self.data.get("inertia", {})
+        try:
+            return InertiaOptions(**{k: v for k, v in (
+                ("repair", table.get("repair")), ("from_geometry", table.get("from_geometry")),
+                ("density", table.get("density"))) if v is not None})
+        except ModelError as exc:
+            key = {"repair_inertia": "repair", "inertia_from_geometry": "from_geometry"}.get(
+                exc.field, exc.field)
+            raise ScenarioError(str(exc).rsplit(": ", 1)[-1], source=self.source,
+                                key=f"inertia.{key}", value=exc.value) from None
 
     def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
         arr = np.asarray(value, dtype=float) * scale
@@ -370,7 +398,8 @@ class Scenario:
             n = arm.n_joints
             self._run_cache.append(RunModel.of(arm, self.build_reference(n),
                                                self.build_envelope(n), self.duration,
-                                               self.control_period))
+                                               self.control_period,
+                                               q0=self.initial_position(n)))
         return self._run_cache[0]
 
     def check_gains(self, name: str) -> tuple[Tuning, list[str]]:
@@ -682,6 +711,8 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         _check_table(data["report"], _REPORT, "report.", source)
     if "integrator" in data:
         _check_table(data["integrator"], _INTEGRATOR, "integrator.", source)
+    if "inertia" in data:
+        _check_table(data["inertia"], _INERTIA, "inertia.", source)
     duration = float(data["duration"])
     dt = float(data.get("control_period", 1e-3))
     if not (math.isfinite(duration) and duration > 0):

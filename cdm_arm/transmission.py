@@ -192,11 +192,15 @@ class Transmission:
         link_inertia: np.ndarray,
         frequency_hz: float = DEFAULT_CABLE_FREQUENCY_HZ,
         damping_ratio: float = DEFAULT_CABLE_DAMPING_RATIO,
+        source: str = "default",
     ) -> Transmission:
         """The default transmission of an arm that comes without one.
 
-        Rule, per joint i, with m_i = M_ii(q_neutral) the link-side inertia seen by the joint
-        at the neutral configuration (floored at 1e-3 kg·m²):
+        Rule, per joint i, with m_i the link-side inertia ``link_inertia[i]`` (floored at
+        1e-3 kg·m²): for an arm loaded alone M_ii(q_neutral), at the neutral configuration;
+        in a scenario the largest M_ii over the poses of the run
+        (:func:`cdm_arm.run_poses.move_poses`), so that an arm upright at q = 0 that folds
+        during the move gets the motor its move needs:
 
         - motor inertia J_i = m_i (inertia matched to the link);
         - the cable mode, the two inertias J_i and m_i in series (reduced inertia
@@ -220,5 +224,5 @@ class Transmission:
             viscous_friction=np.zeros_like(m),
             coulomb_friction=np.zeros_like(m),
             coulomb_velocity=np.full_like(m, 0.01),
-            source="default",
+            source=source,
         )

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .errors import ScenarioError
+from .run_poses import MOVE_SAMPLES, envelope_horizon, move_poses
 
 __all__ = [
     "JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",
@@ -503,11 +504,13 @@ class RunModel:
 
     @classmethod
     def of(cls, arm: Any, reference: Any, envelope: Any, duration: float, dt: float,
-           poses: int = 5) -> RunModel:
+           poses: int = MOVE_SAMPLES, q0: np.ndarray | None = None) -> RunModel:
         """From an :class:`~cdm_arm.arm.Arm`, a reference q_d(t), an envelope (or ``None``),
-        the run's duration [s] and control period [s]: ``poses`` poses q_d(t) evenly in time."""
-        times = np.linspace(0.0, float(duration), poses)
-        Q = np.array([reference(float(t)).q for t in times])
+        the run's duration [s] and control period [s]: ``poses`` poses of the move and the
+        start pose ``q0`` (:func:`cdm_arm.run_poses.move_poses`: the same whatever the
+        duration); the envelope's tightest width up to :func:`~cdm_arm.run_poses.
+        envelope_horizon` (the duration, or the time the envelope settles)."""
+        Q = move_poses(reference, q0, poses)
         Ms = np.array([arm.mass_matrix(q) for q in Q])
         diag = np.diagonal(Ms, axis1=1, axis2=2)
         free = 1.0 / np.diagonal(np.linalg.inv(Ms), axis1=1, axis2=2)
@@ -516,7 +519,8 @@ class RunModel:
         if envelope is None:
             width = np.full(n, np.inf)
         else:
-            tt = np.linspace(0.0, float(duration), max(2, min(2001, round(duration / dt) + 1)))
+            horizon = envelope_horizon(envelope, duration)
+            tt = np.linspace(0.0, horizon, max(2, min(2001, round(horizon / dt) + 1)))
             env = envelope.sample(tt)  # (N, 2, n): low, high
             width = np.minimum(env[:, 0], env[:, 1]).min(axis=0)
         amplitude = np.where(np.isfinite(width), 0.5 * width, UNCONSTRAINED_AMPLITUDE)

@@ -22,7 +22,8 @@ from xml.parsers import expat
 
 from .errors import ModelError
 
-__all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "resolve_mesh"]
+__all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "parse_urdf_xml",
+           "resolve_mesh"]
 
 _JOINT_TYPES = {"revolute", "continuous", "prismatic", "fixed", "floating", "planar"}
 
@@ -57,6 +58,9 @@ class UrdfSummary:
         joint_types: ``{joint_name: type}``.
         joints: ``{joint_name: JointInfo}``, in file order.
         root_link: Name of the tree's root link.
+        notices: One line per leniency of the XML reading (:func:`parse_urdf_xml`).
+        inertials: ``{link: (mass [kg], (ixx, ixy, ixz, iyy, iyz, izz) [kg·m²])}`` as the
+            file writes them, ``None`` for a link without ``<inertial>``.
     """
 
     robot_name: str
@@ -64,6 +68,8 @@ class UrdfSummary:
     joint_types: dict[str, str] = field(default_factory=dict)
     joints: dict[str, JointInfo] = field(default_factory=dict)
     root_link: str = ""
+    notices: tuple[str, ...] = ()
+    inertials: dict[str, tuple[float, tuple[float, ...]] | None] = field(default_factory=dict)
 
     def children_of(self, joint: str) -> list[str]:
         """Joints whose parent link is the child link of ``joint``."""
@@ -132,6 +138,17 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
             )
 
 
+def _inertial_of(link: ET.Element) -> tuple[float, tuple[float, ...]] | None:
+    """(mass, six inertia entries) of a checked link's ``<inertial>``, ``None`` without one."""
+    inertial = link.find("inertial")
+    if inertial is None:
+        return None
+    inertia = inertial.find("inertia")
+    return (float(inertial.find("mass").get("value")),  # type: ignore[union-attr]
+            tuple(float(inertia.get(k, "0")) for k in  # type: ignore[union-attr]
+                  ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")))
+
+
 class _StopParsing(Exception):
     pass
 
@@ -160,17 +177,67 @@ def _refuse_dtd(text: str, source: object) -> None:
         )
 
 
+def parse_urdf_xml(text: str, source: object) -> tuple[ET.Element, tuple[str, ...]]:
+    """The element tree of URDF text, read as urdfdom's parser (tinyxml2) reads it, and one
+    notice per leniency used.
+
+    tinyxml2 does not process XML namespaces: ``<drake:acceleration>`` or
+    ``gazebo:reference="x"`` are plain names to it, declared or not (vendor files carry
+    simulator extensions, often without their ``xmlns:`` declaration). This parser is expat
+    without namespace processing, so such names are kept as written (a notice names the
+    undeclared prefixes); whitespace or a byte-order mark before the XML declaration, which
+    tinyxml2 skips, is skipped too. Anything else that is not well-formed XML (an unclosed
+    tag, a bad attribute, text after the root element) is refused with its line and column.
+    """
+    notices: list[str] = []
+    stripped = text.lstrip("\ufeff \t\r\n")
+    if stripped.startswith("<?xml") and len(stripped) != len(text):
+        skipped = len(text) - len(stripped)
+        text = stripped
+        notices.append(f"skipped {skipped} character(s) of whitespace before the XML "
+                       "declaration (as urdfdom does)")
+    builder = ET.TreeBuilder()
+    parser = expat.ParserCreate()  # no namespace_separator: prefixes stay part of the names
+    parser.buffer_text = True
+    used: dict[str, int] = {}  # prefix -> first line using it
+    declared: set[str] = set()
+
+    def prefix_of(name: str) -> str | None:
+        head, sep, _ = name.partition(":")
+        return head if sep and head not in ("xml", "xmlns") else None
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        for key in (name, *attrs):
+            p = prefix_of(key)
+            if p is not None:
+                used.setdefault(p, parser.CurrentLineNumber)
+        declared.update(k.split(":", 1)[1] for k in attrs if k.startswith("xmlns:"))
+        builder.start(name, attrs)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = builder.end
+    parser.CharacterDataHandler = builder.data
+    try:
+        parser.Parse(text, True)
+        root = builder.close()
+    except expat.ExpatError as exc:
+        reason = expat.errors.messages[exc.code]
+        raise ModelError(
+            f"malformed XML at line {exc.lineno}, column {exc.offset + 1}: {reason}",
+            source=source,
+        ) from None
+    undeclared = {p: line for p, line in used.items() if p not in declared}
+    if undeclared:
+        listed = ", ".join(f"'{p}:' (line {line})" for p, line in undeclared.items())
+        notices.append(f"undeclared XML namespace prefix(es) {listed}: read as plain names, "
+                       "as urdfdom does (no xmlns declaration needed)")
+    return root, tuple(notices)
+
+
 def check_urdf_text(text: str, source: object) -> UrdfSummary:
     """Check URDF text; raise :class:`ModelError` naming ``source`` on the first problem."""
     _refuse_dtd(text, source)
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        line, col = exc.position
-        reason = str(exc).split(":", 1)[0]  # expat's message, without its own position
-        raise ModelError(
-            f"malformed XML at line {line}, column {col}: {reason}", source=source
-        ) from None
+    root, xml_notices = parse_urdf_xml(text, source)
     if root.tag != "robot":
         raise ModelError(
             f"not a URDF: the root element is <{root.tag}>, not <robot>", source=source
@@ -304,6 +371,8 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
         joint_types={name: j.type for name, j in joints.items()},
         joints=joints,
         root_link=roots[0],
+        notices=xml_notices,
+        inertials={name: _inertial_of(link) for name, link in links.items()},
     )
 
 

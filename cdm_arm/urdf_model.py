@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import pinocchio as pin
 
 from .errors import ModelError
-from .urdf_check import UrdfSummary
+from .urdf_check import UrdfSummary, parse_urdf_xml
 
 __all__ = ["END_EFFECTOR_WORDS", "BuiltModel", "build_model", "end_effector_joints",
            "name_words"]
@@ -118,7 +118,7 @@ class BuiltModel:
 def _unbounded_text(text: str, names: set[str]) -> str:
     """The URDF with the joints ``names`` as revolute/prismatic joints with limits [0, 0]
     (urdfdom wants limits; they are replaced by +-inf after the build)."""
-    root = ET.fromstring(text)
+    root = parse_urdf_xml(text, "URDF")[0]
     for joint in root.iter("joint"):
         if joint.get("name") not in names:
             continue
@@ -134,7 +134,7 @@ def _unbounded_text(text: str, names: set[str]) -> str:
 
 def _fixed_text(text: str, names: set[str]) -> str:
     """The URDF with the joints ``names`` made fixed (locked at q = 0)."""
-    root = ET.fromstring(text)
+    root = parse_urdf_xml(text, "URDF")[0]
     for joint in root.iter("joint"):
         if joint.get("name") in names:
             joint.set("type", "fixed")
@@ -208,14 +208,26 @@ def _pinocchio_build(text: str, source: object) -> pin.Model:
     return model
 
 
-def _mimic_locks(summary: UrdfSummary, locked: set[str], source: object) -> None:
-    """Lock the followers of locked leaders; refuse a mimic joint left in the model."""
+def _mimic_locks(summary: UrdfSummary, locked: set[str], source: object,
+                 keep: Iterable[str] = ()) -> set[str]:
+    """Lock the followers of locked leaders, and the leader of locked followers (a gripper
+    whose fingers mimic a ``drive_joint`` that has no gripper word in its name: the drive
+    cannot move with its fingers locked), unless the leader is in ``keep``; refuse a mimic
+    joint left in the model. Returns the leaders locked this way."""
+    keep = set(keep)
+    leaders: set[str] = set()
     changed = True
     while changed:
         changed = False
         for j in summary.joints.values():
             if j.type != "fixed" and j.mimic in locked and j.name not in locked:
                 locked.add(j.name)
+                changed = True
+            leader = summary.joints.get(j.mimic) if j.mimic is not None else None
+            if (j.name in locked and leader is not None and leader.type != "fixed"
+                    and leader.name not in locked and leader.name not in keep):
+                locked.add(leader.name)
+                leaders.add(leader.name)
                 changed = True
     for j in summary.joints.values():
         if j.type == "fixed" or j.mimic is None or j.name in locked:
@@ -229,6 +241,7 @@ def _mimic_locks(summary: UrdfSummary, locked: set[str], source: object) -> None
             joint=j.name,
             value=j.mimic,
         )
+    return leaders
 
 
 def _check_names(names: Iterable[str], summary: UrdfSummary, what: str, source: object) -> None:
@@ -304,7 +317,7 @@ def build_model(
             )
     by_rule = [j for j in end_effector_joints(summary) if j not in keep]
     locked_set = set(by_rule) | set(lock)
-    _mimic_locks(summary, locked_set, source)
+    leaders = _mimic_locks(summary, locked_set, source, keep)
 
     continuous = [j.name for j in summary.joints.values() if j.type == "continuous"]
     zero_limits = [j.name for j in summary.joints.values() if j.limits == (0.0, 0.0)]
@@ -316,35 +329,38 @@ def build_model(
         if joint.nq != 1 or joint.nv != 1:  # pragma: no cover - the XML check refuses these
             raise ModelError(f"joint model {joint.shortname()} is not a 1-DOF joint",
                              source=source, joint=model.names[jid], value=joint.shortname())
-    merged = _merged_links(model)
-
     locked = tuple(n for n in model.names[1:] if n in locked_set)  # Pinocchio's order
     if locked:
-        ids = [model.getJointId(n) for n in locked]
-        try:
-            model = pin.buildReducedModel(model, ids, pin.neutral(model))
-        except ValueError:
-            # Pinocchio cannot reduce a model where two frames share a name (so100: a link
-            # and a joint named 'gripper'); a locked joint at 0 is a fixed joint: build so.
-            model = _build_unbounded(_fixed_text(built_text, set(locked)), unbounded, source)
+        # A locked joint at 0 is a fixed joint: built so, Pinocchio merges its links into the
+        # moving body they hang on, as it does for the file's fixed joints (same model as
+        # pin.buildReducedModel at the neutral pose, and its frames list every merged link).
+        model = _build_unbounded(_fixed_text(built_text, set(locked)), unbounded, source)
     if model.nv == 0:
         raise ModelError("the arm has no actuated joint", source=source)
+    merged = _merged_links(model)  # on the final model: names only joints that stay
 
     notices = []
     if locked:
         rule = [j for j in locked if j in by_rule]
-        extra = [j for j in locked if j not in by_rule]
+        drive = [j for j in locked if j in leaders and j not in by_rule]
+        extra = [j for j in locked if j not in by_rule and j not in leaders]
         parts = []
         if rule:
             parts.append(f"{_listing(rule)} (end-effector rule; keep=[...] or --keep to "
                          "simulate them)")
+        if drive:
+            parts.append(f"{_listing(drive)} (leader of locked <mimic> joints: the drive of "
+                         "a locked gripper)")
         if extra:
             parts.append(f"{_listing(extra)} (asked for, or mimic followers of locked joints)")
         notices.append("locked at 0: " + "; ".join(parts))
+    continuous = [j for j in continuous if j not in locked_set]  # name only joints that stay
+    zero_limits = [j for j in zero_limits if j not in locked_set]
     if continuous:
         notices.append(f"continuous joint(s) {_listing(continuous)} simulated as revolute "
                        "joints with unbounded angle")
     if zero_limits:
         notices.append(f"joint(s) {_listing(zero_limits)} have limits [0, 0] (or none given): "
                        "taken as no limits")
-    return BuiltModel(model, locked, tuple(sorted(unbounded)), merged, tuple(notices))
+    return BuiltModel(model, locked, tuple(sorted(unbounded - locked_set)), merged,
+                      tuple(notices))

@@ -895,6 +895,7 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
     if chunk_size is not None:
         sweep = dataclasses.replace(sweep, chunk_size=chunk_size)
     out_path = out_path or Path("out") / sweep.name
+    sweep.scenario.warn_unstable_gains(list(sweep.controllers))  # before any run
     if ready is not None:
         ready()  # the sweep is checked (the CLI prints the warnings it held back)
     t0 = time.perf_counter()

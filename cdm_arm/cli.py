@@ -164,6 +164,7 @@ def _check_controllers(scenario: Scenario, names: list[str]) -> None:
     n = scenario.build_arm().n_joints
     for name in names:
         scenario.build_controller(name, n)
+    scenario.warn_unstable_gains(names)  # before any run: no gains left silently in a gap
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -77,7 +77,8 @@ def check_moving_bodies(model: pin.Model, source: object, repair_bound: float = 
                 )
             continue
         a, b, c = eig
-        deficit = 100.0 * (c - a - b) / largest  # per cent of the body's largest moment
+        # per cent of the body's largest moment
+        deficit = 100.0 * (c - a - b) / largest if largest > 0 else 0.0
         fix = (f"; the triangle deficit is {deficit:.3g} % of its largest moment, beyond the "
                f"repair bound of {100 * repair_bound:g} %: fix the file, or raise the bound "
                f"to {min(25.0, math.ceil(deficit * 1.01 * 10) / 10):g} % (repair_inertia = "

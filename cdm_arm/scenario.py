@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +39,7 @@ from .control import CONTROLLERS, Controller, is_path_spec, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from .errors import CdmArmError, ModelError, ScenarioError, read_toml
+from .gain_gaps import GapReport, tune_without_gaps
 from .link_inertia import InertiaOptions
 from .reference import Quintic
 from .run_poses import inertia_over, move_poses
@@ -59,7 +61,18 @@ from .tuning import (
     tune,
 )
 
-__all__ = ["Scenario", "load_scenario", "run_scenario"]
+__all__ = ["Scenario", "TuningNotice", "UnstableGainsWarning", "load_scenario", "run_scenario"]
+
+
+class UnstableGainsWarning(UserWarning):
+    """A controller's automatic gains are not stable on the linear model of the run (a joint
+    with no stable window of M̄, or an unstable coupled loop) and no remedy of the tuner
+    helped: the line names the joint, the numbers and what would fix it."""
+
+
+class TuningNotice(UserWarning):
+    """The tuner needed a remedy (another estimator form, lower gains, a lower bandwidth) to
+    find stable automatic gains; the line says which."""
 
 NUMBER = "number"
 NUMBERS = "number or list of numbers"
@@ -189,6 +202,8 @@ class Scenario:
     _tuning_cache: dict[str, Tuning | None] = field(default_factory=dict, repr=False,
                                                     compare=False)
     _run_cache: list[RunModel] = field(default_factory=list, repr=False, compare=False)
+    _gap_cache: dict[str, GapReport] = field(default_factory=dict, repr=False, compare=False)
+    _warned: set[str] = field(default_factory=set, repr=False, compare=False)
 
     def __repr__(self) -> str:
         """One line: name, arm, timing, controllers, file (``data`` holds the full tables)."""
@@ -385,11 +400,37 @@ class Scenario:
             else:
                 key = f"controllers.{name}" if name in table else "controller"
                 try:
-                    self._tuning_cache[name] = tune(kind, self.run_model(), gains)
+                    report = tune_without_gaps(kind, self.run_model(), gains)
                 except ScenarioError as exc:
                     raise ScenarioError(exc.reason, source=self.source,
                                         key=f"{key}.{exc.key}", value=exc.value) from None
+                self._gap_cache[name] = report
+                self._tuning_cache[name] = report.tuning
         return self._tuning_cache[name]
+
+    def gain_report(self, name: str) -> GapReport | None:
+        """Whether the automatic gains of controller label ``name`` are stable, the remedy
+        the tuner applied and the problems left (:mod:`cdm_arm.gain_gaps`); ``None`` when the
+        file pins every tunable gain."""
+        self.tuning(name)
+        return self._gap_cache.get(name)
+
+    def warn_unstable_gains(self, names: list[str] | None = None) -> None:
+        """Warn (:class:`UnstableGainsWarning`, once per controller) for each controller
+        whose automatic gains needed a remedy or have none stable: before any run, so that
+        ``run``, ``compare`` and ``sweep`` say it first."""
+        for name in self.controller_names() if names is None else names:
+            report = self.gain_report(name)
+            if report is None or name in self._warned:
+                continue
+            self._warned.add(name)
+            where = f"{self.source}: " if self.source is not None else ""
+            for line in report.problems:
+                warnings.warn(f"{where}{name}: {line}", UnstableGainsWarning, stacklevel=2)
+            if report.remedy is not None:
+                warnings.warn(f"{where}{name}: the first automatic gains were not stable "
+                              f"(coupled loop or an empty window); the tuner used "
+                              f"{report.remedy}", TuningNotice, stacklevel=2)
 
     def run_model(self) -> RunModel:
         """The arm and run as :mod:`cdm_arm.tuning` sees them (cached)."""
@@ -412,7 +453,12 @@ class Scenario:
             kind = gains.pop("type", name)
             tuning = evaluate(kind, self.run_model(), gains)
         run = self.run_model()
-        problems = tuning.problems(self.control_period)
+        report = self.gain_report(name)
+        problems = list(report.problems) if report is not None and report.problems else \
+            tuning.problems(self.control_period)
+        if report is not None and report.remedy is not None:
+            problems.append(f"the first automatic gains were not stable; the tuner used "
+                            f"{report.remedy}")
         dist = self.build_disturbance(run.n)
         if isinstance(dist, CosineDisturbance):
             problems += disturbance_problems(tuning, run, dist.amplitude, dist.omega)
@@ -792,6 +838,8 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
         extra["record_every"] = every
     inputs = scenario.simulation_inputs(controller)
     scenario.check_memory(inputs["arm"].n_joints, every)
+    scenario.warn_unstable_gains([controller])
+    report = scenario.gain_report(controller)
     if engine == "fast":
         from .engine import simulate_fast as run
     else:
@@ -803,6 +851,7 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
                   "scenario_file": str(scenario.source) if scenario.source else None,
                   "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
                   "gains_auto": _tuning_meta(scenario.tuning(controller)),
+                  "gains_stability": None if report is None else report.describe(),
                   "convergence_threshold": scenario.convergence_threshold,
                   "envelope": inputs["envelope"].describe(),
                   "disturbance": inputs["disturbance"].describe()},

@@ -646,6 +646,9 @@ class Tuning:
                                and not bool(self.gains.get("tde_averaged", False)))
                 hint = ("with tde_delay_steps > 1 the plain estimator has a pole at z = -1 "
                         "for every M_bar: set tde_averaged = true" if plain_delay else
+                        "no M_bar fits: a transmission whose motor inertia J is nearer the "
+                        "link inertia, a shorter control_period or lower gains"
+                        if "M_bar" in self.auto else
                         "lower the gains or use M_bar = \"auto\"")
                 out.append(f"joint {w.joint}: no M_bar is stable for {self.controller} with "
                            f"these gains ({inertia} at dt = {dt:g} s); {hint}")

@@ -21,6 +21,7 @@ from cdm_arm.model_check import (
     check_mass_matrix,
     sample_poses,
 )
+from cdm_arm.link_inertia import InertiaOptions
 from cdm_arm.urdf_check import check_urdf_text
 from cdm_arm.urdf_model import end_effector_joints, name_words
 
@@ -357,9 +358,11 @@ def test_inertia_rounding_tolerance_is_relative_to_the_largest_moment(
     assert 1e-12 / 3.7625e-3 < INERTIA_REL_TOL < 1e-8 / 3.7625e-3
     if ok:
         quiet_load(path)
-    else:
+    else:  # refused when repairs are off; repaired (with a notice) by default
         with pytest.raises(ModelError, match="fore_link.*not positive definite"):
-            quiet_load(path)
+            quiet_load(path, inertia=InertiaOptions(repair=0.0))
+        with pytest.warns(ArmNotice, match="link 'fore_link': inertia repaired"):
+            load_arm(path, transmission=None)
 
 
 def test_mass_matrix_check_agrees_with_numpy(arm2: Arm) -> None:

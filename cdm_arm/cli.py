@@ -30,6 +30,7 @@ from .errors import (
     describe_file_kind,
     read_toml,
 )
+from .link_inertia import DEFAULT_DENSITY, DEFAULT_REPAIR_BOUND, InertiaOptions
 from .outdir import OutDir, check_out_arg
 from .report import plot_compare, plot_run, write_report
 from .scenario import ENGINES, Scenario, load_scenario, run_scenario
@@ -311,7 +312,10 @@ def cmd_check(args: argparse.Namespace) -> int:
         warnings.filterwarnings("ignore", category=ArmNotice)  # printed below, on stdout
         warnings.filterwarnings("default", category=MissingMeshWarning)
         arm = load_arm(target, args.transmission, lock=_names(args.lock),
-                       keep=_names(args.keep), package_dirs=args.package_dir or ())
+                       keep=_names(args.keep), package_dirs=args.package_dir or (),
+                       inertia=InertiaOptions(repair=args.repair_inertia,
+                                              from_geometry=args.inertia_from_geometry,
+                                              density=args.density))
     print(f"{target}: valid arm {arm!r}, transmission from {arm.transmission.source}")
     for line in arm.notices or ["nothing (every joint of the file is simulated as written)"]:
         print(f"  changed: {line}")
@@ -430,6 +434,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulate these joints although the end-effector rule would lock them")
     p.add_argument("--package-dir", action="append", metavar="DIR",
                    help="folder where package:// meshes are looked up (repeatable)")
+    p.add_argument("--repair-inertia", type=float, default=DEFAULT_REPAIR_BOUND,
+                   metavar="BOUND",
+                   help="repair a link inertia whose triangle inequality fails by at most "
+                        f"BOUND of its largest moment (default {DEFAULT_REPAIR_BOUND:g}; 0: "
+                        "none; a scenario's [inertia] repair)")
+    p.add_argument("--inertia-from-geometry", action="store_true",
+                   help="links with no inertia (or zero moments) get it from their collision "
+                        "(else visual) shapes; a scenario's [inertia] from_geometry = true")
+    p.add_argument("--density", type=float, default=DEFAULT_DENSITY, metavar="KG_M3",
+                   help=f"density of --inertia-from-geometry [kg/m³] ({DEFAULT_DENSITY:g})")
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("view", help="serve the web viewer on run or compare folders")

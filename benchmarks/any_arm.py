@@ -24,6 +24,7 @@ import numpy as np
 
 from cdm_arm.arm import DefaultTransmissionWarning, load_arm
 from cdm_arm.errors import CdmArmError, SimulationDiverged
+from cdm_arm.link_inertia import InertiaOptions
 from cdm_arm.scenario import run_scenario, scenario_from_mapping
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,6 +36,16 @@ ARMS = ("ur3_limited", "ur5", "ur10", "panda", "xarm7", "z1", "asr_twodof", "kin
         "bravo7_no_ee", "double_pendulum", "talos_arm", "so101", "finger_edu",
         str(ROOT / "urdf" / "cable_arm_2dof.urdf"), str(ROOT / "tests" / "data" / "arm3" /
                                                       "arm3.urdf"))
+#: Vendor-style files of issue 23 (tests/data/vendor): an undeclared XML prefix, a 0.7 %
+#: triangle violation (repaired by default), a gripper with a driven leader, a kinematic-only
+#: arm (inertia from geometry, asked for in its scenario's [inertia] table), an arm upright at
+#: its neutral pose that folds during the move, and a 5-joint arm with a prismatic, a
+#: continuous and a skewed joint and a zero-inertia sensor link. ``--vendor`` runs them.
+VENDOR = tuple(str(ROOT / "tests" / "data" / "vendor" / f) for f in (
+    "gen3_robotiq.urdf", "ur5e_drake.urdf", "xarm6_triangle.urdf", "xarm6_with_gripper.urdf",
+    "al5d_kinematic.urdf", "five_joint_mixed.urdf"))
+#: The [inertia] table of the scenario of an arm that needs one (by file name).
+INERTIA = {"al5d_kinematic.urdf": {"from_geometry": True}}
 CONTROLLERS = ("astmftsm", "astmftsm_robust", "nftsm", "tdc")
 
 
@@ -42,9 +53,10 @@ def any_arm_scenario(arm_source: str, duration: float = 4.0, move: float = 0.3,
                      t1: float = 3.0, decay: float = 1.5) -> dict[str, Any]:
     """The acceptance scenario of issue 10 for ``arm_source`` (a mapping for
     :func:`cdm_arm.scenario.scenario_from_mapping`); ``decay`` [1/s] of the envelope."""
+    inertia = INERTIA.get(Path(arm_source).name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DefaultTransmissionWarning)
-        arm = load_arm(arm_source)
+        arm = load_arm(arm_source, inertia=InertiaOptions(**inertia) if inertia else None)
     lo, hi = arm.lower_limits, arm.upper_limits
     finite = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
     q0 = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
@@ -58,6 +70,7 @@ def any_arm_scenario(arm_source: str, duration: float = 4.0, move: float = 0.3,
         "envelope": {"low": {"kind": "exponential", "a": 0.05, "b": decay, "c": 0.005},
                      "high": {"kind": "exponential", "a": 0.075, "b": decay, "c": 0.005}},
         "disturbance": {"kind": "cosine", "amplitude": (0.3 * total).tolist(), "omega": 5.0},
+        **({"inertia": inertia} if inertia else {}),
     }
 
 
@@ -76,7 +89,8 @@ def run_arm(arm_source: str, duration: float, engine: str) -> list[dict[str, Any
         row = {"arm": arm.name, "n": arm.n_joints, "controller": name,
                "M_bar": (float(Mb.min()), float(Mb.max())),
                "other": {k: tuning.gains[k] for k in tuning.auto if k != "M_bar"},
-               "radius": tuning.coupled_radius, "tune_s": t_tune}
+               "radius": tuning.coupled_radius, "tune_s": t_tune,
+               "stable": sc.gain_report(name).stable}
         try:
             res = run_scenario(sc, name, progress=False, engine=engine)
             m = res.metrics()
@@ -102,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--arms", help="comma-separated robot names or URDF paths (default: all)")
     p.add_argument("--duration", type=float, default=4.0, help="simulated time [s] (4)")
     p.add_argument("--engine", default="fast", choices=("fast", "reference"))
+    p.add_argument("--vendor", action="store_true",
+                   help="the vendor-style files of issue 23 (tests/data/vendor) instead")
     args = p.parse_args(argv)
-    arms = args.arms.split(",") if args.arms else list(ARMS)
+    arms = args.arms.split(",") if args.arms else list(VENDOR if args.vendor else ARMS)
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M")
     print(f"# any_arm  {now} UTC  {platform.machine()}  python {platform.python_version()}  "
           f"duration {args.duration} s  engine {args.engine}")
@@ -122,8 +138,9 @@ def main(argv: list[str] | None = None) -> int:
             other = ", ".join(f"{k} {_span(v)}" for k, v in r["other"].items())
             kept = "yes" if r["kept"] else f"**no** ({r['violation']})"
             worst = max(worst, 0 if r["kept"] else 1)
+            warned = "" if r["stable"] else " (warned)"
             print(f"| {r['arm']} | {r['n']} | {r['controller']} | {r['M_bar'][0]:.3g}.."
-                  f"{r['M_bar'][1]:.3g} | {other} | {r['radius']:.4f} | {kept} | "
+                  f"{r['M_bar'][1]:.3g} | {other} | {r['radius']:.4f}{warned} | {kept} | "
                   f"{r['margin']:.3g} | {r['rms']:.3g} | {r['tune_s']:.2f} | "
                   f"{r['wall']:.2f} |", flush=True)
     return worst

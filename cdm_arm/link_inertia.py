@@ -253,7 +253,8 @@ def inertia_from_geometry(root: ET.Element, density: float, urdf_path: Path,
         for inertia, _ in shapes[1:]:
             unit = unit + inertia
         inertial = link.find("inertial")
-        given = 0.0 if inertial is None else float(inertial.find("mass").get("value"))  # type: ignore[union-attr]
+        mass_el = None if inertial is None else inertial.find("mass")
+        given = 0.0 if mass_el is None else float(mass_el.get("value", "0"))
         volume = float(unit.mass)
         mass = given if given > 0 else density * volume
         scaled = pin.Inertia(mass, unit.lever, unit.inertia * (mass / volume))
@@ -269,10 +270,11 @@ def inertia_from_geometry(root: ET.Element, density: float, urdf_path: Path,
         source_of_mass = ("the file's mass" if given > 0 else
                           f"density {density:g} kg/m³ x volume {volume:.4g} m³")
         kinds = "; ".join(w for _, w in shapes)
+        com = ", ".join(f"{x:.4g}" for x in scaled.lever)
         notices.append(
             f"INERTIA COMPUTED FROM GEOMETRY for link '{name}' (it had {why}): mass "
-            f"{mass:.4g} kg ({source_of_mass}), centre of mass [{', '.join(f'{x:.4g}' for x in scaled.lever)}] m, "
-            f"principal moments {_moments(np.asarray(scaled.inertia))} kg·m², from {kinds}")
+            f"{mass:.4g} kg ({source_of_mass}), centre of mass [{com}] m, principal moments "
+            f"{_moments(np.asarray(scaled.inertia))} kg·m², from {kinds}")
     return notices
 
 

@@ -22,6 +22,7 @@ file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -34,7 +35,6 @@ from typing import Any
 import numpy as np
 
 from .arm import Arm, load_arm
-from .transmission import Transmission
 from .control import CONTROLLERS, Controller, is_path_spec, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
@@ -51,6 +51,7 @@ from .simulate import (
     check_feasible,
     simulate,
 )
+from .transmission import Transmission
 from .tuning import (
     TUNABLE,
     RunModel,
@@ -58,7 +59,6 @@ from .tuning import (
     disturbance_problems,
     evaluate,
     is_auto,
-    tune,
 )
 
 __all__ = ["Scenario", "TuningNotice", "UnstableGainsWarning", "load_scenario", "run_scenario"]
@@ -852,6 +852,7 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
                   "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
                   "gains_auto": _tuning_meta(scenario.tuning(controller)),
                   "gains_stability": None if report is None else report.describe(),
+                  "arm_inertia": dataclasses.asdict(scenario.inertia_options()),
                   "convergence_threshold": scenario.convergence_threshold,
                   "envelope": inputs["envelope"].describe(),
                   "disturbance": inputs["disturbance"].describe()},

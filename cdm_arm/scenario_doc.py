@@ -53,6 +53,9 @@ DOC: dict[str, tuple[str, str, str]] = {
     "report": ("", "", "What the compare report contains."),
     "integrator": ("", "error-controlled ROS34PW2", "How the plant is integrated inside each "
                    "control period (both engines; README, 'The plant and its integrator')."),
+    "inertia": ("", "repair up to 2 %, no geometry", "How link inertias the file writes "
+                "unphysical or leaves out are made physical (docs/bring_your_own_arm.md, "
+                "'Vendor files as they are')."),
     # [trajectory]
     "trajectory.units": ("", '"rad"', '`"rad"` or `"deg"`: the unit of q0, q1, v0, a0 here '
                          "and of the top-level q0."),
@@ -95,6 +98,17 @@ DOC: dict[str, tuple[str, str, str]] = {
     "faults.dropped_samples": ("sample indices", "[]", "Commands lost: the drive holds the "
                                "previous torque."),
     "faults.delayed_samples": ("sample indices", "[]", "Measurements one period late."),
+    # [inertia]
+    "inertia.repair": ("fraction", "0.02", "Largest triangle-inequality deficit (λ_max − λ_a − "
+                       "λ_b over λ_max of a link) repaired to the nearest physical inertia, "
+                       "with a notice; beyond it the arm is refused with the numbers; 0: no "
+                       "repair; at most 0.25."),
+    "inertia.from_geometry": ("", "false", "Links with no `<inertial>`, mass 0 or all moments 0 "
+                              "get the inertia of their collision (else visual) shapes: box, "
+                              "cylinder, sphere, mesh (trimesh); the file's mass is kept when "
+                              "given; a notice per link."),
+    "inertia.density": ("kg/m³", "1000", "Uniform density of `from_geometry` (the mass of a "
+                        "link that has none is density × volume)."),
     # [integrator]
     "integrator.method": ("", '"ros34pw2"', 'Rosenbrock tableau: `"ros34pw2"`, `"ros3pw"` '
                           '(W-methods), `"rodas4"`, `"rodas3"` or `"ros4"`.'),
@@ -208,6 +222,7 @@ def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
         yield f"disturbance.{kind}.", table
     yield "faults.", sc._FAULTS  # noqa: SLF001
     yield "integrator.", sc._INTEGRATOR  # noqa: SLF001
+    yield "inertia.", sc._INERTIA  # noqa: SLF001
     report = getattr(sc, "_REPORT", None)
     if report is not None:
         yield "report.", report
@@ -376,6 +391,9 @@ def render() -> str:
             "`substeps = N` takes N equal steps instead. `metrics.json` records the sub-steps "
             "taken (`meta.integrator`).", "",
             *_key_rows("integrator.", sc._INTEGRATOR), ""]  # noqa: SLF001
+    out += ["## `[inertia]`", "", "How the loader makes link inertias physical (all "
+            "optional; every change is a notice naming the link and the numbers).", "",
+            *_key_rows("inertia.", sc._INERTIA), ""]  # noqa: SLF001
     report = getattr(sc, "_REPORT", None)
     if report is not None:
         out += ["## `[report]`", "", *_key_rows("report.", report), ""]

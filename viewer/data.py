@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
+from cdm_arm.link_inertia import InertiaOptions
 
 __all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
            "check_same_arm", "run_from_result", "PackageResolver", "capsule_visuals",
@@ -209,13 +210,16 @@ def _resolve_arm_source(source: str, run_dir: Path) -> str:
 def load_arm_of(run: Run, cache: dict[str, Arm] | None = None) -> Arm:
     """The arm the run's ``meta.arm`` names; its joints must be the run's."""
     key = _resolve_arm_source(run.arm_source, run.path)
+    meta = run.metrics.get("meta") if isinstance(run.metrics.get("meta"), dict) else {}
+    inertia = meta.get("arm_inertia")  # how the run's loader made inertias physical
+    options = InertiaOptions(**inertia) if isinstance(inertia, dict) else None
     arm = cache.get(key) if cache is not None else None
     if arm is None:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DefaultTransmissionWarning)
                 warnings.simplefilter("ignore", ArmNotice)  # said when the run was made;
-                arm = load_arm(key)  # missing meshes: warned by load_visual_urdf
+                arm = load_arm(key, inertia=options)  # missing meshes: load_visual_urdf
         except CdmArmError as exc:
             raise ViewerError(f"{run.path / 'metrics.json'}: cannot load the run's arm "
                               f"(meta.arm = {run.arm_source!r}): {exc}") from exc

@@ -2,7 +2,9 @@
 the envelope was kept, the RMS error and the wall time (issue 10).
 
 Each arm gets the scenario of the issue's acceptance, generated here: from the middle of every
-joint's range (0 for an unbounded joint), a 0.3 rad quintic per joint over 3 s, held for 1 s;
+joint's range (0 for an unbounded joint), a 0.3 rad quintic per joint (a quarter of the range
+where that is shorter, as the 0.3 m lift of tests/data/vendor/five_joint_mixed.urdf) over 3 s,
+held for 1 s;
 envelope Ω_L = 0.05 e^(−1.5 t) + 0.005, Ω_H = 0.075 e^(−1.5 t) + 0.005 rad (0.055 / 0.08 at
 t = 0, 5.6 / 5.8 mrad at the end of the move); disturbance 0.3 (J + M_ii(q0)) cos(5 t) N·m per
 joint; no [controllers] gains, so every tunable gain is automatic (cdm_arm.tuning).
@@ -60,11 +62,13 @@ def any_arm_scenario(arm_source: str, duration: float = 4.0, move: float = 0.3,
     lo, hi = arm.lower_limits, arm.upper_limits
     finite = np.isfinite(lo) & np.isfinite(hi) & (hi - lo < 1e3)
     q0 = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
+    # a joint whose range is short (a 0.3 m lift) moves a quarter of it, not past its limit
+    move = np.where(finite, np.minimum(move, 0.25 * np.where(finite, hi - lo, np.inf)), move)
     total = arm.transmission.motor_inertia + np.diag(arm.mass_matrix(q0))
     return {
         "name": f"any_arm_{arm.name}",
-        "description": f"{arm.name}: {move} rad quintic per joint from mid-range over {t1} s, "
-                       "no gains",
+        "description": f"{arm.name}: {np.max(move):g} rad quintic per joint (a quarter of "
+                       f"a shorter range) from mid-range over {t1} s, no gains",
         "arm": arm_source, "duration": duration, "control_period": 1e-3,
         "trajectory": {"t0": 0.0, "t1": t1, "q0": q0.tolist(), "q1": (q0 + move).tolist()},
         "envelope": {"low": {"kind": "exponential", "a": 0.05, "b": decay, "c": 0.005},

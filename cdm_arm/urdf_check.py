@@ -15,6 +15,7 @@ its moving parent, so it is not refused here.
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,6 +178,38 @@ def _refuse_dtd(text: str, source: object) -> None:
         )
 
 
+#: Entity references XML predefines (any other, without a DTD, is text to tinyxml2).
+_PREDEFINED = re.compile(r"&(?!(?:amp|lt|gt|quot|apos|#[0-9]+|#x[0-9a-fA-F]+);)")
+
+
+def _expat_tree(data: bytes) -> tuple[ET.Element, dict[str, int], set[str]]:
+    """Parse with expat without namespace processing: the tree, the prefixes used (with the
+    first line of each) and the prefixes declared (``xmlns:p``)."""
+    builder = ET.TreeBuilder()
+    parser = expat.ParserCreate()  # no namespace_separator: prefixes stay part of the names
+    parser.buffer_text = True
+    used: dict[str, int] = {}
+    declared: set[str] = set()
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        for key in (name, *attrs):
+            head, sep, _ = key.partition(":")
+            if sep and head not in ("xml", "xmlns"):
+                used.setdefault(head, parser.CurrentLineNumber)
+        declared.update(k.split(":", 1)[1] for k in attrs if k.startswith("xmlns:"))
+        builder.start(name, attrs)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = builder.end
+    parser.CharacterDataHandler = builder.data
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        exc.byte_index = parser.ErrorByteIndex  # type: ignore[attr-defined]
+        raise
+    return builder.close(), used, declared
+
+
 def parse_urdf_xml(text: str, source: object) -> tuple[ET.Element, tuple[str, ...]]:
     """The element tree of URDF text, read as urdfdom's parser (tinyxml2) reads it, and one
     notice per leniency used.
@@ -185,47 +218,48 @@ def parse_urdf_xml(text: str, source: object) -> tuple[ET.Element, tuple[str, ..
     ``gazebo:reference="x"`` are plain names to it, declared or not (vendor files carry
     simulator extensions, often without their ``xmlns:`` declaration). This parser is expat
     without namespace processing, so such names are kept as written (a notice names the
-    undeclared prefixes); whitespace or a byte-order mark before the XML declaration, which
-    tinyxml2 skips, is skipped too. Anything else that is not well-formed XML (an unclosed
-    tag, a bad attribute, text after the root element) is refused with its line and column.
+    undeclared prefixes). What else tinyxml2 takes and urdfdom then reads, this reads the same
+    way, each with a notice: whitespace or a byte-order mark before the XML declaration
+    (skipped); a ``&`` that starts no predefined entity (``&nbsp;``, ``A & B``: text, as
+    written); anything after the root element (urdfdom reads the first ``<robot>``: ignored).
+    Other XML that is not well-formed (an unclosed or mismatched tag, a duplicate attribute,
+    ``<`` in an attribute) is refused with the line and column of the first problem.
     """
     notices: list[str] = []
     stripped = text.lstrip("\ufeff \t\r\n")
     if stripped.startswith("<?xml") and len(stripped) != len(text):
-        skipped = len(text) - len(stripped)
+        notices.append(f"skipped {len(text) - len(stripped)} character(s) of whitespace before "
+                       "the XML declaration (as urdfdom does)")
         text = stripped
-        notices.append(f"skipped {skipped} character(s) of whitespace before the XML "
-                       "declaration (as urdfdom does)")
-    builder = ET.TreeBuilder()
-    parser = expat.ParserCreate()  # no namespace_separator: prefixes stay part of the names
-    parser.buffer_text = True
-    used: dict[str, int] = {}  # prefix -> first line using it
-    declared: set[str] = set()
-
-    def prefix_of(name: str) -> str | None:
-        head, sep, _ = name.partition(":")
-        return head if sep and head not in ("xml", "xmlns") else None
-
-    def start(name: str, attrs: dict[str, str]) -> None:
-        for key in (name, *attrs):
-            p = prefix_of(key)
-            if p is not None:
-                used.setdefault(p, parser.CurrentLineNumber)
-        declared.update(k.split(":", 1)[1] for k in attrs if k.startswith("xmlns:"))
-        builder.start(name, attrs)
-
-    parser.StartElementHandler = start
-    parser.EndElementHandler = builder.end
-    parser.CharacterDataHandler = builder.data
-    try:
-        parser.Parse(text, True)
-        root = builder.close()
-    except expat.ExpatError as exc:
-        reason = expat.errors.messages[exc.code]
-        raise ModelError(
-            f"malformed XML at line {exc.lineno}, column {exc.offset + 1}: {reason}",
-            source=source,
-        ) from None
+    data = text.encode("utf-8")
+    first: expat.ExpatError | None = None
+    fixed: set[int] = set()
+    while True:
+        try:
+            root, used, declared = _expat_tree(data)
+            break
+        except expat.ExpatError as exc:
+            first = first or exc
+            code = exc.code
+            if code == expat.errors.codes[expat.errors.XML_ERROR_JUNK_AFTER_DOC_ELEMENT] \
+                    and code not in fixed:
+                fixed.add(code)
+                notices.append(f"ignored what follows the root element from line {exc.lineno}, "
+                               "column " f"{exc.offset + 1} (urdfdom reads the first <robot>)")
+                data = data[:exc.byte_index]  # type: ignore[attr-defined]
+                continue
+            escaped = _PREDEFINED.sub("&amp;", data.decode("utf-8"))
+            if "&" not in fixed and escaped.encode("utf-8") != data:
+                fixed.add("&")  # type: ignore[arg-type]
+                notices.append(f"read '&' that starts no XML entity as text, as urdfdom does "
+                               f"(first at line {exc.lineno})")
+                data = escaped.encode("utf-8")
+                continue
+            reason = expat.errors.messages[first.code]
+            raise ModelError(
+                f"malformed XML at line {first.lineno}, column {first.offset + 1}: {reason}",
+                source=source,
+            ) from None
     undeclared = {p: line for p, line in used.items() if p not in declared}
     if undeclared:
         listed = ", ".join(f"'{p}:' (line {line})" for p, line in undeclared.items())

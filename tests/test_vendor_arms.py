@@ -70,7 +70,7 @@ def test_declared_prefix_needs_no_notice(tmp_path: Path) -> None:
     (("<drake:acceleration value=\"5.0\"/>", "<drake:acceleration value=\"5.0\">"),
      "mismatched tag", None),
     (('<robot name="ur5e">', '<robot name="ur5e" name="again">'), "duplicate attribute", 5),
-    (("</robot>", "</robot>\n<robot name=\"second\"/>"), "junk after document element", None),
+    (("</robot>", ""), "no element found", None),
 ])
 def test_truly_malformed_xml_is_still_refused_with_its_position(
         tmp_path: Path, edit: tuple[str, str], reason: str, line: int | None) -> None:
@@ -78,6 +78,21 @@ def test_truly_malformed_xml_is_still_refused_with_its_position(
     path.write_text((VENDOR / "ur5e_drake.urdf").read_text().replace(*edit, 1))
     with pytest.raises(ModelError, match=f"malformed XML at line {line or ''}.*{reason}"):
         load_arm(path)
+
+
+@pytest.mark.parametrize(("edit", "said"), [
+    (("</robot>", "</robot>\n<robot name=\"second\"/>"), "ignored what follows the root element"),
+    (('<robot name="ur5e">', '<robot name="ur5e &nbsp;R&D">'), "read '&' that starts no XML"),
+])
+def test_what_urdfdom_reads_loads_as_it_reads_it(tmp_path: Path, edit: tuple[str, str],
+                                                 said: str) -> None:
+    path = tmp_path / "odd.urdf"
+    text = (VENDOR / "ur5e_drake.urdf").read_text().replace(*edit, 1)
+    path.write_text(text)
+    arm, notices = notices_of(path)
+    assert any(said in n for n in notices)
+    ref = pin.buildModelFromXML(text)  # the same robot as Pinocchio's
+    assert arm.name == ref.name and arm.n_joints == ref.nq
 
 
 def test_whitespace_before_the_declaration_is_skipped_with_a_notice(tmp_path: Path) -> None:

@@ -366,3 +366,27 @@ def test_inertia_table_of_a_scenario(tmp_path: Path) -> None:
     data["inertia"] = {"repare": 0.01}
     with pytest.raises(ScenarioError, match="key 'inertia.repare'.*unknown key"):
         scenario_from_mapping(data)
+
+
+class _Ready(Exception):
+    """Raised by the sweep's ``ready`` callback: the sweep is checked, no run has started."""
+
+
+def test_sweep_warns_before_any_run(tmp_path: Path) -> None:
+    neutral_scenario(tmp_path, 5.0)
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('name = "fold_sweep"\nscenario = "gen3_fold_neutral.toml"\n'
+                     'controllers = ["nftsm"]\nruns = 2\nseed = 1\n'
+                     '[sample]\npayload = {uniform = [0.0, 0.1]}\n')
+    from cdm_arm.batch import sweep_command
+
+    def ready() -> None:
+        raise _Ready
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(_Ready):
+            sweep_command(str(sweep), out=str(tmp_path / "out"), ready=ready)
+    said = [str(w.message) for w in caught if issubclass(w.category, UnstableGainsWarning)]
+    assert len(said) == 1 and "nftsm: no stable automatic gains: joint joint_1" in said[0]
+    assert not (tmp_path / "out").exists()  # nothing ran

@@ -46,6 +46,8 @@ REMEDIES: dict[str, tuple[tuple[str, dict[str, Any]], ...]] = {
         _AVERAGED,
         ("lower adaptive gains (rho1_min = rho1_init = 1)", {"rho1_min": 1.0, "rho1_init": 1.0}),
         ("a slower surface (k1 = k2 = 0.7)", {"k1": 0.7, "k2": 0.7}),
+        ("lower adaptive and surface gains (rho1 fixed at 0.5, k1 = k2 = 0.7)",
+         {"rho1_min": 0.5, "rho1_init": 0.5, "rho1_max": 0.5, "k1": 0.7, "k2": 0.7}),
         _FILTER,
     ),
     "tdc": (

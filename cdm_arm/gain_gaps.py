@@ -66,7 +66,8 @@ class GapReport:
         remedy: What was changed to get a stable set (``None``: nothing was needed, or
             nothing helped).
         problems: One line per reason the gains are not stable (empty: stable), each naming
-            the joint and the numbers and saying what would fix it.
+            the joint and the numbers, then one line with the remedies tried and what would
+            fix it.
         tried: The remedies tried, in order.
     """
 
@@ -143,8 +144,7 @@ def tune_without_gaps(kind: str, run: RunModel, given: Mapping[str, Any] | None 
         if not instability(candidate, run):
             return GapReport(candidate, remedy=what, tried=tuple(tried))
     fix = _what_would_fix(first, run)
-    said = "; ".join(problems)
-    tail = (f" (tried: {', '.join(tried)}; none gives a stable set)" if tried else
-            " (the scenario pins the gains the tuner's remedies would change)")
-    return GapReport(first, None, (f"no stable automatic gains: {said}{tail}; "
-                                   f"what would fix it: {fix}",), tuple(tried))
+    tail = (f"tried {', '.join(tried)}: none gives a stable set" if tried else
+            "the scenario pins the gains the tuner's remedies would change")
+    return GapReport(first, None, (*problems, f"no stable automatic gains ({tail}); what "
+                                   f"would fix it: {fix}"), tuple(tried))

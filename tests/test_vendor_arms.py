@@ -327,16 +327,17 @@ def test_no_stable_gains_is_said_before_the_run_and_recorded(
                  "--no-plots"])
     assert code in (0, 3)
     captured = capsys.readouterr()
-    warning = next(line for line in captured.err.splitlines()
-                   if "no stable automatic gains" in line)
-    assert "joint joint_1" in warning and "spectral radius 1.000" in warning
-    assert "J = 0.00944 kg·m²" in warning and "M_ii = 0.339" in warning
-    assert "tde_averaged = true" in warning  # the remedies tried are said
+    said = [line for line in captured.err.splitlines() if "gen3_fold_neutral.toml: nftsm:" in line]
+    assert any("joint joint_1: no M_bar is stable for nftsm" in line for line in said)
+    assert any("spectral radius 1.000" in line for line in said)
+    fix = next(line for line in said if "no stable automatic gains" in line)
+    assert "J = 0.00944 kg·m²" in fix and "M_ii = 0.339" in fix
+    assert "tde_averaged = true" in fix  # the remedies tried are said
     # said before the run: the run's summary comes after, on stdout
     assert "nftsm:" in captured.out
     meta = json.loads((out / "metrics.json").read_text())["meta"]
     assert meta["gains_stability"]["stable"] is False
-    assert "joint_1" in meta["gains_stability"]["problems"][0]
+    assert "joint joint_1" in meta["gains_stability"]["problems"][0]
 
 
 def test_library_run_warns_too_and_check_hint_fits_auto_m_bar(
@@ -388,5 +389,6 @@ def test_sweep_warns_before_any_run(tmp_path: Path) -> None:
         with pytest.raises(_Ready):
             sweep_command(str(sweep), out=str(tmp_path / "out"), ready=ready)
     said = [str(w.message) for w in caught if issubclass(w.category, UnstableGainsWarning)]
-    assert len(said) == 1 and "nftsm: no stable automatic gains: joint joint_1" in said[0]
+    assert any("nftsm: joint joint_1: no M_bar is stable" in line for line in said)
+    assert sum("no stable automatic gains" in line for line in said) == 1
     assert not (tmp_path / "out").exists()  # nothing ran

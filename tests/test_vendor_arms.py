@@ -20,18 +20,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdm_arm.arm import ArmNotice, DefaultTransmissionWarning, load_arm
 from cdm_arm.cli import main
 from cdm_arm.errors import ModelError, ScenarioError
-from cdm_arm.link_inertia import InertiaOptions, nearest_physical, triangle_deficit
-from cdm_arm.run_poses import envelope_horizon, move_poses
-from cdm_arm.scenario import (
+from cdm_arm.experiment.scenario import (
     UnstableGainsWarning,
     load_scenario,
     run_scenario,
     scenario_from_mapping,
 )
-from cdm_arm.transmission import Transmission
+from cdm_arm.model.arm import ArmNotice, DefaultTransmissionWarning, load_arm
+from cdm_arm.model.link_inertia import InertiaOptions, nearest_physical, triangle_deficit
+from cdm_arm.model.transmission import Transmission
+from cdm_arm.signals.run_poses import envelope_horizon, move_poses
 
 VENDOR = Path(__file__).resolve().parent / "data" / "vendor"
 
@@ -379,7 +379,7 @@ def test_sweep_warns_before_any_run(tmp_path: Path) -> None:
     sweep.write_text('name = "fold_sweep"\nscenario = "gen3_fold_neutral.toml"\n'
                      'controllers = ["nftsm"]\nruns = 2\nseed = 1\n'
                      '[sample]\npayload = {uniform = [0.0, 0.1]}\n')
-    from cdm_arm.batch import sweep_command
+    from cdm_arm.runs.batch import sweep_command
 
     def ready() -> None:
         raise _Ready

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
-from cdm_arm.link_inertia import InertiaOptions
+from cdm_arm.model.link_inertia import InertiaOptions
 
 __all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
            "check_same_arm", "run_from_result", "PackageResolver", "capsule_visuals",

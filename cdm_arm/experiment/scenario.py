@@ -1,0 +1,972 @@
+"""Scenario files: arm, trajectory, envelope, disturbance, timing and controller gains in TOML.
+
+The schema is validated before anything runs: an unknown key, a wrong type or a missing field
+is a :class:`ScenarioError` naming the file and the key path (``envelope.low.a``). Paths in the
+file are relative to the file. Layout (see ``benchmarks/paper_2dof.toml``)::
+
+    name = "paper_2dof"
+    arm = "../urdf/cable_arm_2dof.urdf"     # a URDF path or an example-robot-data name
+    duration = 20.0                          # [s]
+    control_period = 0.001                   # [s]
+    [trajectory]   units = "deg", t0, t1, q0, q1 (scalars or one value per joint)
+    [envelope.low] kind = "exponential", a, b, c     (or kind = "constant", value; "none")
+    [envelope.high] ...
+    [disturbance]  kind = "cosine", amplitude, omega [rad/s], phase, offset   (or "none")
+    [controllers.astmftsm]  gain = value ...         (overrides of the defaults)
+    [controllers.filtered]  type = "astmftsm", tde_filter_hz = 50.0   (a labelled variant)
+    [faults]       noise_std [rad], seed, torque_limit [N·m], payload_change = [t, kg],
+                   stiffness_drop = [t, factor], dropped_samples, delayed_samples
+    [integrator]   method = "ros34pw2", rtol, atol [rad, rad/s] (error control), or
+                   substeps = N (N fixed steps per control period); jacobian_reuse = N
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..control import CONTROLLERS, Controller, is_path_spec, make_controller
+from ..control.tde import TDE_DEFAULTS, TDE_KEYS, unequal_estimators, uses_tde
+from ..control.tuning import (
+    TUNABLE,
+    RunModel,
+    Tuning,
+    disturbance_problems,
+    evaluate,
+    is_auto,
+)
+from ..errors import CdmArmError, ModelError, ScenarioError, read_toml
+from ..model.arm import Arm, load_arm
+from ..model.link_inertia import InertiaOptions
+from ..model.transmission import Transmission
+from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
+from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
+from ..signals.run_poses import inertia_over, move_poses
+from ..signals.trajectory import Quintic
+from ..simulation.closed_loop import (
+    DEFAULT_CONVERGENCE_THRESHOLD,
+    TRAJECTORY_ARRAYS,
+    Faults,
+    SimulationResult,
+    check_feasible,
+    simulate,
+)
+from .gain_gaps import GapReport, tune_without_gaps
+
+__all__ = ["Scenario", "TuningNotice", "UnstableGainsWarning", "load_scenario", "run_scenario"]
+
+
+class UnstableGainsWarning(UserWarning):
+    """A controller's automatic gains are not stable on the linear model of the run (a joint
+    with no stable window of M̄, or an unstable coupled loop) and no remedy of the tuner
+    helped: the line names the joint, the numbers and what would fix it."""
+
+
+class TuningNotice(UserWarning):
+    """The tuner needed a remedy (another estimator form, lower gains, a lower bandwidth) to
+    find stable automatic gains; the line says which."""
+
+NUMBER = "number"
+NUMBERS = "number or list of numbers"
+STRING = "string"
+TABLE = "table"
+BOOLEAN = "boolean"
+
+
+def _type_ok(value: object, kind: str) -> bool:
+    is_num = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind == NUMBER:
+        return is_num
+    if kind == NUMBERS:
+        return is_num or (isinstance(value, list) and len(value) > 0 and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value))
+    if kind == STRING:
+        return isinstance(value, str)
+    if kind == TABLE:
+        return isinstance(value, dict)
+    if kind == BOOLEAN:
+        return isinstance(value, bool)
+    raise AssertionError(kind)
+
+
+def _check_table(table: Mapping[str, Any], schema: dict[str, tuple[str, bool]], path: str,
+                 source: object) -> None:
+    """Every key known, every required key present, every value of its type; numbers finite."""
+    for key in table:
+        if key not in schema:
+            raise ScenarioError(f"unknown key; allowed here: {sorted(schema)}", source=source,
+                                key=f"{path}{key}", value=key)
+    for key, (kind, required) in schema.items():
+        if key not in table:
+            if required:
+                raise ScenarioError("missing required field", source=source, key=f"{path}{key}")
+            continue
+        value = table[key]
+        if not _type_ok(value, kind):
+            raise ScenarioError(f"expected a {kind}, got {type(value).__name__} {value!r}",
+                                source=source, key=f"{path}{key}", value=value)
+        if kind in (NUMBER, NUMBERS):
+            vals = value if isinstance(value, list) else [value]
+            if any(isinstance(v, float) and math.isnan(v) for v in vals):
+                raise ScenarioError(f"NaN is not a valid value: {value!r}", source=source,
+                                    key=f"{path}{key}", value=value)
+
+
+_TOP = {
+    "name": (STRING, True), "description": (STRING, False), "arm": (STRING, True),
+    "transmission": (STRING, False), "duration": (NUMBER, True),
+    "control_period": (NUMBER, False), "convergence_threshold": (NUMBER, False),
+    "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
+    "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
+    "record_every": (NUMBER, False),
+    "report": (TABLE, False), "integrator": (TABLE, False), "tde": (TABLE, False),
+    "inertia": (TABLE, False),
+}
+#: ``[tde]``: the one estimator every TDE-based controller uses (keys of
+#: :data:`cdm_arm.control.tde.TDE_KEYS`).
+_TDE = {"delay_steps": (NUMBER, False), "averaged": (BOOLEAN, False),
+        "filter_hz": (NUMBER, False), "startup": (NUMBER, False)}
+_INERTIA = {"repair": (NUMBER, False), "from_geometry": (BOOLEAN, False),
+            "density": (NUMBER, False)}
+_INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
+               "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
+_REPORT = {"paper_claims": (BOOLEAN, False)}
+_FAULTS = {
+    "noise_std": (NUMBERS, False), "seed": (NUMBER, False), "torque_limit": (NUMBERS, False),
+    "payload_change": (NUMBERS, False), "stiffness_drop": (NUMBERS, False),
+    "dropped_samples": (NUMBERS, False), "delayed_samples": (NUMBERS, False),
+}
+_TRAJ = {"units": (STRING, False), "t0": (NUMBER, False), "t1": (NUMBER, True),
+         "q0": (NUMBERS, True), "q1": (NUMBERS, True), "v0": (NUMBERS, False),
+         "a0": (NUMBERS, False)}
+_ENV = {"units": (STRING, False), "low": (TABLE, True), "high": (TABLE, True)}
+_BOUND = {
+    "exponential": {"kind": (STRING, True), "a": (NUMBERS, True), "b": (NUMBERS, True),
+                    "c": (NUMBERS, True)},
+    "constant": {"kind": (STRING, True), "value": (NUMBERS, True)},
+    "none": {"kind": (STRING, True)},
+}
+_DIST = {
+    "cosine": {"kind": (STRING, True), "amplitude": (NUMBERS, True), "omega": (NUMBERS, True),
+               "phase": (NUMBERS, False), "offset": (NUMBERS, False)},
+    "none": {"kind": (STRING, True)},
+}
+_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+
+
+def _units(table: Mapping[str, Any], path: str, source: object) -> float:
+    units = table.get("units", "rad")
+    if units not in _UNITS:
+        raise ScenarioError(f"units must be one of {sorted(_UNITS)}, got {units!r}",
+                            source=source, key=f"{path}units", value=units)
+    return _UNITS[units]
+
+
+def _kind(table: Mapping[str, Any], kinds: Mapping[str, Any], path: str, source: object) -> str:
+    kind = table.get("kind")
+    if kind not in kinds:
+        raise ScenarioError(f"kind must be one of {sorted(kinds)}, got {kind!r}", source=source,
+                            key=f"{path}kind", value=kind)
+    _check_table(table, kinds[kind], path, source)
+    return kind
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build its pieces with the ``build_*`` methods.
+
+    Attributes:
+        name: Scenario name. source: The file it came from (or ``None``).
+        arm: URDF path (resolved against the file) or robot name.
+        transmission: Transmission file path, or ``None`` (sidecar or default).
+        duration: Simulated time [s]. control_period: Δt [s].
+        convergence_threshold: |e| threshold of the convergence-time metric [rad].
+        data: The raw, validated TOML tables.
+        record_every: Record every N-th sample (1: all; needs an engine that decimates).
+    """
+
+    name: str
+    arm: str
+    duration: float
+    control_period: float
+    convergence_threshold: float
+    data: dict[str, Any]
+    transmission: str | None = None
+    source: Path | None = None
+    description: str = ""
+    record_every: int = 1
+    _arm_cache: list[Arm] = field(default_factory=list, repr=False, compare=False)
+    _tuning_cache: dict[str, Tuning | None] = field(default_factory=dict, repr=False,
+                                                    compare=False)
+    _run_cache: list[RunModel] = field(default_factory=list, repr=False, compare=False)
+    _gap_cache: dict[str, GapReport] = field(default_factory=dict, repr=False, compare=False)
+    _warned: set[str] = field(default_factory=set, repr=False, compare=False)
+
+    def __repr__(self) -> str:
+        """One line: name, arm, timing, controllers, file (``data`` holds the full tables)."""
+        arm = Path(self.arm).name if self.arm.endswith((".urdf", ".xml")) else self.arm
+        where = f", source='{self.source}'" if self.source is not None else ""
+        return (f"Scenario('{self.name}', arm='{arm}', {self.duration:g} s at "
+                f"{1.0 / self.control_period:g} Hz, controllers={self.controller_names()}"
+                f"{where})")
+
+    # ------------------------------------------------------------------ pieces
+    def build_arm(self) -> Arm:
+        """Load the arm (cached: every controller of a compare shares it)."""
+        if not self._arm_cache:
+            try:
+                arm = load_arm(self.arm, self.transmission, inertia=self.inertia_options())
+            except ModelError as exc:
+                raise ScenarioError(str(exc), source=self.source, key="arm") from exc
+            if arm.transmission.source == "default":
+                # The default rule at the largest link inertia of the run's poses, not at the
+                # neutral pose (an arm upright at q = 0 folds during the move).
+                n = arm.n_joints
+                poses = move_poses(self.build_reference(n), self.initial_position(n))
+                arm = arm.with_transmission(Transmission.default_for(
+                    arm.joint_names, inertia_over(arm, poses)[1],
+                    source="default (rule at the largest M_ii over the scenario's poses)"))
+            self._arm_cache.append(arm)
+        return self._arm_cache[0]
+
+    def inertia_options(self) -> InertiaOptions:
+        """The [inertia] table: how link inertias are made physical
+        (:class:`~cdm_arm.link_inertia.InertiaOptions`)."""
+        table = self.data.get("inertia", {})
+        try:
+            return InertiaOptions(**{k: v for k, v in (
+                ("repair", table.get("repair")), ("from_geometry", table.get("from_geometry")),
+                ("density", table.get("density"))) if v is not None})
+        except ModelError as exc:
+            key = {"repair_inertia": "repair", "inertia_from_geometry": "from_geometry"}.get(
+                exc.field, exc.field)
+            raise ScenarioError(str(exc).rsplit(": ", 1)[-1], source=self.source,
+                                key=f"inertia.{key}", value=exc.value) from None
+
+    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
+        arr = np.asarray(value, dtype=float) * scale
+        if arr.ndim == 0:
+            return np.full(n, float(arr))
+        if arr.shape != (n,):
+            raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
+                                source=self.source, key=key, value=value)
+        return arr
+
+    def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
+        key = exc.key if exc.key and exc.key.startswith(prefix) else (
+            f"{prefix}.{exc.key}" if exc.key else prefix)
+        msg = exc.reason
+        return ScenarioError(msg, source=self.source, key=key, value=exc.value)
+
+    def build_reference(self, n: int) -> Quintic:
+        tr = self.data["trajectory"]
+        s = _units(tr, "trajectory.", self.source)
+        try:
+            return Quintic(
+                self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
+                                                                      "trajectory.q1", s),
+                float(tr.get("t0", 0.0)), float(tr["t1"]),
+                v0=self._vec(tr.get("v0", 0.0), n, "trajectory.v0", s),
+                a0=self._vec(tr.get("a0", 0.0), n, "trajectory.a0", s), n=n,
+            )
+        except ScenarioError as exc:
+            raise self._wrap(exc, "trajectory") from None
+
+    def build_envelope(self, n: int) -> Envelope:
+        env = self.data.get("envelope")
+        if env is None:
+            return Envelope.unconstrained(n)
+        s = _units(env, "envelope.", self.source)
+        bounds: list[Bound] = []
+        for side in ("low", "high"):
+            tab = env[side]
+            key = f"envelope.{side}"
+            kind = tab["kind"]
+            try:
+                if kind == "exponential":
+                    bounds.append(ExponentialBound(
+                        self._vec(tab["a"], n, f"{key}.a", s), self._vec(tab["b"], n, f"{key}.b"),
+                        self._vec(tab["c"], n, f"{key}.c", s), n, key))
+                elif kind == "constant":
+                    bounds.append(ConstantBound(self._vec(tab["value"], n, f"{key}.value", s), n,
+                                                key))
+                else:
+                    bounds.append(ConstantBound(np.inf, n, key))
+            except ScenarioError as exc:
+                raise self._wrap(exc, key) from None
+        try:
+            return Envelope(bounds[0], bounds[1])
+        except ScenarioError as exc:
+            raise self._wrap(exc, "envelope") from None
+
+    def build_disturbance(self, n: int) -> Disturbance:
+        d = self.data.get("disturbance")
+        if d is None or d["kind"] == "none":
+            return NoDisturbance(n)
+        try:
+            return CosineDisturbance(
+                self._vec(d["amplitude"], n, "disturbance.amplitude"),
+                self._vec(d["omega"], n, "disturbance.omega"), n,
+                phase=self._vec(d.get("phase", 0.0), n, "disturbance.phase"),
+                offset=self._vec(d.get("offset", 0.0), n, "disturbance.offset"),
+            )
+        except ScenarioError as exc:
+            raise self._wrap(exc, "disturbance") from None
+
+    @property
+    def paper_claims(self) -> bool:
+        """The compare report checks the paper's claims (``[report] paper_claims = true``:
+        the paper's case and its variants)."""
+        return bool(self.data.get("report", {}).get("paper_claims", False))
+
+    def controller_names(self) -> list[str]:
+        """Controllers of a ``compare``: those with a table in the file, else all known."""
+        named = list(self.data.get("controllers", {}))
+        return named or list(CONTROLLERS)
+
+    def tde_gains(self) -> dict[str, Any]:
+        """The scenario's estimator as gains (``tde_delay_steps``, ``tde_averaged``,
+        ``tde_filter_hz``, ``tde_startup``): its ``[tde]`` table, the paper's form
+        (:data:`~cdm_arm.control.tde.TDE_DEFAULTS`: plain, L = 1) for what it leaves out."""
+        table = self.data.get("tde", {})
+        return {**TDE_DEFAULTS, **{TDE_KEYS[k]: v for k, v in table.items()}}
+
+    def controller_gains(self, name: str) -> tuple[str, dict[str, Any]]:
+        """(controller type, gains as the file gives them) of label ``name``, the scenario's
+        estimator (:meth:`tde_gains`) filled in for a TDE-based controller whose table does
+        not set a ``tde_*`` gain itself (an explicit override, see :meth:`tde_overrides`)."""
+        gains = dict(self.data.get("controllers", {}).get(name, {}))
+        kind = gains.pop("type", name)
+        cls = CONTROLLERS.get(kind) if isinstance(kind, str) else None
+        if cls is not None and cls.gains_class is not None and uses_tde(
+                f.name for f in fields(cls.gains_class)):
+            for k, v in self.tde_gains().items():
+                gains.setdefault(k, v)
+            gains = {k: v for k, v in gains.items() if v is not None or k not in TDE_DEFAULTS}
+        return kind, gains
+
+    def with_tde(self, table: object, source: object = None) -> Scenario:
+        """This scenario with its ``[tde]`` replaced by ``table`` (validated; errors name
+        ``source``, default this scenario's file): a sweep's one estimator."""
+        where = self.source if source is None else source
+        if not isinstance(table, dict):
+            raise ScenarioError("expected a table (the keys of a scenario's [tde])",
+                                source=where, key="tde", value=table)
+        _check_table(table, _TDE, "tde.", where)
+        _check_tde(table, self.duration, self.control_period, where)
+        return dataclasses.replace(self, data={**self.data, "tde": dict(table)},
+                                   _arm_cache=list(self._arm_cache), _tuning_cache={},
+                                   _run_cache=list(self._run_cache))
+
+    def tde_overrides(self) -> dict[str, dict[str, Any]]:
+        """Per controller label whose table sets a ``tde_*`` gain (overriding the scenario's
+        ``[tde]`` on purpose), those gains; empty when every controller shares it."""
+        out = {}
+        for name, table in self.data.get("controllers", {}).items():
+            own = {k: v for k, v in table.items() if k in TDE_DEFAULTS}
+            if own:
+                out[name] = own
+        return out
+
+    def unequal_estimators(self, labels: Sequence[str] | None = None) -> str | None:
+        """``"unequal estimators: ..."`` when the controllers ``labels`` (default: those of
+        :meth:`controller_names`) do not share one TDE setting (a ``tde_*`` override in a
+        controller's table), naming each group and the overrides; ``None`` when they do."""
+        labels = self.controller_names() if labels is None else list(labels)
+        line = unequal_estimators({c: self.controller_gains(c)[1] for c in labels})
+        if line is None:
+            return None
+        own = self.tde_overrides()
+        marked = [f"[controllers.{c}] sets {', '.join(f'{k} = {v}' for k, v in own[c].items())}"
+                  for c in labels if c in own]
+        return line + (f" (overrides of [tde]: {'; '.join(marked)})" if marked else "")
+
+    def build_controller(self, name: str, n: int) -> Controller:
+        """The controller of label ``name``: a known controller, or a variant table of the
+        file (``[controllers.<label>]`` with ``type = "<controller>"``)."""
+        table = self.data.get("controllers", {})
+        if name not in table and name not in CONTROLLERS and not is_path_spec(name):
+            known = sorted(set(CONTROLLERS) | set(table))
+            raise ScenarioError(f"unknown controller {name!r}; choose one of {known}",
+                                source=self.source, key="controller", value=name)
+        kind, gains = self.controller_gains(name)
+        prefix = f"controllers.{name}" if name in table else "controller"
+        self._check_timing_gains(gains, prefix)
+        tuning = self.tuning(name)
+        if tuning is not None:
+            gains = tuning.gains
+        try:
+            ctrl = make_controller(kind, n, self.control_period, gains, key=prefix)
+        except ScenarioError as exc:
+            key = exc.key
+            if key and not key.startswith(("controllers.", "controller")):
+                key = f"{prefix}.{key}"  # a per-joint length error names the bare gain
+            raise ScenarioError(exc.reason,
+                                source=self.source, key=key, value=exc.value) from None
+        # A controller given by path on the command line is labelled by its own name.
+        ctrl.label = ctrl.name if is_path_spec(name) and name not in table else name
+        return ctrl
+
+    def settles_at(self) -> float:
+        """When the reference settles [s]: the end t1 of the move (q_d held at q1 after it);
+        the post-move metrics of :meth:`~cdm_arm.simulate.SimulationResult.metrics` start
+        after it."""
+        return float(self.data["trajectory"]["t1"])
+
+    def steps(self) -> int:
+        """Control steps of the run: duration / control_period (an integer, checked)."""
+        return int(round(self.duration / self.control_period))
+
+    def _check_timing_gains(self, gains: Mapping[str, Any], prefix: str) -> None:
+        """The TDE delay within the run, the TDE filter below the Nyquist frequency, before
+        the controller allocates anything."""
+        delay = gains.get("tde_delay_steps")
+        K = self.steps()
+        if isinstance(delay, int) and not isinstance(delay, bool) and delay >= K:
+            raise ScenarioError(
+                f"TDE delay of {delay} control periods is not shorter than the run "
+                f"({K} periods of {self.control_period:g} s)", source=self.source,
+                key=f"{prefix}.tde_delay_steps", value=delay)
+        startup = gains.get("tde_startup")
+        if (isinstance(startup, int | float) and not isinstance(startup, bool)
+                and startup >= self.duration):
+            raise ScenarioError(
+                f"TDE start-up window {startup:g} s is not shorter than the run "
+                f"({self.duration:g} s): the estimator would never run", source=self.source,
+                key=f"{prefix}.tde_startup", value=startup)
+        fc = gains.get("tde_filter_hz")
+        nyquist = 0.5 / self.control_period
+        if isinstance(fc, int | float) and not isinstance(fc, bool) and fc >= nyquist:
+            raise ScenarioError(
+                f"TDE filter cut-off {fc:g} Hz is not below the Nyquist frequency "
+                f"{nyquist:g} Hz of the control period {self.control_period:g} s",
+                source=self.source, key=f"{prefix}.tde_filter_hz", value=fc)
+
+    def tuning(self, name: str) -> Tuning | None:
+        """The automatic gains of controller label ``name`` (:mod:`cdm_arm.control.tuning`), or
+        ``None`` when the file pins every tunable gain (those of ``tuning.TUNABLE``): a gain
+        given as ``"auto"``, or not given, is derived from the arm, the reference, the
+        envelope and the control period. Cached: compare, run and check share it."""
+        if name not in self._tuning_cache:
+            table = self.data.get("controllers", {})
+            kind, gains = self.controller_gains(name)
+            if kind not in TUNABLE:
+                return None  # build_controller reports the unknown name
+            pinned = all(k in gains and not is_auto(gains[k]) for k in TUNABLE[kind])
+            if pinned:
+                self._tuning_cache[name] = None
+            else:
+                key = f"controllers.{name}" if name in table else "controller"
+                try:
+                    report = tune_without_gaps(kind, self.run_model(), gains)
+                except ScenarioError as exc:
+                    raise ScenarioError(exc.reason, source=self.source,
+                                        key=f"{key}.{exc.key}", value=exc.value) from None
+                self._gap_cache[name] = report
+                self._tuning_cache[name] = report.tuning
+        return self._tuning_cache[name]
+
+    def gain_report(self, name: str) -> GapReport | None:
+        """Whether the automatic gains of controller label ``name`` are stable, the remedy
+        the tuner applied and the problems left (:mod:`cdm_arm.gain_gaps`); ``None`` when the
+        file pins every tunable gain."""
+        self.tuning(name)
+        return self._gap_cache.get(name)
+
+    def warn_unstable_gains(self, names: list[str] | None = None) -> None:
+        """Warn (:class:`UnstableGainsWarning`, once per controller) for each controller
+        whose automatic gains needed a remedy or have none stable: before any run, so that
+        ``run``, ``compare`` and ``sweep`` say it first."""
+        for name in self.controller_names() if names is None else names:
+            report = self.gain_report(name)
+            if report is None or name in self._warned:
+                continue
+            self._warned.add(name)
+            where = f"{self.source}: " if self.source is not None else ""
+            for line in report.problems:
+                warnings.warn(f"{where}{name}: {line}", UnstableGainsWarning, stacklevel=2)
+            if report.remedy is not None:
+                warnings.warn(f"{where}{name}: the first automatic gains were not stable "
+                              f"(coupled loop or an empty window); the tuner used "
+                              f"{report.remedy}", TuningNotice, stacklevel=2)
+
+    def run_model(self) -> RunModel:
+        """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached)."""
+        if not self._run_cache:
+            arm = self.build_arm()
+            n = arm.n_joints
+            self._run_cache.append(RunModel.of(arm, self.build_reference(n),
+                                               self.build_envelope(n), self.duration,
+                                               self.control_period,
+                                               q0=self.initial_position(n)))
+        return self._run_cache[0]
+
+    def check_gains(self, name: str) -> tuple[Tuning, list[str]]:
+        """The gains of controller label ``name`` (automatic ones resolved) evaluated on the
+        stable-window model, and the warnings of ``cdm-arm check``: a joint whose M̄ is outside
+        its window, a disturbance larger than the joint can take inside its envelope."""
+        tuning = self.tuning(name)
+        if tuning is None:
+            kind, gains = self.controller_gains(name)
+            tuning = evaluate(kind, self.run_model(), gains)
+        run = self.run_model()
+        report = self.gain_report(name)
+        problems = list(report.problems) if report is not None and report.problems else \
+            tuning.problems(self.control_period)
+        if report is not None and report.remedy is not None:
+            problems.append(f"the first automatic gains were not stable; the tuner used "
+                            f"{report.remedy}")
+        dist = self.build_disturbance(run.n)
+        if isinstance(dist, CosineDisturbance):
+            problems += disturbance_problems(tuning, run, dist.amplitude, dist.omega)
+        return tuning, problems
+
+    def build_faults(self) -> Faults:
+        f = self.data.get("faults")
+        if f is None:
+            return Faults()
+
+        def pair(key: str) -> tuple[float, float] | None:
+            if key not in f:
+                return None
+            v = f[key]
+            if not isinstance(v, list) or len(v) != 2:
+                raise ScenarioError("expected [time [s], value]", source=self.source,
+                                    key=f"faults.{key}", value=v)
+            return (float(v[0]), float(v[1]))
+
+        def indices(key: str) -> tuple[int, ...]:
+            v = f.get(key, [])
+            v = v if isinstance(v, list) else [v]
+            if any(not isinstance(k, int) or k < 0 for k in v):
+                raise ScenarioError(f"expected sample indices (integers >= 0), got {v!r}",
+                                    source=self.source, key=f"faults.{key}", value=v)
+            return tuple(v)
+
+        K = self.steps()
+        for key in ("payload_change", "stiffness_drop"):
+            at = pair(key)
+            if at is not None and at[0] > self.duration:
+                raise ScenarioError(
+                    f"scheduled at t = {at[0]:g} s, after the end of the run "
+                    f"(duration {self.duration:g} s)", source=self.source,
+                    key=f"faults.{key}", value=f[key])
+        for key in ("dropped_samples", "delayed_samples"):
+            late = [k for k in indices(key) if k > K]
+            if late:
+                raise ScenarioError(
+                    f"sample index {late[0]} is after the last sample of the run ({K})",
+                    source=self.source, key=f"faults.{key}", value=late[0])
+        seed = f.get("seed")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
+                                 or seed < 0):
+            raise ScenarioError(f"expected an integer >= 0, got {seed!r}", source=self.source,
+                                key="faults.seed", value=seed)
+        try:
+            return Faults(
+                noise_std=f.get("noise_std", 0.0), seed=seed,
+                torque_limit=f.get("torque_limit"), payload_change=pair("payload_change"),
+                stiffness_drop=pair("stiffness_drop"), dropped_samples=indices("dropped_samples"),
+                delayed_samples=indices("delayed_samples"),
+            )
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                value=exc.value) from None
+
+    def integrator_settings(self) -> dict[str, Any]:
+        """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
+        integrator ([integrator];
+        FlexiblePlant's defaults for what the table leaves out)."""
+        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
+
+        t = self.data.get("integrator", {})
+        sub = t.get("substeps", DEFAULT_SUBSTEPS)
+        if sub is not None and (isinstance(sub, bool) or not isinstance(sub, int) or sub < 1):
+            raise ScenarioError(f"expected an integer >= 1 (fixed steps per control period), "
+                                f"got {sub!r}", source=self.source, key="integrator.substeps",
+                                value=sub)
+        if sub is not None and ("rtol" in t or "atol" in t):
+            raise ScenarioError("rtol / atol set the error control; with substeps (fixed "
+                                "steps) they would be ignored: give one or the other",
+                                source=self.source, key="integrator.substeps", value=sub)
+        try:
+            control = StepControl(**{k: float(t[k]) for k in ("rtol", "atol") if k in t})
+        except ModelError as exc:
+            raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
+                                key=f"integrator.{exc.field}", value=exc.value) from None
+        return {"method": t.get("method", DEFAULT_METHOD), "substeps": sub, "control": control,
+                "jacobian_reuse": t.get("jacobian_reuse")}
+
+    def build_plant(self, arm: Arm) -> Any:
+        """The :class:`~cdm_arm.plant.flexible.FlexiblePlant` of ``arm`` with this scenario's
+        integrator ([integrator])."""
+        from ..plant.flexible import FlexiblePlant
+
+        settings = self.integrator_settings()
+        try:
+            return FlexiblePlant(arm, **settings)
+        except ModelError as exc:
+            raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
+                                key=f"integrator.{exc.field}", value=exc.value) from None
+
+    def initial_position(self, n: int) -> np.ndarray | None:
+        if "q0" not in self.data:
+            return None
+        s = _units(self.data["trajectory"], "trajectory.", self.source)
+        return self._vec(self.data["q0"], n, "q0", s)
+
+    def simulation_inputs(self, controller: str) -> dict[str, Any]:
+        """The keyword arguments of :func:`~cdm_arm.simulate` (and of
+        ``simulate_fast``) for ``controller`` on this scenario: ``arm``, ``controller``,
+        ``reference``, ``envelope``, ``duration``, ``dt``, ``disturbance``, ``q0``, ``faults``,
+        ``plant`` (the integrator of [integrator])."""
+        arm = self.build_arm()
+        n = arm.n_joints
+        return {
+            "plant": self.build_plant(arm),
+            "arm": arm, "controller": self.build_controller(controller, n),
+            "reference": self.build_reference(n), "envelope": self.build_envelope(n),
+            "duration": self.duration, "dt": self.control_period,
+            "disturbance": self.build_disturbance(n), "q0": self.initial_position(n),
+            "faults": self.build_faults(),
+        }
+
+    def validate(self, record_every: int | None = None) -> None:
+        """Build every piece once (arm, reference, envelope, disturbance, controllers) so that
+        a bad scenario fails before any run; check that the run's recording fits in memory
+        (:meth:`check_memory`)."""
+        arm = self.build_arm()
+        n = arm.n_joints
+        self.check_memory(n, record_every)
+        reference = self.build_reference(n)
+        with np.errstate(all="ignore"):  # an overflow is reported below, not warned about
+            sampled = reference.sample(np.linspace(0.0, self.duration, 64))
+        if not np.all(np.isfinite(sampled)):
+            raise ScenarioError("the reference overflows (non-finite q_d, q̇_d or q̈_d): q0, "
+                                "q1, v0 or a0 far too large", source=self.source,
+                                key="trajectory")
+        envelope = self.build_envelope(n)
+        self.build_disturbance(n)
+        q0 = self.initial_position(n)
+        try:
+            check_feasible(arm, reference, envelope, reference(0.0).q if q0 is None else q0,
+                           self.duration, self.control_period)
+        except ScenarioError as exc:
+            raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                value=exc.value) from None
+        for name in self.data.get("controllers", {}):
+            self.build_controller(name, n)
+        self.build_plant(arm)
+        faults = self.build_faults()
+        for key in ("noise_std", "torque_limit"):
+            value = getattr(faults, key)
+            if value is not None and np.ndim(value) == 1:
+                self._vec(value, n, f"faults.{key}")
+
+
+    def run_bytes(self, n: int, record_every: int | None = None) -> tuple[int, int]:
+        """Memory [bytes] a recorded run of ``n`` joints needs, as (per-step part, recording):
+        the engine's per-sample buffers (time, reference, envelope, sample-fault flags and
+        noise: 8 + 8 n float64 per sample, whatever the recording), and the recorded samples
+        of :data:`~cdm_arm.simulation.closed_loop.TRAJECTORY_ARRAYS` (``t`` and eleven of width
+        n) twice (the engine's buffers and the result's copy)."""
+        every = self.record_every if record_every is None else record_every
+        steps = self.steps()
+        per_step = (steps + 1) * (3 + 8 * n) * 8
+        recorded = 2 * (steps // every + 1) * (1 + (len(TRAJECTORY_ARRAYS) - 1) * n) * 8
+        return per_step, recorded
+
+    def check_memory(self, n: int, record_every: int | None = None) -> None:
+        """Refuse a run that needs more memory than the machine has available (a fraction
+        :data:`MEMORY_FRACTION` of ``MemAvailable``), and a ``record_every`` longer than the
+        run; the message gives the estimate and the way out."""
+        every = self.record_every if record_every is None else record_every
+        steps = self.steps()
+        if every > max(steps, 1):
+            raise ScenarioError(f"record_every = {every} is more than the run's {steps} "
+                                "steps", source=self.source, key="record_every", value=every)
+        per_step, recorded = self.run_bytes(n, every)
+        have = available_memory()
+        if have is None or per_step + recorded <= MEMORY_FRACTION * have:
+            return
+        limit = MEMORY_FRACTION * have
+        samples = steps // every + 1
+        head = (f"the run of {steps + 1:.4g} samples for {n} joints would need about "
+                f"{_bytes(per_step + recorded)} ({_bytes(recorded)} to record {samples:.4g} "
+                f"samples of {len(TRAJECTORY_ARRAYS)} arrays), more than the "
+                f"{_bytes(have)} of memory available; ")
+        if per_step < limit and engine_records_every():
+            per_sample = recorded / samples
+            fit = max(every + 1, math.ceil(steps / max((limit - per_step) / per_sample - 1,
+                                                       1.0)))
+            way = (f"record fewer samples (record_every = {fit} or more in the scenario, or "
+                   f"--record-every {fit}), or shorten the duration or raise control_period")
+        else:
+            way = "shorten the duration or raise control_period"
+        raise ScenarioError(head + way, source=self.source, key="duration",
+                            value=self.duration)
+
+
+#: Fraction of the available memory a run's recording may take.
+MEMORY_FRACTION = 0.8
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo [bytes] (physical memory elsewhere; None if unknown)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _bytes(x: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if x < 1024 or unit == "PiB":
+            return f"{x:.3g} {unit}"
+        x /= 1024
+    raise AssertionError
+
+
+def engine_records_every() -> bool:
+    """Whether the engines accept ``record_every`` (recording decimation)."""
+    import inspect
+
+    from ..engine import simulate_fast
+
+    return all("record_every" in inspect.signature(f).parameters
+               for f in (simulate, simulate_fast))
+
+
+def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: object) -> None:
+    """Booleans only for boolean gains (``k3 = true`` is not 1.0)."""
+    from dataclasses import fields
+
+    bool_fields = {f.name for f in fields(CONTROLLERS[kind].gains_class)
+                   if f.type in ("bool", bool) or isinstance(f.default, bool)}
+    for key, value in gains.items():
+        if key == "type" or key in bool_fields:
+            continue
+        if isinstance(value, bool) or (isinstance(value, list)
+                                       and any(isinstance(v, bool) for v in value)):
+            raise ScenarioError(f"expected a number, got boolean {str(value).lower()}",
+                                source=source, key=f"controllers.{name}.{key}", value=value)
+
+
+#: A controller label: it names a folder of a compare.
+_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+
+
+def _check_tde(table: Mapping[str, Any], duration: float, dt: float, source: object) -> None:
+    """``[tde]``: L an integer >= 1 shorter than the run, the low-pass cut-off in (0, Nyquist),
+    the start-up window in [(L + 1) Δt, duration)."""
+    L = table.get("delay_steps", 1)
+    if isinstance(L, bool) or not isinstance(L, int) or L < 1:
+        raise ScenarioError(f"expected an integer >= 1 (the TDE delay in control periods), "
+                            f"got {L!r}", source=source, key="tde.delay_steps", value=L)
+    if L * dt >= duration:
+        raise ScenarioError(f"TDE delay of {L} control periods is not shorter than the run "
+                            f"({duration:g} s)", source=source, key="tde.delay_steps", value=L)
+    fc = table.get("filter_hz")
+    if fc is not None and not (math.isfinite(fc) and 0 < fc < 0.5 / dt):
+        raise ScenarioError(f"expected a cut-off in (0, {0.5 / dt:g}) Hz (below the Nyquist "
+                            f"frequency of the control period), got {fc!r}", source=source,
+                            key="tde.filter_hz", value=fc)
+    ts = table.get("startup")
+    if ts is not None and not (math.isfinite(ts) and (L + 1) * dt * (1 - 1e-12) <= ts
+                               < duration):
+        raise ScenarioError(f"expected a start-up window in [{(L + 1) * dt:g}, {duration:g}) "
+                            f"s ((L + 1) control periods at least, shorter than the run), got "
+                            f"{ts!r}", source=source, key="tde.startup", value=ts)
+
+
+def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
+    _check_table(data, _TOP, "", source)
+    _check_table(data["trajectory"], _TRAJ, "trajectory.", source)
+    _units(data["trajectory"], "trajectory.", source)
+    if "envelope" in data:
+        _check_table(data["envelope"], _ENV, "envelope.", source)
+        _units(data["envelope"], "envelope.", source)
+        for side in ("low", "high"):
+            _kind(data["envelope"][side], _BOUND, f"envelope.{side}.", source)
+    if "disturbance" in data:
+        _kind(data["disturbance"], _DIST, "disturbance.", source)
+    for name, gains in data.get("controllers", {}).items():
+        if not isinstance(gains, dict):
+            raise ScenarioError("expected a table of gains", source=source,
+                                key=f"controllers.{name}", value=gains)
+        if not _LABEL.match(name):
+            raise ScenarioError(f"label {name!r} is not a plain name (letters, digits, ._+-, "
+                                "no '/' or leading '.'): compare names a folder after it",
+                                source=source, key=f"controllers.{name}", value=name)
+        kind = gains.get("type", name)
+        if isinstance(kind, str) and is_path_spec(kind):
+            # A controller defined in a file: the path is relative to the scenario file.
+            file, _, cls_name = kind.rpartition(":")
+            base = source.parent if source is not None else Path.cwd()
+            gains["type"] = f"{(base / file).resolve()}:{cls_name}"
+            if name in CONTROLLERS:
+                raise ScenarioError(
+                    f"label {name!r} is the name of another controller but the table runs "
+                    f"{kind!r}; give it a label of its own", source=source,
+                    key=f"controllers.{name}.type", value=kind)
+            continue
+        if kind not in CONTROLLERS:
+            what = "controller type" if "type" in gains else "controller"
+            raise ScenarioError(
+                f"unknown {what} {kind!r}; choose from {sorted(CONTROLLERS)} (a variant "
+                "table needs type = \"<controller>\")",
+                source=source, key=f"controllers.{name}" + (".type" if "type" in gains else ""),
+                value=kind,
+            )
+        if name in CONTROLLERS and kind != name:
+            raise ScenarioError(
+                f"label {name!r} is the name of another controller but the table runs "
+                f"{kind!r}; give the variant a label of its own", source=source,
+                key=f"controllers.{name}.type", value=kind)
+        _check_gain_types(name, gains, kind, source)
+    if "faults" in data:
+        _check_table(data["faults"], _FAULTS, "faults.", source)
+    if "report" in data:
+        _check_table(data["report"], _REPORT, "report.", source)
+    if "integrator" in data:
+        _check_table(data["integrator"], _INTEGRATOR, "integrator.", source)
+    if "tde" in data:
+        _check_table(data["tde"], _TDE, "tde.", source)
+    if "inertia" in data:
+        _check_table(data["inertia"], _INERTIA, "inertia.", source)
+    duration = float(data["duration"])
+    dt = float(data.get("control_period", 1e-3))
+    if not (math.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"must be > 0 [s], got {duration}", source=source, key="duration",
+                            value=duration)
+    if not (math.isfinite(dt) and 0 < dt <= duration):
+        raise ScenarioError(f"must satisfy 0 < control_period <= duration ({duration} s), "
+                            f"got {dt}", source=source, key="control_period", value=dt)
+    steps = duration / dt
+    if abs(round(steps) * dt - duration) > 1e-9 * duration:
+        raise ScenarioError(
+            f"control_period {dt:g} s does not divide duration {duration:g} s (the run would "
+            f"end at {math.floor(steps + 1e-9) * dt:g} s or step past the end); choose a "
+            "period that divides it", source=source, key="control_period", value=dt)
+    every = data.get("record_every", 1)
+    if not (isinstance(every, int) and not isinstance(every, bool) and every >= 1):
+        raise ScenarioError(f"expected an integer >= 1 (record every N-th sample), got "
+                            f"{every!r}", source=source, key="record_every", value=every)
+    if "tde" in data:
+        _check_tde(data["tde"], duration, dt, source)
+    threshold = float(data.get("convergence_threshold", DEFAULT_CONVERGENCE_THRESHOLD))
+    if not threshold > 0:
+        raise ScenarioError(f"must be > 0 [rad], got {threshold}", source=source,
+                            key="convergence_threshold", value=threshold)
+    base = source.parent if source is not None else Path.cwd()
+    arm = data["arm"]
+    if arm.endswith((".urdf", ".xml")) or "/" in arm:
+        arm = str((base / arm).resolve())
+    transmission = data.get("transmission")
+    if transmission is not None:
+        transmission = str((base / transmission).resolve())
+    return Scenario(
+        name=data["name"], arm=arm, duration=duration, control_period=dt,
+        convergence_threshold=threshold, data=data, transmission=transmission, source=source,
+        description=data.get("description", ""), record_every=every,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (the schema only; :meth:`Scenario.validate` also
+    builds the arm and every piece)."""
+    path = Path(path)
+    return _parse(read_toml(path, "scenario", ScenarioError), path)
+
+
+def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
+    """A scenario from an in-memory mapping (same schema; paths relative to the cwd)."""
+    return _parse(data, None)
+
+
+ENGINES = ("fast", "reference")
+
+
+def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None,
+                 engine: str = "fast", record_every: int | None = None
+                 ) -> SimulationResult:
+    """Run ``controller`` (a label of the scenario, a registered name, or
+    ``path/to/file.py:ClassName``) on the scenario; input errors are raised before the run.
+
+    ``engine``: ``"fast"`` (the default, as the CLI: :func:`cdm_arm.engine.simulate_fast`, the
+    equations fused and compiled with numba; a controller without a compiled law runs in the
+    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulate`,
+    the plain NumPy loop, the definition; agrees to round-off, ~50x slower).
+    ``record_every``: keep every N-th sample (default: the scenario's ``record_every``, 1).
+    """
+    if engine not in ENGINES:
+        raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
+                            key="engine", value=engine)
+    every = scenario.record_every if record_every is None else record_every
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ScenarioError(f"expected an integer >= 1, got {every!r}", key="record_every",
+                            value=every)
+    extra: dict[str, Any] = {}
+    if every != 1:
+        if not engine_records_every():
+            raise ScenarioError("recording decimation (record_every > 1) needs an engine "
+                                "that supports it; this build records every sample",
+                                source=scenario.source, key="record_every", value=every)
+        extra["record_every"] = every
+    inputs = scenario.simulation_inputs(controller)
+    scenario.check_memory(inputs["arm"].n_joints, every)
+    scenario.warn_unstable_gains([controller])
+    report = scenario.gain_report(controller)
+    if engine == "fast":
+        from ..engine import simulate_fast as run
+    else:
+        run = simulate
+    try:
+        return run(
+            **inputs, **extra, progress=progress,
+            meta={"scenario": scenario.name,
+                  "scenario_file": str(scenario.source) if scenario.source else None,
+                  "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
+                  "gains_auto": _tuning_meta(scenario.tuning(controller)),
+                  "gains_stability": None if report is None else report.describe(),
+                  "arm_inertia": dataclasses.asdict(scenario.inertia_options()),
+                  "convergence_threshold": scenario.convergence_threshold,
+                  "reference_settles_at": scenario.settles_at(),
+                  "envelope": inputs["envelope"].describe(),
+                  "disturbance": inputs["disturbance"].describe()},
+        )
+    except ScenarioError as exc:
+        if exc.source is None:
+            raise ScenarioError(exc.reason,
+                                source=scenario.source, key=exc.key, value=exc.value) from None
+        raise
+
+
+def _tuning_meta(tuning: Tuning | None) -> dict[str, Any] | None:
+    """metrics.json's ``meta.gains_auto``: which gains were chosen and the windows behind M̄
+    (``None``: the file gave every tunable gain)."""
+    return None if tuning is None else tuning.describe()
+
+
+def ctrl_gains(ctrl: Controller) -> dict[str, Any]:
+    gains = getattr(ctrl, "gains", None)
+    return gains.as_dict() if gains is not None else {}
+
+
+__all__ += ["scenario_from_mapping", "CdmArmError"]

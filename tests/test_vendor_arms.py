@@ -332,7 +332,7 @@ def test_no_stable_gains_is_said_before_the_run_and_recorded(
     assert any("spectral radius 1.000" in line for line in said)
     fix = next(line for line in said if "no stable automatic gains" in line)
     assert "J = 0.00944 kg·m²" in fix and "M_ii = 0.339" in fix
-    assert "tde_averaged = true" in fix  # the remedies tried are said
+    assert "rho1_min = rho1_init = 1" in fix  # the remedies tried are said
     # said before the run: the run's summary comes after, on stdout
     assert "nftsm:" in captured.out
     meta = json.loads((out / "metrics.json").read_text())["meta"]

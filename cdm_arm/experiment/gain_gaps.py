@@ -6,9 +6,11 @@ window (or the cases' windows do not overlap) it still returns gains, in the gap
 coupled linear loop may then be unstable (spectral radius >= 1: the run drifts out of its
 envelope after some seconds). :func:`tune_without_gaps` checks the result and, if it is not
 stable, tries the remedies of :data:`REMEDIES` in order (each only when the scenario does not
-pin the gains it changes), re-tuning with each: the ZOH-consistent averaged TDE estimator
-(SPEC section 4), lower adaptive or surface gains, a lower TDE bandwidth (a low-pass filter
-on the acceleration estimate), and the averaged estimator with each of those. The first set
+pin the gains it changes), re-tuning with each: lower adaptive or surface gains. The
+estimator remedies listed (the averaged TDE form of SPEC section 4, a TDE low-pass filter)
+are never applied to one controller alone: the estimator is the experiment's (the scenario's
+``[tde]`` table, the same for every TDE-based controller), so they are what the final
+warning suggests, not what the tuner changes. The first set
 whose every joint has its M̄ inside its window and whose coupled loop has a spectral radius
 below 1 is taken, and said. If none is, the original gains are kept and
 :attr:`GapReport.problems` says which joint, with what numbers, and what would fix it.
@@ -22,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from ..control.tde import TDE_KEYS
 from ..control.tuning import RunModel, Tuning, is_auto, tune
 
 __all__ = ["REMEDIES", "GapReport", "tune_without_gaps", "instability"]
@@ -131,7 +134,9 @@ def tune_without_gaps(kind: str, run: RunModel, given: Mapping[str, Any] | None 
     problems = instability(first, run)
     if not problems:
         return GapReport(first)
-    pinned = {k for k, v in given.items() if not is_auto(v)}
+    # The estimator is the experiment's ([tde], one for every TDE-based controller, so that
+    # a comparison is fair): a remedy never changes it for one controller.
+    pinned = {k for k, v in given.items() if not is_auto(v)} | set(TDE_KEYS.values())
     own = [r for r in REMEDIES.get(kind, ()) if not set(r[1]) & pinned]
     trials = list(own)
     if own and own[0] is _AVERAGED:

@@ -31,6 +31,7 @@ from .errors import (
 )
 from .experiment.scenario import ENGINES, Scenario, load_scenario, run_scenario
 from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
+from .model.link_inertia import DEFAULT_DENSITY, DEFAULT_REPAIR_BOUND, InertiaOptions
 from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
 from .runs.report import compare_figure_names, plot_compare, plot_run, write_report
@@ -150,6 +151,7 @@ def _check_controllers(scenario: Scenario, names: list[str]) -> None:
     n = scenario.build_arm().n_joints
     for name in names:
         scenario.build_controller(name, n)
+    scenario.warn_unstable_gains(names)  # before any run: no gains left silently in a gap
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -303,7 +305,10 @@ def cmd_check(args: argparse.Namespace) -> int:
         warnings.filterwarnings("ignore", category=ArmNotice)  # printed below, on stdout
         warnings.filterwarnings("default", category=MissingMeshWarning)
         arm = load_arm(target, args.transmission, lock=_names(args.lock),
-                       keep=_names(args.keep), package_dirs=args.package_dir or ())
+                       keep=_names(args.keep), package_dirs=args.package_dir or (),
+                       inertia=InertiaOptions(repair=args.repair_inertia,
+                                              from_geometry=args.inertia_from_geometry,
+                                              density=args.density))
     print(f"{target}: valid arm {arm!r}, transmission from {arm.transmission.source}")
     for line in arm.notices or ["nothing (every joint of the file is simulated as written)"]:
         print(f"  changed: {line}")
@@ -422,6 +427,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulate these joints although the end-effector rule would lock them")
     p.add_argument("--package-dir", action="append", metavar="DIR",
                    help="folder where package:// meshes are looked up (repeatable)")
+    p.add_argument("--repair-inertia", type=float, default=DEFAULT_REPAIR_BOUND,
+                   metavar="BOUND",
+                   help="repair a link inertia whose triangle inequality fails by at most "
+                        f"BOUND of its largest moment (default {DEFAULT_REPAIR_BOUND:g}; 0: "
+                        "none; a scenario's [inertia] repair)")
+    p.add_argument("--inertia-from-geometry", action="store_true",
+                   help="links with no inertia (or zero moments) get it from their collision "
+                        "(else visual) shapes; a scenario's [inertia] from_geometry = true")
+    p.add_argument("--density", type=float, default=DEFAULT_DENSITY, metavar="KG_M3",
+                   help=f"density of --inertia-from-geometry [kg/m³] ({DEFAULT_DENSITY:g})")
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("view", help="serve the web viewer on run or compare folders")

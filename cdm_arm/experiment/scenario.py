@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -41,13 +42,15 @@ from ..control.tuning import (
     disturbance_problems,
     evaluate,
     is_auto,
-    tune,
 )
 from ..errors import CdmArmError, ModelError, ScenarioError, read_toml
 from ..model.arm import Arm, load_arm
+from ..model.link_inertia import InertiaOptions
+from ..model.transmission import Transmission
 from ..names import TEXT_MAX, BadName, check_text, plain_name, shorten
 from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
+from ..signals.run_poses import inertia_over, move_poses
 from ..signals.trajectory import Quintic
 from ..simulation.closed_loop import (
     DEFAULT_CONVERGENCE_THRESHOLD,
@@ -57,8 +60,20 @@ from ..simulation.closed_loop import (
     check_feasible,
     simulate,
 )
+from .gain_gaps import GapReport, tune_without_gaps
 
-__all__ = ["Scenario", "load_scenario", "run_scenario"]
+__all__ = ["Scenario", "TuningNotice", "UnstableGainsWarning", "load_scenario", "run_scenario"]
+
+
+class UnstableGainsWarning(UserWarning):
+    """A controller's automatic gains are not stable on the linear model of the run (a joint
+    with no stable window of M̄, or an unstable coupled loop) and no remedy of the tuner
+    helped: the line names the joint, the numbers and what would fix it."""
+
+
+class TuningNotice(UserWarning):
+    """The tuner needed a remedy (another estimator form, lower gains, a lower bandwidth) to
+    find stable automatic gains; the line says which."""
 
 NUMBER = "number"
 NUMBERS = "number or list of numbers"
@@ -114,11 +129,14 @@ _TOP = {
     "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
     "record_every": (NUMBER, False),
     "report": (TABLE, False), "integrator": (TABLE, False), "tde": (TABLE, False),
+    "inertia": (TABLE, False),
 }
 #: ``[tde]``: the one estimator every TDE-based controller uses (keys of
 #: :data:`cdm_arm.control.tde.TDE_KEYS`).
 _TDE = {"delay_steps": (NUMBER, False), "averaged": (BOOLEAN, False),
         "filter_hz": (NUMBER, False), "startup": (NUMBER, False)}
+_INERTIA = {"repair": (NUMBER, False), "from_geometry": (BOOLEAN, False),
+            "density": (NUMBER, False)}
 _INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
                "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
 _REPORT = {"paper_claims": (BOOLEAN, False)}
@@ -190,6 +208,8 @@ class Scenario:
     _tuning_cache: dict[str, Tuning | None] = field(default_factory=dict, repr=False,
                                                     compare=False)
     _run_cache: list[RunModel] = field(default_factory=list, repr=False, compare=False)
+    _gap_cache: dict[str, GapReport] = field(default_factory=dict, repr=False, compare=False)
+    _warned: set[str] = field(default_factory=set, repr=False, compare=False)
 
     def __repr__(self) -> str:
         """One line: name, arm, timing, controllers, file (``data`` holds the full tables)."""
@@ -204,10 +224,33 @@ class Scenario:
         """Load the arm (cached: every controller of a compare shares it)."""
         if not self._arm_cache:
             try:
-                self._arm_cache.append(load_arm(self.arm, self.transmission))
+                arm = load_arm(self.arm, self.transmission, inertia=self.inertia_options())
             except ModelError as exc:
                 raise ScenarioError(str(exc), source=self.source, key="arm") from exc
+            if arm.transmission.source == "default":
+                # The default rule at the largest link inertia of the run's poses, not at the
+                # neutral pose (an arm upright at q = 0 folds during the move).
+                n = arm.n_joints
+                poses = move_poses(self.build_reference(n), self.initial_position(n))
+                arm = arm.with_transmission(Transmission.default_for(
+                    arm.joint_names, inertia_over(arm, poses)[1],
+                    source="default (rule at the largest M_ii over the scenario's poses)"))
+            self._arm_cache.append(arm)
         return self._arm_cache[0]
+
+    def inertia_options(self) -> InertiaOptions:
+        """The [inertia] table: how link inertias are made physical
+        (:class:`~cdm_arm.link_inertia.InertiaOptions`)."""
+        table = self.data.get("inertia", {})
+        try:
+            return InertiaOptions(**{k: v for k, v in (
+                ("repair", table.get("repair")), ("from_geometry", table.get("from_geometry")),
+                ("density", table.get("density"))) if v is not None})
+        except ModelError as exc:
+            key = {"repair_inertia": "repair", "inertia_from_geometry": "from_geometry"}.get(
+                exc.field, exc.field)
+            raise ScenarioError(str(exc).rsplit(": ", 1)[-1], source=self.source,
+                                key=f"inertia.{key}", value=exc.value) from None
 
     def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
         arr = np.asarray(value, dtype=float) * scale
@@ -424,11 +467,37 @@ class Scenario:
             else:
                 key = f"controllers.{name}" if name in table else "controller"
                 try:
-                    self._tuning_cache[name] = tune(kind, self.run_model(), gains)
+                    report = tune_without_gaps(kind, self.run_model(), gains)
                 except ScenarioError as exc:
                     raise ScenarioError(exc.reason, source=self.source,
                                         key=f"{key}.{exc.key}", value=exc.value) from None
+                self._gap_cache[name] = report
+                self._tuning_cache[name] = report.tuning
         return self._tuning_cache[name]
+
+    def gain_report(self, name: str) -> GapReport | None:
+        """Whether the automatic gains of controller label ``name`` are stable, the remedy
+        the tuner applied and the problems left (:mod:`cdm_arm.gain_gaps`); ``None`` when the
+        file pins every tunable gain."""
+        self.tuning(name)
+        return self._gap_cache.get(name)
+
+    def warn_unstable_gains(self, names: list[str] | None = None) -> None:
+        """Warn (:class:`UnstableGainsWarning`, once per controller) for each controller
+        whose automatic gains needed a remedy or have none stable: before any run, so that
+        ``run``, ``compare`` and ``sweep`` say it first."""
+        for name in self.controller_names() if names is None else names:
+            report = self.gain_report(name)
+            if report is None or name in self._warned:
+                continue
+            self._warned.add(name)
+            where = f"{self.source}: " if self.source is not None else ""
+            for line in report.problems:
+                warnings.warn(f"{where}{name}: {line}", UnstableGainsWarning, stacklevel=2)
+            if report.remedy is not None:
+                warnings.warn(f"{where}{name}: the first automatic gains were not stable "
+                              f"(coupled loop or an empty window); the tuner used "
+                              f"{report.remedy}", TuningNotice, stacklevel=2)
 
     def run_model(self) -> RunModel:
         """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached)."""
@@ -437,7 +506,8 @@ class Scenario:
             n = arm.n_joints
             self._run_cache.append(RunModel.of(arm, self.build_reference(n),
                                                self.build_envelope(n), self.duration,
-                                               self.control_period))
+                                               self.control_period,
+                                               q0=self.initial_position(n)))
         return self._run_cache[0]
 
     def check_gains(self, name: str) -> tuple[Tuning, list[str]]:
@@ -449,7 +519,12 @@ class Scenario:
             kind, gains = self.controller_gains(name)
             tuning = evaluate(kind, self.run_model(), gains)
         run = self.run_model()
-        problems = tuning.problems(self.control_period)
+        report = self.gain_report(name)
+        problems = list(report.problems) if report is not None and report.problems else \
+            tuning.problems(self.control_period)
+        if report is not None and report.remedy is not None:
+            problems.append(f"the first automatic gains were not stable; the tuner used "
+                            f"{report.remedy}")
         dist = self.build_disturbance(run.n)
         if isinstance(dist, CosineDisturbance):
             problems += disturbance_problems(tuning, run, dist.amplitude, dist.omega)
@@ -786,6 +861,8 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         _check_table(data["integrator"], _INTEGRATOR, "integrator.", source)
     if "tde" in data:
         _check_table(data["tde"], _TDE, "tde.", source)
+    if "inertia" in data:
+        _check_table(data["inertia"], _INERTIA, "inertia.", source)
     duration = float(data["duration"])
     dt = float(data.get("control_period", 1e-3))
     if not (math.isfinite(duration) and duration > 0):
@@ -867,6 +944,8 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
         extra["record_every"] = every
     inputs = scenario.simulation_inputs(controller)
     scenario.check_memory(inputs["arm"].n_joints, every)
+    scenario.warn_unstable_gains([controller])
+    report = scenario.gain_report(controller)
     if engine == "fast":
         from ..engine import simulate_fast as run
     else:
@@ -878,6 +957,8 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
                   "scenario_file": str(scenario.source) if scenario.source else None,
                   "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
                   "gains_auto": _tuning_meta(scenario.tuning(controller)),
+                  "gains_stability": None if report is None else report.describe(),
+                  "arm_inertia": dataclasses.asdict(scenario.inertia_options()),
                   "convergence_threshold": scenario.convergence_threshold,
                   "reference_settles_at": scenario.settles_at(),
                   "envelope": inputs["envelope"].describe(),

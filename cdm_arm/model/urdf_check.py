@@ -15,6 +15,7 @@ its moving parent, so it is not refused here.
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,8 @@ from xml.parsers import expat
 from ..errors import ModelError
 from ..names import BadName, check_text, shorten
 
-__all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "resolve_mesh"]
+__all__ = ["JointInfo", "UrdfSummary", "check_urdf_text", "missing_meshes", "parse_urdf_xml",
+           "resolve_mesh"]
 
 _JOINT_TYPES = {"revolute", "continuous", "prismatic", "fixed", "floating", "planar"}
 
@@ -58,6 +60,9 @@ class UrdfSummary:
         joint_types: ``{joint_name: type}``.
         joints: ``{joint_name: JointInfo}``, in file order.
         root_link: Name of the tree's root link.
+        notices: One line per leniency of the XML reading (:func:`parse_urdf_xml`).
+        inertials: ``{link: (mass [kg], (ixx, ixy, ixz, iyy, iyz, izz) [kg·m²])}`` as the
+            file writes them, ``None`` for a link without ``<inertial>``.
     """
 
     robot_name: str
@@ -65,6 +70,8 @@ class UrdfSummary:
     joint_types: dict[str, str] = field(default_factory=dict)
     joints: dict[str, JointInfo] = field(default_factory=dict)
     root_link: str = ""
+    notices: tuple[str, ...] = ()
+    inertials: dict[str, tuple[float, tuple[float, ...]] | None] = field(default_factory=dict)
 
     def children_of(self, joint: str) -> list[str]:
         """Joints whose parent link is the child link of ``joint``."""
@@ -133,6 +140,17 @@ def _check_inertial(link: ET.Element, name: str, source: object) -> None:
             )
 
 
+def _inertial_of(link: ET.Element) -> tuple[float, tuple[float, ...]] | None:
+    """(mass, six inertia entries) of a checked link's ``<inertial>``, ``None`` without one."""
+    inertial = link.find("inertial")
+    if inertial is None:
+        return None
+    inertia = inertial.find("inertia")
+    return (float(inertial.find("mass").get("value")),  # type: ignore[union-attr]
+            tuple(float(inertia.get(k, "0")) for k in  # type: ignore[union-attr]
+                  ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")))
+
+
 class _StopParsing(Exception):
     pass
 
@@ -176,17 +194,100 @@ def _check_name(name: str | None, element: str, source: object, optional: bool =
                          value=shorten(name)) from None
 
 
+#: Entity references XML predefines (any other, without a DTD, is text to tinyxml2).
+_PREDEFINED = re.compile(r"&(?!(?:amp|lt|gt|quot|apos|#[0-9]+|#x[0-9a-fA-F]+);)")
+
+
+def _expat_tree(data: bytes) -> tuple[ET.Element, dict[str, int], set[str]]:
+    """Parse with expat without namespace processing: the tree, the prefixes used (with the
+    first line of each) and the prefixes declared (``xmlns:p``)."""
+    builder = ET.TreeBuilder()
+    parser = expat.ParserCreate()  # no namespace_separator: prefixes stay part of the names
+    parser.buffer_text = True
+    used: dict[str, int] = {}
+    declared: set[str] = set()
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        for key in (name, *attrs):
+            head, sep, _ = key.partition(":")
+            if sep and head not in ("xml", "xmlns"):
+                used.setdefault(head, parser.CurrentLineNumber)
+        declared.update(k.split(":", 1)[1] for k in attrs if k.startswith("xmlns:"))
+        builder.start(name, attrs)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = builder.end
+    parser.CharacterDataHandler = builder.data
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        exc.byte_index = parser.ErrorByteIndex  # type: ignore[attr-defined]
+        raise
+    return builder.close(), used, declared
+
+
+def parse_urdf_xml(text: str, source: object) -> tuple[ET.Element, tuple[str, ...]]:
+    """The element tree of URDF text, read as urdfdom's parser (tinyxml2) reads it, and one
+    notice per leniency used.
+
+    tinyxml2 does not process XML namespaces: ``<drake:acceleration>`` or
+    ``gazebo:reference="x"`` are plain names to it, declared or not (vendor files carry
+    simulator extensions, often without their ``xmlns:`` declaration). This parser is expat
+    without namespace processing, so such names are kept as written (a notice names the
+    undeclared prefixes). What else tinyxml2 takes and urdfdom then reads, this reads the same
+    way, each with a notice: whitespace or a byte-order mark before the XML declaration
+    (skipped); a ``&`` that starts no predefined entity (``&nbsp;``, ``A & B``: text, as
+    written); anything after the root element (urdfdom reads the first ``<robot>``: ignored).
+    Other XML that is not well-formed (an unclosed or mismatched tag, a duplicate attribute,
+    ``<`` in an attribute) is refused with the line and column of the first problem.
+    """
+    notices: list[str] = []
+    stripped = text.lstrip("\ufeff \t\r\n")
+    if stripped.startswith("<?xml") and len(stripped) != len(text):
+        notices.append(f"skipped {len(text) - len(stripped)} character(s) of whitespace before "
+                       "the XML declaration (as urdfdom does)")
+        text = stripped
+    data = text.encode("utf-8")
+    first: expat.ExpatError | None = None
+    fixed: set[int] = set()
+    while True:
+        try:
+            root, used, declared = _expat_tree(data)
+            break
+        except expat.ExpatError as exc:
+            first = first or exc
+            code = exc.code
+            if code == expat.errors.codes[expat.errors.XML_ERROR_JUNK_AFTER_DOC_ELEMENT] \
+                    and code not in fixed:
+                fixed.add(code)
+                notices.append(f"ignored what follows the root element from line {exc.lineno}, "
+                               "column " f"{exc.offset + 1} (urdfdom reads the first <robot>)")
+                data = data[:exc.byte_index]  # type: ignore[attr-defined]
+                continue
+            escaped = _PREDEFINED.sub("&amp;", data.decode("utf-8"))
+            if "&" not in fixed and escaped.encode("utf-8") != data:
+                fixed.add("&")  # type: ignore[arg-type]
+                notices.append(f"read '&' that starts no XML entity as text, as urdfdom does "
+                               f"(first at line {exc.lineno})")
+                data = escaped.encode("utf-8")
+                continue
+            reason = expat.errors.messages[first.code]
+            raise ModelError(
+                f"malformed XML at line {first.lineno}, column {first.offset + 1}: {reason}",
+                source=source,
+            ) from None
+    undeclared = {p: line for p, line in used.items() if p not in declared}
+    if undeclared:
+        listed = ", ".join(f"'{p}:' (line {line})" for p, line in undeclared.items())
+        notices.append(f"undeclared XML namespace prefix(es) {listed}: read as plain names, "
+                       "as urdfdom does (no xmlns declaration needed)")
+    return root, tuple(notices)
+
+
 def check_urdf_text(text: str, source: object) -> UrdfSummary:
     """Check URDF text; raise :class:`ModelError` naming ``source`` on the first problem."""
     _refuse_dtd(text, source)
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        line, col = exc.position
-        reason = str(exc).split(":", 1)[0]  # expat's message, without its own position
-        raise ModelError(
-            f"malformed XML at line {line}, column {col}: {reason}", source=source
-        ) from None
+    root, xml_notices = parse_urdf_xml(text, source)
     if root.tag != "robot":
         raise ModelError(
             f"not a URDF: the root element is <{root.tag}>, not <robot>", source=source
@@ -323,6 +424,8 @@ def check_urdf_text(text: str, source: object) -> UrdfSummary:
         joint_types={name: j.type for name, j in joints.items()},
         joints=joints,
         root_link=roots[0],
+        notices=xml_notices,
+        inertials={name: _inertial_of(link) for name, link in links.items()},
     )
 
 

@@ -155,9 +155,21 @@ class OuterLoop:
     label: str = ""
 
 
-def _filter_gain(dt: float, filter_hz: float | None) -> float:
-    """a of â += a (raw − â), as in :class:`~cdm_arm.control.tde.TimeDelayEstimator`."""
-    return 1.0 if filter_hz is None else dt / (1.0 / (2 * math.pi * filter_hz) + dt)
+def _filter_gain(dt: float, filter_hz: Any) -> Any:
+    """a of â += a (raw − â), as in :class:`~cdm_arm.control.tde.TimeDelayEstimator` (one
+    cut-off [Hz] or one per joint: a number or an array)."""
+    if filter_hz is None:
+        return 1.0
+    return dt / (1.0 / (2 * math.pi * np.asarray(filter_hz, dtype=float)) + dt)
+
+
+def _joint_filter(filter_hz: Any, idx: int | Sequence[int]) -> Any:
+    """The TDE filter cut-off of joint ``idx`` (or of the joints ``idx``): ``None``, one
+    number for every joint, or the entries of a per-joint list."""
+    if filter_hz is None or np.ndim(filter_hz) == 0:
+        return filter_hz
+    arr = np.asarray(filter_hz, dtype=float)
+    return float(arr[idx]) if isinstance(idx, int | np.integer) else arr[list(idx)]
 
 
 def closed_loop_matrix(model: JointModel, M_bar: Any, outer: OuterLoop, dt: float,
@@ -177,7 +189,7 @@ def closed_loop_matrix(model: JointModel, M_bar: Any, outer: OuterLoop, dt: floa
     diag = [np.diag(np.broadcast_to(np.asarray(v, dtype=float), (n,)))
             for v in (outer.kp, outer.kd, outer.ki_e, outer.ki_d)]
     Kp, Kd, Kie, Kid = diag
-    a = _filter_gain(dt, filter_hz)
+    a = np.broadcast_to(_filter_gain(dt, filter_hz), (n,))[:, None]
     ix = slice(0, 4 * n)
     off = 4 * n
     iqh = [slice(off + i * n, off + (i + 1) * n) for i in range(L + 1)]
@@ -349,11 +361,11 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         return [OuterLoop(_arr(gains, "Kp", n), _arr(gains, "Kd", n), label="tdc")]
     if kind in ("astmftsm", "astmftsm_robust"):
         k3, varpi = _arr(gains, "k3", n), _arr(gains, "varpi", n)
-        mu, k1_0, eta_q = (float(gains[k]) for k in ("mu", "k1_init", "eta_q"))
+        mu, k1_0, eta_q = (_arr(gains, k, n) for k in ("mu", "k1_init", "eta_q"))
         if gains.get("k1_max") is not None:  # the robust variant's ceiling
-            k1_0 = min(k1_0, float(gains["k1_max"]))
+            k1_0 = np.minimum(k1_0, _arr(gains, "k1_max", n))
         out = []
-        for k1, label in ((mu, "k1 = mu"), (max(k1_0, mu), "k1 = k1_init")):
+        for k1, label in ((mu, "k1 = mu"), (np.maximum(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
             out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, g2 / varpi, g2, label))
@@ -361,11 +373,11 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
     if kind == "nftsm":
         k1, k2 = _arr(gains, "k1", n), _arr(gains, "k2", n)
         alpha, Delta = _arr(gains, "alpha", n), _arr(gains, "Delta", n)
-        theta = float(gains["theta"])
+        theta = _arr(gains, "theta", n)
         lam = k1 + k2 * (2 - alpha) * Delta ** (alpha - 1)
         out = []
         for key in ("rho1_min", "rho1_max"):
-            rho1 = float(gains[key])
+            rho1 = _arr(gains, key, n)
             g1 = rho1 * sq
             g2 = (2 * theta * rho1 + 4 * theta**2) * sg
             out.append(OuterLoop(g1 * lam, lam + g1, g2 * lam, g2, f"rho1 = {key}"))
@@ -421,7 +433,8 @@ def joint_windows(names: Sequence[str], J: np.ndarray, m_range: np.ndarray, k_s:
             one = _joint_loop(loop, i)
             for m in sorted(set(ms)):
                 model = JointModel.single(J[i], m, k_s[i], d_s[i], d_m[i], f_v[i])
-                w = stable_window(model, one, dt, delay, filter_hz, averaged=averaged)
+                w = stable_window(model, one, dt, delay, _joint_filter(filter_hz, i),
+                                  averaged=averaged)
                 label = f"{loop.label}, m = {m:.3g}" if loop.label else f"m = {m:.3g}"
                 cases[label] = w
                 if w is None:
@@ -541,7 +554,8 @@ class RunModel:
                              self.m_range[idx], self.k_s[idx], self.d_s[idx],
                              self.d_m[idx],
                              self.f_v[idx], [_joint_subset(loop, idx) for loop in loops],
-                             self.dt, _delay(gains), gains.get("tde_filter_hz"),
+                             self.dt, _delay(gains),
+                             _joint_filter(gains.get("tde_filter_hz"), idx),
                              bool(gains.get("tde_averaged", False)))
 
     def _pose(self, k: int) -> tuple[JointModel, tuple]:
@@ -583,7 +597,8 @@ class RunModel:
                     model = JointModel.single(self.J[i], m, self.k_s[i], self.d_s[i],
                                               self.d_m[i], self.f_v[i])
                     A, E, C = closed_loop_matrix(model, Mb[i], one, self.dt, _delay(gains),
-                                                 gains.get("tde_filter_hz"), None,
+                                                 _joint_filter(gains.get("tde_filter_hz"), i),
+                                                 None,
                                                  bool(gains.get("tde_averaged", False)))
                     if spectral_radius(A) >= _STABLE:
                         out[i] = np.inf
@@ -705,12 +720,18 @@ def _candidates(kind: str, auto: set[str], given: Mapping[str, Any]) -> list[dic
     """Gain overrides to try, most aggressive first (only the gains in ``auto``)."""
     out: list[dict[str, Any]] = []
     if kind in ("astmftsm", "astmftsm_robust") and auto & {"k1_init", "k3"}:
+        # k1(0) never below its floor μ, never above the robust law's ceiling k1_max.
+        floor = float(np.max(given.get("mu", 0.0)))
+        top = given.get("k1_max")
+        top = math.inf if top is None else float(np.min(top))
         for k1, k3 in _MFTSM_CANDIDATES:
+            k1 = min(max(k1, floor), top)
             c = {k: v for k, v in (("k1_init", k1), ("k3", k3)) if k in auto}
             if c not in out:
                 out.append(c)
     elif kind == "nftsm" and auto & {"rho1_max"}:
-        floor = float(given["rho1_min"])  # ρ1max never below ρ1min
+        # ρ1max never below ρ1min nor ρ1(0).
+        floor = float(max(np.max(given["rho1_min"]), np.max(given.get("rho1_init", 0.0))))
         for r in _NFTSM_CANDIDATES:
             c = {"rho1_max": max(r, floor)}
             if c not in out:
@@ -750,7 +771,7 @@ def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) 
     loops = outer_loops(kind, gains, run.n, run.amplitude)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
-                       _delay(gains), gains.get("tde_filter_hz"),
+                       _delay(gains), _joint_filter(gains.get("tde_filter_hz"), i),
                        bool(gains.get("tde_averaged", False)))
                for loop in loops for m in run.m_range[i]]
     grid = (run.J[i] + run.m_range[i, 0]) * np.geomspace(*_SCAN, 60)

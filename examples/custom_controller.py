@@ -50,7 +50,7 @@ def pd_tde_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     tp = tde_param_size(n)
     for j in range(n):
         e, de = q[j] - ref[0, j], dq[j] - ref[1, j]
-        Kp, Kd, M_bar = P[tp + j], P[tp + n + j], P[tp - n + j]  # M̄ ends the TDE block
+        Kp, Kd, M_bar = P[tp + j], P[tp + n + j], P[tp - n + j]  # M̄ ends the TDE block (any n)
         tau[j] = M_bar * (ref[2, j] - Kd * de - Kp * e) + X[n + j]
         diag[0, j] = de + Kd * e  # recorded as S
         diag[1, j] = 0.0  # no adaptive gain

@@ -165,7 +165,8 @@ def test_gains_checked() -> None:
     make_controller("astmftsm_robust", 2, 1e-3, {"k3": [8.0, 4.0], "decoupled": True})
     with pytest.raises(ScenarioError, match="k1_max"):
         make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": -1.0})
-    assert make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": math.inf}).P[-4] == math.inf
+    unbounded = make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": math.inf})
+    assert np.all(unbounded.k1_max == math.inf) and np.all(unbounded.P[-6:-4] == math.inf)
     with pytest.raises(ScenarioError, match="barrier"):
         make_controller("astmftsm", 2, 1e-3, {"barrier": "no"})
 

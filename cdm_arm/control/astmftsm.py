@@ -29,6 +29,7 @@ import numba as nb
 import numpy as np
 
 from ..envelope import barrier_terms
+from ..errors import ScenarioError
 from .base import Gains, per_joint
 from .law import CompiledController
 from .tde import (
@@ -42,7 +43,7 @@ from .tde import (
 )
 
 __all__ = ["AstMftsmGains", "AstMftsm", "xi1", "xi2", "xi_terms", "astmftsm_law",
-           "BARRIER_CLAMP", "sign"]
+           "BARRIER_CLAMP", "sign", "ADAPTATION", "adaptation_gains"]
 
 #: Fraction of the envelope a measured error is clamped to before the barrier transform.
 BARRIER_CLAMP = 0.999
@@ -93,6 +94,24 @@ class AstMftsmGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
+#: The gains of the adaptive law (27), one number or one per joint each.
+ADAPTATION = ("k1_rate", "epsilon", "eta_q", "mu", "k1_init")
+
+
+def adaptation_gains(g: AstMftsmGains, n: int) -> dict[str, np.ndarray]:
+    """The adaptive law's gains (:data:`ADAPTATION`) as arrays of shape ``(n,)``; μ (the floor
+    of k1) must not exceed k1(0) on any joint (SPEC section 5: k1 starts above its floor)."""
+    out = {name: per_joint(getattr(g, name), n, name) for name in ADAPTATION}
+    above = np.flatnonzero(out["mu"] > out["k1_init"])
+    if above.size:
+        j = int(above[0])
+        raise ScenarioError(
+            f"mu = {out['mu'][j]:g} (the floor of k1) is above k1_init = "
+            f"{out['k1_init'][j]:g} (joint {j}): k1 would start below its floor",
+            key="mu", value=getattr(g, "mu"))
+    return out
+
+
 @nb.njit(cache=True, inline="always")
 def sign(x):
     """sign(x) with sign(0) = 0 and sign(nan) = nan (as ``numpy.sign``)."""
@@ -136,7 +155,7 @@ def xi2(S: np.ndarray, k3: np.ndarray, decoupled: bool = False) -> np.ndarray:
     return _xi(np.asarray(S, dtype=float), np.asarray(k3, dtype=float), decoupled)[1]
 
 
-# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ (n each), then k̄1, ε, η_q, μ, decoupled,
+# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃, k̄1, ε, η_q, μ (n each), then decoupled,
 # barrier.
 # State after the TDE block: z (n), k1 (n).
 @nb.njit(cache=True)
@@ -147,10 +166,12 @@ def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     k3 = P[tp:tp + n]
     varpi = P[tp + n:tp + 2 * n]
     alpha = P[tp + 2 * n:tp + 3 * n]
-    k1_rate, eps, eta_q, mu = P[tp + 3 * n], P[tp + 3 * n + 1], P[tp + 3 * n + 2], \
-        P[tp + 3 * n + 3]
-    decoupled = P[tp + 3 * n + 4] != 0.0
-    barrier = P[tp + 3 * n + 5] != 0.0
+    k1_rate = P[tp + 3 * n:tp + 4 * n]
+    eps = P[tp + 4 * n:tp + 5 * n]
+    eta_q = P[tp + 5 * n:tp + 6 * n]
+    mu = P[tp + 6 * n:tp + 7 * n]
+    decoupled = P[tp + 7 * n] != 0.0
+    barrier = P[tp + 7 * n + 1] != 0.0
     ts = tde_state_size(n, int(P[0]))
     fhat = X[n:2 * n]
     z = X[ts:ts + n]
@@ -178,9 +199,9 @@ def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         x1, x2 = xi_terms(S[j], nrm, k3[j])
         k1j = k1[j]
         tau[j] = (-beta1 - k1j * x1 + z[j]) / alpha[j]
-        k2 = eta_q * k1j
+        k2 = eta_q[j] * k1j
         z[j] = z[j] - dt * k2 * x2
-        k1dot = k1_rate * nrm * sign(nrm - eps) if k1j > mu else mu
+        k1dot = k1_rate[j] * nrm * sign(nrm - eps[j]) if k1j > mu[j] else mu[j]
         diag[1, j] = k1j
         k1[j] = k1j + dt * k1dot
     tde_record(P, X, tau)
@@ -207,6 +228,7 @@ class AstMftsm(CompiledController):
         self.M_bar = per_joint(g.M_bar, n, "M_bar")
         self.k3 = per_joint(g.k3, n, "k3")
         self.varpi = per_joint(g.varpi, n, "varpi")
+        self.adaptation = adaptation_gains(g, n)
         self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
                                     g.tde_delay_steps, g.tde_averaged)
         self.delay_steps = int(g.tde_delay_steps)
@@ -214,14 +236,15 @@ class AstMftsm(CompiledController):
 
     def params(self) -> np.ndarray:
         g = self.gains
+        a = self.adaptation
         return np.concatenate([
             self.tde_block, self.k3, self.varpi, self.varpi / self.M_bar,
-            [float(g.k1_rate), float(g.epsilon), float(g.eta_q), float(g.mu),
-             float(bool(g.decoupled)), float(bool(g.barrier))]])
+            a["k1_rate"], a["epsilon"], a["eta_q"], a["mu"],
+            [float(bool(g.decoupled)), float(bool(g.barrier))]])
 
     def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
         z = np.zeros(self.n)
-        k1 = np.full(self.n, float(self.gains.k1_init))
+        k1 = self.adaptation["k1_init"].copy()
         return np.concatenate([tde_state(self.n, self.delay_steps, q0, tau0), z, k1])
 
     @property

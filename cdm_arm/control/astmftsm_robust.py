@@ -93,7 +93,7 @@ import numpy as np
 
 from ..envelope import barrier_terms
 from ..errors import ScenarioError
-from .astmftsm import BARRIER_CLAMP, AstMftsmGains, sign, xi_terms
+from .astmftsm import BARRIER_CLAMP, AstMftsmGains, adaptation_gains, sign, xi_terms
 from .base import per_joint
 from .law import CompiledController
 from .tde import (
@@ -191,8 +191,8 @@ def _explicit_realizable(u, k1, k3, decoupled, S_out):
         S_out[j] = (u[j] / m if m > 0.0 else 0.0) * r * r
 
 
-# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ (n each), then k̄1, ε, η_q, μ, decoupled,
-# k1_max (inf: none), barrier, implicit, conditioned.
+# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃, k̄1, ε, η_q, μ, k1_max (inf: none) (n
+# each), then decoupled, barrier, implicit, conditioned (offsets: _flags).
 # State after the TDE block: z (n), k1 (n), then for the conditioning: z_k (n), β1 (n),
 # k1 used (n), and the control period h (1).
 @nb.njit(cache=True)
@@ -203,12 +203,15 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     k3 = P[tp:tp + n]
     varpi = P[tp + n:tp + 2 * n]
     alpha = P[tp + 2 * n:tp + 3 * n]
-    o = tp + 3 * n
-    k1_rate, eps, eta_q, mu = P[o], P[o + 1], P[o + 2], P[o + 3]
-    decoupled = P[o + 4] != 0.0
-    k1_max = P[o + 5]
-    barrier = P[o + 6] != 0.0
-    implicit = P[o + 7] != 0.0
+    k1_rate = P[tp + 3 * n:tp + 4 * n]
+    eps = P[tp + 4 * n:tp + 5 * n]
+    eta_q = P[tp + 5 * n:tp + 6 * n]
+    mu = P[tp + 6 * n:tp + 7 * n]
+    k1_max = P[tp + 7 * n:tp + 8 * n]
+    o = _flags(n)
+    decoupled = P[o] != 0.0
+    barrier = P[o + 1] != 0.0
+    implicit = P[o + 2] != 0.0
     ts = tde_state_size(n, int(P[0]))
     fhat = X[n:2 * n]
     z = X[ts:ts + n]
@@ -256,10 +259,16 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     for j in range(n):
         nrm = abs(S[j]) if decoupled else total
         k1j = k1_used[j]
-        k1dot = k1_rate * nrm * sign(nrm - eps) if k1j > mu else mu
+        k1dot = k1_rate[j] * nrm * sign(nrm - eps[j]) if k1j > mu[j] else mu[j]
         diag[1, j] = k1j
-        k1[j] = min(k1j + dt * k1dot, k1_max)
+        k1[j] = min(k1j + dt * k1dot, k1_max[j])
     _record(P, X, tau)
+
+
+@nb.njit(cache=True, inline="always")
+def _flags(n):
+    """Offset of the switches (decoupled, barrier, implicit, conditioned) in ``P``."""
+    return tde_param_size(n) + 8 * n
 
 
 @nb.njit(cache=True)
@@ -283,8 +292,8 @@ def astmftsm_robust_applied(P, X, tau):
     L = int(P[0])
     th = 2 * n + (L + 1) * n
     tp = tde_param_size(n)
-    o = tp + 3 * n
-    conditioned = P[o + 8] != 0.0
+    o = _flags(n)
+    conditioned = P[o + 3] != 0.0
     differs = False
     for j in range(n):
         if tau[j] != X[th + j]:
@@ -294,9 +303,9 @@ def astmftsm_robust_applied(P, X, tau):
         return
     k3 = P[tp:tp + n]
     alpha = P[tp + 2 * n:tp + 3 * n]
-    eta_q = P[o + 2]
-    decoupled = P[o + 4] != 0.0
-    implicit = P[o + 7] != 0.0
+    eta_q = P[tp + 5 * n:tp + 6 * n]
+    decoupled = P[o] != 0.0
+    implicit = P[o + 2] != 0.0
     ts = tde_state_size(n, L)
     z = X[ts:ts + n]
     z_k = X[ts + 2 * n:ts + 3 * n]
@@ -340,10 +349,24 @@ class AstMftsmRobust(CompiledController):
             raise ScenarioError("the implicit multivariable form needs one k3 for every "
                                 "joint (or decoupled = true, or implicit = false)", key="k3",
                                 value=self.k3.tolist())
-        for name in ("k1_rate", "epsilon", "eta_q", "mu", "k1_init", "k1_max"):
-            if np.ndim(getattr(g, name)) != 0:
-                raise ScenarioError("takes one value for every joint", key=name,
-                                    value=getattr(g, name))
+        self.adaptation = adaptation_gains(g, n)
+        self.k1_max = (np.full(n, math.inf) if g.k1_max is None
+                       else per_joint(g.k1_max, n, "k1_max"))
+        below = np.flatnonzero(self.k1_max < self.adaptation["k1_init"])
+        if below.size:
+            j = int(below[0])
+            raise ScenarioError(
+                f"k1_max = {self.k1_max[j]:g} is below k1_init = "
+                f"{self.adaptation['k1_init'][j]:g} (joint {j}): the ceiling would override "
+                "the initial gain; raise k1_max or lower k1_init", key="k1_max",
+                value=g.k1_max)
+        if g.implicit and not g.decoupled:
+            for name, v in (*self.adaptation.items(), ("k1_max", self.k1_max)):
+                if np.any(v != v[0]):
+                    raise ScenarioError(
+                        "the implicit multivariable form has one adaptive gain k1 for every "
+                        f"joint: {name} must be the same on every joint (or decoupled = "
+                        "true, or implicit = false)", key=name, value=v.tolist())
         self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
                                     g.tde_delay_steps, g.tde_averaged)
         self.delay_steps = int(g.tde_delay_steps)
@@ -351,21 +374,19 @@ class AstMftsmRobust(CompiledController):
 
     def params(self) -> np.ndarray:
         g = self.gains
-        k1_max = math.inf if g.k1_max is None else float(g.k1_max)
+        a = self.adaptation
         return np.concatenate([
             self.tde_block, self.k3, self.varpi, self.varpi / self.M_bar,
-            [float(g.k1_rate), float(g.epsilon), float(g.eta_q), float(g.mu),
-             float(bool(g.decoupled)), k1_max, float(bool(g.barrier)),
-             float(bool(g.implicit)), float(bool(g.conditioned))]])
+            a["k1_rate"], a["epsilon"], a["eta_q"], a["mu"], self.k1_max,
+            [float(bool(g.decoupled)), float(bool(g.barrier)), float(bool(g.implicit)),
+             float(bool(g.conditioned))]])
 
     def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
         n = self.n
-        k1_0 = float(self.gains.k1_init)
-        if self.gains.k1_max is not None:
-            k1_0 = min(k1_0, float(self.gains.k1_max))
+        k1_0 = self.adaptation["k1_init"]
         # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
         return np.concatenate([tde_state(n, self.delay_steps, q0, tau0), np.zeros(n),
-                               np.full(n, k1_0), np.zeros(3 * n), [self.dt]])
+                               k1_0, np.zeros(3 * n), [self.dt]])
 
     @property
     def z(self) -> np.ndarray:
@@ -385,7 +406,14 @@ def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 
     """The largest k1 at which the linearised explicit law (:func:`cdm_arm.tuning.outer_loops`
     with k1 held) is stable on every joint and inertia of ``run`` (a
     :class:`cdm_arm.tuning.RunModel`) at the given M̃ and TDE form; 0 if none is."""
-    from ..tuning import JointModel, _delay, _joint_loop, closed_loop_matrix, outer_loops
+    from ..tuning import (
+        JointModel,
+        _delay,
+        _joint_filter,
+        _joint_loop,
+        closed_loop_matrix,
+        outer_loops,
+    )
     from ..tuning import spectral_radius as rho
 
     g = {**AstMftsmGains().as_dict(), **dict(gains or {})}
@@ -399,7 +427,7 @@ def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 
                 model = JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                           run.f_v[i])
                 A, _, _ = closed_loop_matrix(model, Mb[i], _joint_loop(loop, i), run.dt,
-                                             _delay(g), g.get("tde_filter_hz"),
+                                             _delay(g), _joint_filter(g.get("tde_filter_hz"), i),
                                              averaged=bool(g.get("tde_averaged")))
                 if rho(A) >= 1.0 - 1e-12:
                     return False

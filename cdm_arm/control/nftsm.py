@@ -28,7 +28,6 @@ from .astmftsm import sign
 from .base import Gains, per_joint
 from .law import CompiledController
 from .tde import (
-    TDE_P0,
     tde_applied,
     tde_estimate,
     tde_param_size,
@@ -39,6 +38,9 @@ from .tde import (
 )
 
 __all__ = ["NftsmGains", "Nftsm", "nftsm_law"]
+
+#: The gains of the adaptation of ρ1, one number or one per joint each.
+_PER_JOINT = ("theta", "omega", "mu", "eta", "rho1_min", "rho1_max", "rho1_init")
 
 
 @dataclass(frozen=True)
@@ -79,8 +81,8 @@ class NftsmGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
-# Parameters after the TDE block: k1, k2, α, Δ, r1, r2 (n each), then θ, ω, μ, η, ρ1min,
-# ρ1max, 4θ². State after the TDE block: v (n), ρ1 (n).
+# Parameters after the TDE block: k1, k2, α, Δ, r1, r2, θ, ω, μ, η, ρ1min, ρ1max, 4θ² (n
+# each). State after the TDE block: v (n), ρ1 (n).
 @nb.njit(cache=True)
 def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envelope
     """One sample of AST-NFTSM (the module docstring's equations, in their order)."""
@@ -93,8 +95,10 @@ def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no env
     r1 = P[tp + 4 * n:tp + 5 * n]
     r2 = P[tp + 5 * n:tp + 6 * n]
     o = tp + 6 * n
-    theta, omega, mu, eta = P[o], P[o + 1], P[o + 2], P[o + 3]
-    rho1_min, rho1_max, c4 = P[o + 4], P[o + 5], P[o + 6]
+    theta, omega = P[o:o + n], P[o + n:o + 2 * n]
+    mu, eta = P[o + 2 * n:o + 3 * n], P[o + 3 * n:o + 4 * n]
+    rho1_min, rho1_max = P[o + 4 * n:o + 5 * n], P[o + 5 * n:o + 6 * n]
+    c4 = P[o + 6 * n:o + 7 * n]
     ts = tde_state_size(n, int(P[0]))
     fhat = X[n:2 * n]
     v = X[ts:ts + n]
@@ -116,16 +120,16 @@ def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no env
         # The feedforward and surface terms, kept in tau until f̂ is known.
         tau[j] = ref[2, j] - c1[j] * de - c2[j] * dbeta
     tde_estimate(t, dt, q, P, X)
-    M_bar = P[TDE_P0:TDE_P0 + n]
+    M_bar = P[tp - n:tp]  # M̃ ends the TDE block
     for j in range(n):
         s = s_a[j]
         r = rho1[j]
         tau[j] = M_bar[j] * (tau[j] - r * (math.sqrt(abs(s)) * sign(s)) + v[j]) + fhat[j]
-        rho2 = 2 * theta * r + c4
+        rho2 = 2 * theta[j] * r + c4[j]
         v[j] = v[j] - dt * rho2 * sign(s)
-        rdot = omega * sign(abs(s) - mu) if r > rho1_min else eta
+        rdot = omega[j] * sign(abs(s) - mu[j]) if r > rho1_min[j] else eta[j]
         diag[1, j] = r
-        rho1[j] = min(r + dt * rdot, rho1_max)
+        rho1[j] = min(r + dt * rdot, rho1_max[j])
     tde_record(P, X, tau)
 
 
@@ -151,23 +155,31 @@ class Nftsm(CompiledController):
         self.alpha, self.Delta = per_joint(g.alpha, n, "alpha"), per_joint(g.Delta, n, "Delta")
         self.r1 = (2 - self.alpha) * self.Delta ** (self.alpha - 1)
         self.r2 = (self.alpha - 1) * self.Delta ** (self.alpha - 2)
-        for name in ("theta", "omega", "mu", "eta", "rho1_min", "rho1_max", "rho1_init"):
-            if np.ndim(getattr(g, name)) != 0:
-                raise ScenarioError("takes one value for every joint", key=name,
-                                    value=getattr(g, name))
+        if np.any(self.alpha >= 1.0):
+            raise ScenarioError(f"alpha (the terminal exponent α) must be in (0, 1), got "
+                                f"{g.alpha!r}", key="alpha", value=g.alpha)
+        self.rho = {name: per_joint(getattr(g, name), n, name) for name in _PER_JOINT}
+        for low, high in (("rho1_min", "rho1_max"), ("rho1_init", "rho1_max")):
+            bad = np.flatnonzero(self.rho[low] > self.rho[high])
+            if bad.size:
+                j = int(bad[0])
+                raise ScenarioError(
+                    f"{low} = {self.rho[low][j]:g} is above {high} = {self.rho[high][j]:g} "
+                    f"(joint {j}): ρ1 must satisfy rho1_min <= rho1_max and start at or "
+                    "below its ceiling", key=low, value=getattr(g, low))
         self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
                                     g.tde_delay_steps, g.tde_averaged)
         self.delay_steps = int(g.tde_delay_steps)
         self._setup()
 
     def params(self) -> np.ndarray:
-        g = self.gains
+        r = self.rho
         return np.concatenate([
             self.tde_block, self.k1, self.k2, self.alpha, self.Delta, self.r1, self.r2,
-            [float(g.theta), float(g.omega), float(g.mu), float(g.eta), float(g.rho1_min),
-             float(g.rho1_max), 4 * float(g.theta) ** 2]])
+            r["theta"], r["omega"], r["mu"], r["eta"], r["rho1_min"], r["rho1_max"],
+            4 * r["theta"] ** 2])
 
     def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
         v = np.zeros(self.n)
-        rho1 = np.full(self.n, float(self.gains.rho1_init))
+        rho1 = self.rho["rho1_init"].copy()
         return np.concatenate([tde_state(self.n, self.delay_steps, q0, tau0), v, rho1])

@@ -17,7 +17,6 @@ import numpy as np
 from .base import Gains, per_joint
 from .law import CompiledController
 from .tde import (
-    TDE_P0,
     tde_applied,
     tde_estimate,
     tde_param_size,
@@ -65,7 +64,7 @@ def tdc_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envel
         e = q[j] - ref[0, j]
         de = dq[j] - ref[1, j]
         Kp, Kd = P[tp + j], P[tp + n + j]
-        tau[j] = P[TDE_P0 + j] * (ref[2, j] - Kd * de - Kp * e) + X[n + j]
+        tau[j] = P[tp - n + j] * (ref[2, j] - Kd * de - Kp * e) + X[n + j]
         diag[0, j] = de + Kd * e
         diag[1, j] = 0.0
     tde_record(P, X, tau)

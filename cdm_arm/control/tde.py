@@ -22,8 +22,9 @@ The estimator is written once, as compiled functions over a parameter block ``P`
 state block ``X`` (the layout below) that every TDE-based law places at the start of its own
 parameters and state; :class:`TimeDelayEstimator` is the same code behind a small object.
 
-Parameter block (``TDE_P0 + n`` values): ``[L, t_threshold, filter_alpha, averaged,
-M̃ (n)]``. State block (``tde_state_size(n, L)`` values): ``[q̈ estimate (n), f̂ (n),
+Parameter block (``TDE_P0 + 3 n`` values): ``[L, averaged, t_threshold (n), filter_alpha (n),
+M̃ (n)]`` (M̃ ends the block) (start-up window and filter per joint: every gain takes one number or one
+per joint). State block (``tde_state_size(n, L)`` values): ``[q̈ estimate (n), f̂ (n),
 q history (L+1, n), τ history (L+1, n)]`` with ``q_hist[i] = q(t − (i+1)Δt)`` and
 ``tau_hist[i] = τ(t − (i+1)Δt)`` before the current sample.
 """
@@ -41,14 +42,14 @@ __all__ = ["TimeDelayEstimator", "tde_params", "tde_state", "tde_estimate", "tde
            "tde_applied",
            "tde_param_size", "tde_state_size", "TDE_P0"]
 
-#: Scalars at the start of the parameter block, before M̃.
-TDE_P0 = 4
+#: Scalars at the start of the parameter block (L, averaged), before the per-joint entries.
+TDE_P0 = 2
 
 
 @nb.njit(cache=True)
 def tde_param_size(n: int) -> int:
     """Length of the TDE parameter block for ``n`` joints."""
-    return TDE_P0 + n
+    return TDE_P0 + 3 * n
 
 
 @nb.njit(cache=True)
@@ -57,40 +58,57 @@ def tde_state_size(n: int, delay_steps: int) -> int:
     return 2 * n + 2 * (delay_steps + 1) * n
 
 
-def tde_params(M_bar: np.ndarray, dt: float, startup: float | None = None,
-               filter_hz: float | None = None, delay_steps: int = 1,
+def tde_params(M_bar: np.ndarray, dt: float, startup: object = None,
+               filter_hz: object = None, delay_steps: int = 1,
                averaged: bool = False) -> np.ndarray:
     """The parameter block, inputs validated.
 
     Args:
         M_bar: M̃, the constant diagonal inertia of the lumped model [kg·m²], shape ``(n,)``.
         dt: Δt, the control period [s].
-        startup: T_s of eq. (15) [s], >= (L + 1) Δt (default (L + 1) Δt).
+        startup: T_s of eq. (15) [s], >= (L + 1) Δt (default (L + 1) Δt); one number or one
+            per joint.
         filter_hz: Cut-off of the optional first-order low-pass filter on q̈ [Hz]
-            (``None``: no filter).
+            (``None``: no filter); one number or one per joint.
         delay_steps: L, the delay in control periods (default 1, the paper's Δt).
         averaged: Average the torque over the two periods of the second difference.
     """
     M_bar = np.asarray(M_bar, dtype=float).ravel()
+    n = M_bar.size
     if isinstance(delay_steps, bool) or not isinstance(delay_steps, int | np.integer) \
             or delay_steps < 1:
         raise ScenarioError(f"TDE delay must be an integer >= 1 control period, got "
                             f"{delay_steps!r}", key="tde_delay_steps", value=delay_steps)
     minimum = (delay_steps + 1) * dt
-    t_s = minimum if startup is None else float(startup)
-    if t_s < minimum * (1 - 1e-12):
+    t_s = np.full(n, minimum) if startup is None else _joints(startup, n, "tde_startup")
+    if np.any(t_s < minimum * (1 - 1e-12)):
         raise ScenarioError(
             f"TDE start-up window must be >= {delay_steps + 1} control periods "
             f"({minimum} s), got {startup}",
             key="tde_startup", value=startup,
         )
-    if filter_hz is not None and not (math.isfinite(filter_hz) and filter_hz > 0):
-        raise ScenarioError(f"filter cut-off must be > 0 [Hz], got {filter_hz!r}",
-                            key="tde_filter_hz", value=filter_hz)
-    # Discrete first-order filter y += a (x − y), a = Δt / (τ_f + Δt), τ_f = 1 / (2π f_c).
-    alpha = 1.0 if filter_hz is None else dt / (1.0 / (2 * math.pi * filter_hz) + dt)
-    head = [float(delay_steps), t_s + 1e-12 * dt, alpha, 1.0 if averaged else 0.0]
-    return np.concatenate([head, M_bar])
+    if filter_hz is None:
+        alpha = np.ones(n)
+    else:
+        fc = _joints(filter_hz, n, "tde_filter_hz")
+        if not np.all(np.isfinite(fc) & (fc > 0)):
+            raise ScenarioError(f"filter cut-off must be > 0 [Hz], got {filter_hz!r}",
+                                key="tde_filter_hz", value=filter_hz)
+        # Discrete first-order filter y += a (x − y), a = Δt / (τ_f + Δt), τ_f = 1 / (2π f_c).
+        alpha = dt / (1.0 / (2 * math.pi * fc) + dt)
+    head = [float(delay_steps), 1.0 if averaged else 0.0]
+    return np.concatenate([head, t_s + 1e-12 * dt, alpha, M_bar])
+
+
+def _joints(value: object, n: int, key: str) -> np.ndarray:
+    """One number or one per joint as an array of shape ``(n,)``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ScenarioError(f"gain has {arr.size} values, the arm {n} joints", key=key,
+                            value=arr.tolist())
+    return arr.copy()
 
 
 def tde_state(n: int, delay_steps: int, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
@@ -112,28 +130,27 @@ def tde_estimate(t, dt, q, P, X):
     L = int(P[0])
     qh = 2 * n              # q history (L+1, n)
     th = 2 * n + (L + 1) * n  # τ history (L+1, n)
-    if t > P[1]:
-        alpha = P[2]
-        for j in range(n):
+    for j in range(n):
+        if t > P[TDE_P0 + j]:
+            alpha = P[TDE_P0 + n + j]
             h0 = q[j] if L == 1 else X[qh + (L - 2) * n + j]
             h1 = X[qh + (L - 1) * n + j]
             h2 = X[qh + L * n + j]
             raw = (h0 - 2.0 * h1 + h2) / (dt * dt)
             X[j] = X[j] + alpha * (raw - X[j])
-    else:
-        for j in range(n):
+        else:
             X[j] = 0.0
     for i in range(L, 0, -1):
         for j in range(n):
             X[qh + i * n + j] = X[qh + (i - 1) * n + j]
     for j in range(n):
         X[qh + j] = q[j]
-    averaged = P[3] != 0.0
+    averaged = P[1] != 0.0
     for j in range(n):
         tau = X[th + (L - 1) * n + j]
         if averaged:
             tau = 0.5 * (tau + X[th + L * n + j])
-        X[n + j] = tau - P[TDE_P0 + j] * X[j]
+        X[n + j] = tau - P[TDE_P0 + 2 * n + j] * X[j]
 
 
 @nb.njit(cache=True)
@@ -162,7 +179,9 @@ class TimeDelayEstimator:
         self.dt = float(dt)
         self.P = tde_params(self.M_bar, dt, startup, filter_hz, delay_steps, averaged)
         self.delay_steps = int(delay_steps)
-        self.startup = self.P[1] - 1e-12 * dt
+        n = self.M_bar.size
+        #: T_s per joint [s].
+        self.startup = self.P[TDE_P0:TDE_P0 + n] - 1e-12 * dt
         self.filter_hz = filter_hz
         self.averaged = bool(averaged)
         self.reset(np.zeros(self.M_bar.size), np.zeros(self.M_bar.size))

@@ -87,6 +87,44 @@ class Variation:
     seed: int | None = None
     tag: Any = None
 
+    def __post_init__(self) -> None:
+        """Every field checked (our error naming it), before any run."""
+        def numbers(name: str, low: float, strict: bool) -> None:
+            value = getattr(self, name)
+            if type(value) in (float, int) and math.isfinite(value) and (
+                    value > low if strict else value >= low):
+                return  # the common case, without NumPy (a sweep builds a million)
+            ok = _numeric(value)
+            arr = np.asarray(value, dtype=float) if ok else None
+            if arr is None or arr.ndim > 1 or not np.all(np.isfinite(arr)) or np.any(
+                    arr <= low if strict else arr < low):
+                what = "> " if strict else ">= "
+                raise ScenarioError(f"Variation.{name} must be a finite number (or one per "
+                                    f"joint) {what}{low:g}, got {value!r}", key=name,
+                                    value=value)
+
+        for name in ("payload", "noise_std"):
+            numbers(name, 0.0, False)
+        for name in ("mass_scale", "stiffness_scale", "damping_scale"):
+            numbers(name, 0.0, True)
+        for name in ("disturbance_amplitude", "disturbance_omega"):
+            if getattr(self, name) is not None:
+                numbers(name, -math.inf, False)
+        for name in ("payload", "mass_scale", "stiffness_scale", "damping_scale"):
+            if np.ndim(getattr(self, name)) != 0:
+                raise ScenarioError(f"Variation.{name} takes one number, got "
+                                    f"{getattr(self, name)!r}", key=name,
+                                    value=getattr(self, name))
+        for name, low in (("tde_delay_steps", 1), ("seed", 0)):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(
+                    value, int | np.integer) or value < low):
+                raise ScenarioError(f"Variation.{name} must be an integer >= {low} (or None), "
+                                    f"got {value!r}", key=name, value=value)
+        if not isinstance(self.gains, Mapping):
+            raise ScenarioError(f"Variation.gains must be a mapping of gain names, got "
+                                f"{self.gains!r}", key="gains", value=self.gains)
+
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         for k, v in out.items():
@@ -94,6 +132,17 @@ class Variation:
                 out[k] = v.tolist()
         out["gains"] = dict(self.gains)
         return out
+
+
+def _numeric(value: object) -> bool:
+    """A number or a (nested) list / array of numbers, no booleans or strings."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int | float | np.integer | np.floating):
+        return True
+    if isinstance(value, list | tuple | np.ndarray):
+        return all(_numeric(v) for v in np.asarray(value, dtype=object).ravel())
+    return False
 
 
 # ---------------------------------------------------------------------- building a variation
@@ -105,6 +154,13 @@ def _base_arm(scenario: Scenario) -> Arm:
     if key not in _ARMS:
         _ARMS[key] = scenario.build_arm()
     return _ARMS[key]
+
+
+def _forget_variant_arms() -> None:
+    """Drop the variations' models after a chunk (the base arms stay): a sweep drawing a
+    new payload per run would otherwise keep one Pinocchio model per run in each worker."""
+    for key in [k for k in _ARMS if k[0] != "base"]:
+        del _ARMS[key]
 
 
 def _variant_arm(scenario: Scenario, v: Variation) -> Arm:
@@ -181,6 +237,7 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
                  first["dt"], q0, record=record, parallel=parallel, threads=threads,
                  threshold=scenario.convergence_threshold, **scenario.integrator_settings())
     wall = eng.run()
+    _forget_variant_arms()
     out: list[Any] = [None] * len(inputs)
     for b, i in enumerate(order):
         v = variations[i]
@@ -243,12 +300,8 @@ def simulate_batch(
         :meth:`SimulationResult.metrics` without the wall time, plus ``variation``) or a
         SimulationResult.
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"unknown controller {controller!r}", key="controller",
-                            value=controller)
-    variations = list(variations)
+    scenario, variations = check_batch_inputs(scenario, controller, variations, chunk_size,
+                                              record, threads)
     B = len(variations)
     if B == 0:
         return []
@@ -257,11 +310,14 @@ def simulate_batch(
         executor = worker_pool()
         own = True
     workers = _workers(executor)
-    if chunk_size is None:
-        # Four chunks per worker at least: runs that stop early (envelope left) make chunks
-        # uneven, and one chunk per worker left a core idle (B = 1000: 229x vs 336x).
-        chunk_size = max(1, min(100, math.ceil(B / (4 * workers))))
-    chunks = [variations[i:i + chunk_size] for i in range(0, B, chunk_size)]
+    try:
+        noisy = any(np.any(np.asarray(v.noise_std) != 0) for v in variations)
+        chunk_size = chunk_plan(scenario, controller, B, chunk_size, workers, record, noisy)
+    except BaseException:
+        if own:
+            executor.shutdown()
+        raise
+    starts = range(0, B, chunk_size)
     bar = None
     if progress is None or progress:
         from tqdm import tqdm
@@ -269,31 +325,44 @@ def simulate_batch(
         bar = tqdm(total=B, desc=f"{controller} x{B}", unit="run", delay=0.5,
                    disable=progress is None and B < 2)
     out: list[Any] = [None] * B
+
+    def finished(i0: int, res: list[Any]) -> None:
+        out[i0:i0 + len(res)] = res
+        if on_chunk is not None:
+            on_chunk(res)
+        if bar is not None:
+            bar.update(len(res))
+
     try:
         if executor is None:
-            port = scenario
-            for ci, chunk in enumerate(chunks):
-                res, _ = _run_chunk(port, controller, chunk, record, threads, parallel)
-                out[ci * chunk_size: ci * chunk_size + len(chunk)] = res
-                if on_chunk is not None:
-                    on_chunk(res)
-                if bar is not None:
-                    bar.update(len(chunk))
+            for i0 in starts:
+                res, _ = _run_chunk(scenario, controller, variations[i0:i0 + chunk_size],
+                                    record, threads, parallel)
+                finished(i0, res)
         else:
+            # Chunks are streamed into the executor, at most IN_FLIGHT_PER_WORKER per worker
+            # queued or running: the parent holds a bounded number of jobs and results.
             port = _portable(scenario)
-            futures = {}
-            for ci, chunk in enumerate(chunks):
-                fut = executor.submit(_run_chunk, port, controller, chunk, record, threads,
-                                      parallel)
-                futures[fut] = ci
-            for fut in _as_completed(executor, futures):
-                ci = futures[fut]
+            todo = iter(starts)
+            pending: dict[Any, int] = {}
+
+            def fill() -> None:
+                while len(pending) < IN_FLIGHT_PER_WORKER * workers:
+                    i0 = next(todo, None)
+                    if i0 is None:
+                        return
+                    fut = executor.submit(_run_chunk, port, controller,
+                                          variations[i0:i0 + chunk_size], record, threads,
+                                          parallel)
+                    pending[fut] = i0
+
+            fill()
+            while pending:
+                fut = next(iter(_as_completed(executor, pending)))
+                i0 = pending.pop(fut)
                 res, _ = fut.result()
-                out[ci * chunk_size: ci * chunk_size + len(res)] = res
-                if on_chunk is not None:
-                    on_chunk(res)
-                if bar is not None:
-                    bar.update(len(res))
+                finished(i0, res)
+                fill()
     except BaseException:
         if own:
             stop_pool(executor)
@@ -305,6 +374,114 @@ def simulate_batch(
         if own:
             executor.shutdown()
     return out
+
+
+#: Chunks queued or running per worker of an executor (the rest wait in the parent).
+IN_FLIGHT_PER_WORKER = 2
+#: Most memory one chunk's engine may take [bytes] (also at most MEMORY_FRACTION of the
+#: available memory shared by the workers): an automatic chunk size is lowered to fit, a
+#: chunk_size that does not fit is refused before any run.
+CHUNK_MEMORY_LIMIT = 1 << 30
+
+
+def check_batch_inputs(scenario: Any, controller: Any, variations: Any, chunk_size: Any,
+                       record: Any, threads: Any) -> tuple[Scenario, list[Variation]]:
+    """The arguments of :func:`simulate_batch`, checked before any run: a
+    :class:`ScenarioError` naming the argument and its value."""
+    if isinstance(scenario, str | Path):
+        scenario = load_scenario(scenario)
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"scenario must be a Scenario or a scenario file path, got "
+                            f"{type(scenario).__name__} {scenario!r}", key="scenario",
+                            value=scenario)
+    if not isinstance(controller, str) or controller not in CONTROLLERS:
+        raise ScenarioError(f"unknown controller {controller!r}; choose one of "
+                            f"{sorted(CONTROLLERS)}", key="controller", value=controller)
+    if isinstance(variations, Variation) or not isinstance(variations, Iterable):
+        raise ScenarioError(f"variations must be a sequence of Variation, got "
+                            f"{type(variations).__name__}", key="variations",
+                            value=variations)
+    variations = list(variations)
+    for i, v in enumerate(variations):
+        if not isinstance(v, Variation):
+            raise ScenarioError(f"variations[{i}] must be a Variation, got "
+                                f"{type(v).__name__} {v!r}", key=f"variations[{i}]", value=v)
+    for name, value in (("chunk_size", chunk_size), ("threads", threads)):
+        if value is None and name == "chunk_size":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ScenarioError(f"{name} must be an integer >= 1, got {value!r}", key=name,
+                                value=value)
+    if not isinstance(record, bool):
+        raise ScenarioError(f"record must be true or false, got {record!r}", key="record",
+                            value=record)
+    return scenario, variations
+
+
+def chunk_bytes(scenario: Scenario, controller: str, size: int, record: bool,
+                noisy: bool) -> int:
+    """Memory [bytes] of one chunk of ``size`` variations: the engine's two workspaces
+    (:mod:`cdm_arm.engine.layout`, the shapes its constructor allocates: per-element solver
+    buffers, per-sample reference and envelope, noise rows when ``noisy``, the recording
+    when ``record``), and with ``record`` the results' copy of the recording."""
+    from .engine.layout import f_shapes, i_shapes
+
+    arm = scenario.build_arm()
+    n = arm.n_joints
+    ctrl = scenario.build_controller(controller, n)
+    P = getattr(ctrl, "P", np.zeros(0))
+    X = getattr(ctrl, "X", np.zeros(0))
+    s = scenario.build_plant(arm).tableau.stages
+    K = scenario.steps()
+    N = K + 1
+    every = scenario.record_every
+    Br, Nr = (size, K // every + 1) if record else (1, 1)
+    Bn, Nn = (size, N) if noisy else (1, 1)
+    fsh = f_shapes(size, n, N, s, len(P) + 1, len(X) + 1, 1, Bn, Nn, Br, Nr)
+    ish = i_shapes(size, n, N, s)
+    total = sum(8 * int(np.prod(v)) for v in (*fsh.values(), *ish.values()))
+    if record:
+        total += 8 * int(np.prod(fsh["REC"]))
+    return total
+
+
+def chunk_plan(scenario: Scenario, controller: str, B: int, chunk_size: int | None,
+               workers: int, record: bool, noisy: bool) -> int:
+    """The chunk size: the one given, or automatic (at least four chunks per worker, at
+    most 100 variations); either within the memory bound of a chunk
+    (:data:`CHUNK_MEMORY_LIMIT`, and the available memory shared by ``workers``), checked
+    before any run: an automatic size is lowered to fit, a given one that does not fit is
+    refused with the estimate and the largest size that fits. ``B``: the runs;
+    ``noisy``: some run has encoder noise (its noise table is in the engine)."""
+    from .scenario import MEMORY_FRACTION, _bytes, available_memory
+
+    have = available_memory()
+    limit = CHUNK_MEMORY_LIMIT if have is None else min(
+        CHUNK_MEMORY_LIMIT, MEMORY_FRACTION * have / max(1, workers))
+    one = chunk_bytes(scenario, controller, 1, record, noisy)
+    per = max(1, chunk_bytes(scenario, controller, 2, record, noisy) - one)
+    fit = int((limit - one) // per) + 1 if one <= limit else 0
+    if fit < 1:
+        raise ScenarioError(
+            f"one run needs about {_bytes(one)} of engine memory, more than the "
+            f"{_bytes(limit)} a chunk may take (CHUNK_MEMORY_LIMIT, or {MEMORY_FRACTION:g} of "
+            f"the available memory over {workers} worker(s)); record fewer samples or "
+            "shorten the run", source=scenario.source, key="duration",
+            value=scenario.duration)
+    if chunk_size is None:
+        # Four chunks per worker at least: runs that stop early (envelope left) make chunks
+        # uneven, and one chunk per worker left a core idle (B = 1000: 229x vs 336x).
+        return max(1, min(100, math.ceil(B / (4 * workers)), fit))
+    size = min(int(chunk_size), B)
+    need = one + (size - 1) * per
+    if need > limit:
+        raise ScenarioError(
+            f"a chunk of {size} runs needs about {_bytes(need)} of engine memory "
+            f"({_bytes(per)} per run{', recorded' if record else ''}), more than the "
+            f"{_bytes(limit)} a chunk may take (CHUNK_MEMORY_LIMIT, or {MEMORY_FRACTION:g} of "
+            f"the available memory over {workers} worker(s)); give chunk_size <= {fit}",
+            source=scenario.source, key="chunk_size", value=chunk_size)
+    return size
 
 
 def _worker_init() -> None:
@@ -696,11 +873,18 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
     base = dict(scenario.data.get("controllers", {}).get(ctrl, {}))
     base.pop("type", None)
     n = scenario.build_arm().n_joints
+    booleans = {f.name for f in fields(CONTROLLERS[ctrl].gains_class)
+                if isinstance(f.default, bool)}
     for gain, spec in table.items():
         if gain not in names:
             raise ScenarioError(f"unknown gain; {CONTROLLERS[ctrl].gains_class.__name__} has "
                                 f"{sorted(names)}", source=path, key=f"{key}.{gain}",
                                 value=gain)
+        if gain in booleans:
+            raise ScenarioError(f"{gain} is a switch (true or false), not a number: a sweep "
+                                "cannot draw it; set it in the scenario's controller table, "
+                                "or sweep a variant", source=path, key=f"{key}.{gain}",
+                                value=spec)
         for v in _check_distribution(spec, f"{key}.{gain}", path):
             value: Any = int(v) if gain == "tde_delay_steps" and v == int(v) else v
             try:
@@ -738,6 +922,13 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
     from .report import SWEEP_PLOT_NAMES
 
     out.check_names(("runs.jsonl", "summary.json", "report.md", *SWEEP_PLOT_NAMES))
+    # Every chunk plan checked before the first run (the memory of a chunk).
+    pool_workers = (workers or os.cpu_count() or 1) if executor == "process" else _workers(
+        executor)
+    noisy = sweep.sample.get("noise_std", 0) != 0
+    for ctrl in sweep.controllers:
+        chunk_plan(sweep.scenario, ctrl, sweep.runs, sweep.chunk_size, pool_workers, False,
+                   noisy)
     own = None
     try:
         out.mark_partial("running (or killed)", finished=[])

@@ -52,7 +52,7 @@ from scipy.linalg import lu_factor, lu_solve
 from .arm import Arm
 from .errors import ModelError, SimulationDiverged, StepSizeTooSmall
 
-__all__ = ["FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
+__all__ = ["MAX_SUBSTEPS", "FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
            "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS",
            "DEFAULT_JACOBIAN_REUSE"]
 
@@ -62,6 +62,12 @@ DIVERGENCE_LIMIT = 1e10
 #: mode (None: error-controlled sub-steps with :class:`StepControl`'s defaults).
 DEFAULT_METHOD = "ros34pw2"
 DEFAULT_SUBSTEPS: int | None = None
+#: Most fixed sub-steps per control period. h = Δt / 1000 (1 µs at 1 kHz) is a hundred times
+#: finer than explicit RK4 needs on the paper's stiff arm (10 sub-steps, SPEC section 8) and
+#: the Rosenbrock tableaus need one or two; more sub-steps change nothing but the cost (each
+#: is at least one ABA-derivative call: 1e9 of them per period is hours per simulated
+#: millisecond). Error control (``substeps = None``) chooses its own.
+MAX_SUBSTEPS = 1000
 #: Steps one Jacobian serves in a W-method (FlexiblePlant's ``jacobian_reuse``) unless a
 #: rejected sub-step asks for a new one first.
 DEFAULT_JACOBIAN_REUSE = 50
@@ -421,6 +427,12 @@ class FlexiblePlant:
         ):
             raise ModelError(f"substeps must be an integer >= 1 or None (error control), "
                              f"got {substeps!r}", field="substeps", value=substeps)
+        if substeps is not None and substeps > MAX_SUBSTEPS:
+            raise ModelError(
+                f"substeps = {substeps} is more than {MAX_SUBSTEPS} per control period (h = "
+                f"Δt / {MAX_SUBSTEPS} is already far finer than any of the tableaus needs; "
+                "more only multiplies the cost): give at most that many, or none for error "
+                "control", field="substeps", value=substeps)
         if control is not None and not isinstance(control, StepControl):
             raise ModelError(f"control should be a StepControl, got {type(control).__name__}",
                              field="control")

@@ -445,7 +445,7 @@ class Scenario:
         """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
         integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
-        from .plant import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
+        from .plant import DEFAULT_METHOD, DEFAULT_SUBSTEPS, MAX_SUBSTEPS, StepControl
 
         t = self.data.get("integrator", {})
         sub = t.get("substeps", DEFAULT_SUBSTEPS)
@@ -453,6 +453,13 @@ class Scenario:
             raise ScenarioError(f"expected an integer >= 1 (fixed steps per control period), "
                                 f"got {sub!r}", source=self.source, key="integrator.substeps",
                                 value=sub)
+        if sub is not None and sub > MAX_SUBSTEPS:
+            raise ScenarioError(
+                f"{sub} fixed steps per control period is more than the {MAX_SUBSTEPS} "
+                f"allowed (h = control_period / {MAX_SUBSTEPS} is already far finer than any "
+                "tableau needs; more only multiplies the cost): give at most that many, or "
+                "leave substeps out for error control", source=self.source,
+                key="integrator.substeps", value=sub)
         if sub is not None and ("rtol" in t or "atol" in t):
             raise ScenarioError("rtol / atol set the error control; with substeps (fixed "
                                 "steps) they would be ignored: give one or the other",

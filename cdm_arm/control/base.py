@@ -58,6 +58,9 @@ class Gains:
                     continue
                 raise ScenarioError(f"expected a number, got boolean {str(value).lower()}",
                                     key=f.name, value=value)
+            if isinstance(f.default, bool):
+                raise ScenarioError(f"expected true or false (a switch), got {value!r}",
+                                    key=f.name, value=value)
             if value is None and f.name in self._optional:
                 continue
             arr = np.asarray(value, dtype=float) if _is_number_or_list(value) else None

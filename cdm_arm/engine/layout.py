@@ -48,7 +48,13 @@ _NF = len(F_NAMES)
 # int header IHDR:
 (_H_B, _H_N, _H_NS, _H_S, _H_NP, _H_ND, _H_BN, _H_NN, _H_BR, _H_NR, _H_NX, _H_USEENV,
  _H_USEDTAB, _H_HASLIM, _H_RECORD, _H_ACCPTR, _H_K, _H_SUB, _H_EC) = range(19)
-_NIHDR = 24
+# Signals (cdm_arm.engine.interrupt): the read end of the wakeup pipe plus one (0: not
+# watched), the
+# address of libc's read(), a signal seen (the loop returned mid-period), the sub-steps of the
+# interrupted period already taken (fixed steps; 0 and the flag cleared: a fresh period),
+# attempts since the last poll, and an 8-byte buffer for read().
+(_H_SIGFD, _H_READFN, _H_STOP, _H_RESUME, _H_POLLN, _H_RBUF) = range(19, 25)
+_NIHDR = 25
 # Error control (plant.StepControl). ECP: its numbers and the step-size exponent −1/(p̂+1);
 # SUBC per element: accepted and rejected sub-steps, most accepted in one period, accepted in
 # the current period. HB: each element's step size, DONE: time done in the current period,

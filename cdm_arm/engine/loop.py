@@ -35,6 +35,7 @@ from .layout import (
     _H_NX,
     _H_RECORD,
     _H_S,
+    _H_STOP,
     _H_SUB,
     _H_USEDTAB,
     _H_USEENV,
@@ -241,7 +242,8 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     between the same kernels as :meth:`Engine.run`'s Python loop (the workspace views are
     made once per call, not per kernel). The controller of sample k1 runs when
     ``fuse_last``. Returns the first step not taken (k1, or earlier once no element is
-    active)."""
+    active, or the period a signal interrupted: ``_H_STOP`` set, see
+    :mod:`cdm_arm.engine.interrupt`)."""
     ih = _v1(wi, off, _IHDR, _NIHDR)
     B, n, N, s, substeps = ih[_H_B], ih[_H_N], ih[_H_NS], ih[_H_S], ih[_H_SUB]
     ec = ih[_H_EC] != 0
@@ -282,7 +284,9 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
         stopped = _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
                           PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB,
                           DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k,
-                          limit, n)
+                          limit, n, ih)
+        if ih[_H_STOP] != 0:  # a signal: back to Python, period k to be resumed
+            return k
         # The divergence check, then the controller of sample k+1.
         stopped += _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, limit,
                                n)

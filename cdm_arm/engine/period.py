@@ -9,7 +9,20 @@ from __future__ import annotations
 
 import numba as nb
 
-from .layout import _C_ACC, _C_MAX, _J_AGE, _N_DATA, _N_DDQ, _N_MODEL, _N_OUT, _N_Q, _N_TAU, _N_V
+from .interrupt import poll
+from .layout import (
+    _C_ACC,
+    _C_MAX,
+    _H_RESUME,
+    _J_AGE,
+    _N_DATA,
+    _N_DDQ,
+    _N_MODEL,
+    _N_OUT,
+    _N_Q,
+    _N_TAU,
+    _N_V,
+)
 from .pointers import _c_call6
 from .rosenbrock import (
     _any,
@@ -57,15 +70,26 @@ def _attempt(mask, write_x, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, 
 @nb.njit(cache=True)
 def _period(ec, substeps, active, STEPM, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS,
             STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP,
-            STAT, STATF, nat, fn, ne, gamma, t0, dt, k, limit, n):
+            STAT, STATF, nat, fn, ne, gamma, t0, dt, k, limit, n, ih):
     """Advance every active element from t0 to t0 + dt with its inputs held (Pinocchio's
     inputs at X prepared by the caller). Error control (``ec``) may stop elements (the floor,
     or a diverged intermediate state): returns their number. The caller checks the final
-    states (:func:`~cdm_arm.engine.rosenbrock._after_step`)."""
+    states (:func:`~cdm_arm.engine.rosenbrock._after_step`).
+
+    ``ih``: the engine's int header; a signal (:func:`~cdm_arm.engine.interrupt.poll`) stops
+    the period between two attempts with ``ih[_H_RESUME]`` recording where (1 + the fixed
+    sub-steps taken, or 1 under error control, whose state carries its own progress): the
+    next call resumes it there."""
+    resume = ih[_H_RESUME]
+    ih[_H_RESUME] = 0
     if ec:
-        _ec_start(active, STEPM, HB, DONE, REJL, SUBC, JW, dt)
+        if resume == 0:
+            _ec_start(active, STEPM, HB, DONE, REJL, SUBC, JW, dt)
         stopped = 0
         while _any(STEPM):
+            if poll(ih):
+                ih[_H_RESUME] = 1
+                return stopped
             _ec_clip(STEPM, HB, DONE, dt)
             _attempt(STEPM, False, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD,
                      DFR, ACCA, ACCSEL, JAGE, TA, TC, TM, HB, nat, fn, ne, gamma, n)
@@ -73,7 +97,11 @@ def _period(ec, substeps, active, STEPM, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD
                                   ECP, PP, TAUM, TD, PIN, STAT, STATF, JAGE, JW, t0, dt, k, limit,
                                   n)
         return stopped
-    for sub in range(substeps):
+    first = resume - 1 if resume > 0 else 0
+    for sub in range(first, substeps):
+        if poll(ih):
+            ih[_H_RESUME] = 1 + sub
+            return 0
         if sub > 0:
             _substep_inputs(active, X, PP, TAUM, TD, PIN, n)
         _attempt(active, True, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR,

@@ -31,6 +31,23 @@ def _c_call6(typingctx, fn, a0, a1, a2, a3, a4, a5):  # noqa: ARG001 - intrinsic
 
 
 @intrinsic
+def _c_read(typingctx, fn, fd, buf, count):  # noqa: ARG001 - intrinsic signature
+    """``read(fd, buf, count)`` of the C library at address ``fn`` (``buf`` an address):
+    the bytes read, 0 at end of file, -1 on error (EAGAIN: nothing to read)."""
+    sig = types.int64(types.int64, types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, signature, args):  # noqa: ARG001
+        i64, i32 = ir.IntType(64), ir.IntType(32)
+        i8p = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(i64, [i32, i8p, i64])
+        return builder.call(builder.inttoptr(args[0], fnty.as_pointer()),
+                            [builder.trunc(args[1], i32), builder.inttoptr(args[2], i8p),
+                             args[3]])
+
+    return sig, codegen
+
+
+@intrinsic
 def _as_ptr(typingctx, addr):  # noqa: ARG001 - numba intrinsic signature
     """int64 address -> float64* (to read Pinocchio's Data buffers in place)."""
     sig = types.CPointer(types.float64)(types.int64)

@@ -40,6 +40,7 @@ from .layout import (
     _HB,
     _HDR,
     _IHDR,
+    _NIHDR,
     _J_AGE,
     _J_CARRY,
     _J_MAX,
@@ -110,6 +111,7 @@ def _k_rollout(wf, wi, off, taus, tds, xs):
     Header: HDR = [dt, -, gamma, -, -, t0], IHDR = [n, s, error control, fixed sub-steps]."""
     hdr = _v1(wf, off, _HDR, 16)
     ih = _v1(wi, off, _IHDR, 4)
+    ih_all = _v1(wi, off, _IHDR, _NIHDR)  # signals are not watched here (_H_SIGFD = 0)
     dt, gamma, t0 = hdr[0], hdr[2], hdr[5]
     n, s, ec, substeps = ih[0], ih[1], ih[2] != 0, ih[3]
     m = 4 * n
@@ -138,7 +140,7 @@ def _k_rollout(wf, wi, off, taus, tds, xs):
         t = t0 + k * dt
         _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN,
                 PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL,
-                SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t, dt, k, limit, n)
+                SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t, dt, k, limit, n, ih_all)
         _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t + dt, k, limit, n)
         if active[0] == 0:
             return k

@@ -160,6 +160,10 @@ class Arm:
     def with_payload(self, payload: float = 0.0, mass_scale: float = 1.0) -> Arm:
         """A new arm whose link masses and inertias are scaled by ``mass_scale`` and with a
         point ``payload`` [kg] at the end-effector frame. The transmission is kept."""
+        for name, value in (("payload", payload), ("mass_scale", mass_scale)):
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ModelError(f"{name} must be a number, got {value!r}",
+                                 source=self.source, field=name, value=value)
         for name, value, ok in (
             ("payload", payload, payload >= 0),
             ("mass_scale", mass_scale, mass_scale > 0),
@@ -180,6 +184,13 @@ class Arm:
             )
         if payload > 0:
             frame = model.frames[self._ee_frame_id]
+            if np.linalg.norm(frame.placement.translation) < 1e-9:
+                warnings.warn(
+                    f"{self.source}: the payload is put at frame '{self.ee_frame}', which lies "
+                    f"on the axis of joint '{model.names[frame.parentJoint]}' (the URDF has no "
+                    "tool frame beyond its last joint): it adds no gravity torque there; add "
+                    "a fixed joint and a link at the tool point to carry it", ArmNotice,
+                    stacklevel=2)
             point = pin.Inertia(payload, frame.placement.translation, np.zeros((3, 3)))
             model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + point
         return Arm(
@@ -192,6 +203,13 @@ class Arm:
             transmission=self.transmission,
             **self._loader_facts(),
         )
+
+    @property
+    def revolute(self) -> np.ndarray:
+        """Per joint, whether it is revolute (bounded or not; angles in rad) rather than
+        prismatic (positions in m), shape ``(n_joints,)``."""
+        kinds = [self.model.joints[i].shortname() for i in range(1, self.model.njoints)]
+        return np.array([("Revolute" in k or k.startswith("JointModelR")) for k in kinds])
 
     # ------------------------------------------------------------------ dynamics (Pinocchio)
     def check_q(self, q: object, name: str = "q") -> np.ndarray:
@@ -328,6 +346,9 @@ def _load_robot_name(name: str) -> tuple[Path, tuple[str, ...], list[str]]:
 
 def _joint_names(names: Iterable[str] | str, what: str) -> tuple[str, ...]:
     """``names`` as a tuple of joint names (one name given as a string is one name)."""
+    if not isinstance(names, str | Iterable):
+        raise ModelError(f"{what}: expected a joint name or a list of joint names, got "
+                         f"{names!r}", field=what, value=names)
     names = (names,) if isinstance(names, str) else tuple(names)
     for name in names:
         if not isinstance(name, str):
@@ -339,6 +360,10 @@ def _joint_names(names: Iterable[str] | str, what: str) -> tuple[str, ...]:
 def _package_dirs(dirs: Iterable[str | Path] | str | Path) -> tuple[str, ...]:
     if isinstance(dirs, str | Path):
         dirs = (dirs,)
+    dirs = tuple(dirs) if isinstance(dirs, Iterable) else dirs
+    if not isinstance(dirs, tuple) or not all(isinstance(d, str | Path) for d in dirs):
+        raise ModelError(f"package_dirs must be a folder or a list of folders, got {dirs!r}",
+                         field="package_dirs", value=dirs)
     out = []
     for d in dirs:
         if not Path(d).is_dir():
@@ -381,6 +406,15 @@ def load_arm(
             a moving body is not physical, M(q) is singular, a mimic joint is left in the
             model, the transmission names unknown joints, misses some, or holds a bad value.
     """
+    if not isinstance(source, str | Path):
+        raise ModelError(f"source must be a URDF path or a robot name, got "
+                         f"{type(source).__name__} {source!r}", field="source", value=source)
+    if transmission is not None and not isinstance(transmission, Transmission | Mapping | str
+                                                   | Path):
+        raise ModelError(f"transmission must be a Transmission, a transmission file path or a "
+                         f"mapping {{joint: {{field: value}}}}, got {type(transmission).__name__}"
+                         f" {transmission!r}", source=source, field="transmission",
+                         value=transmission)
     src = str(source)
     lock, keep = _joint_names(lock, "lock"), _joint_names(keep, "keep")
     extra_dirs = _package_dirs(package_dirs)

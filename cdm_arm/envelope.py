@@ -23,8 +23,15 @@ from .errors import ScenarioError
 
 __all__ = [
     "Bound", "ExponentialBound", "ConstantBound", "CallableBound", "Envelope", "EnvelopeSample",
-    "barrier", "barrier_partials", "barrier_terms",
+    "barrier", "barrier_partials", "barrier_terms", "MIN_BOUND", "MAX_BOUND",
 ]
+
+
+#: Narrowest envelope width accepted, the floor c of a bound [rad] (or [m]).
+MIN_BOUND = 1e-8
+#: Widest finite a and c accepted [rad]: the barrier multiplies Ω_H Ω_L e, which overflows far
+#: beyond (``inf`` marks an unconstrained joint).
+MAX_BOUND = 1e6
 
 
 def _per_joint(value: object, n: int, key: str) -> np.ndarray:
@@ -75,6 +82,26 @@ class ExponentialBound(Bound):
                     f"must be {'> 0' if strict else '>= 0'} for every joint, got {arr.tolist()}",
                     key=f"{key}.{name}", value=arr.tolist(),
                 )
+        unbounded = np.isinf(self.c)
+        for name, arr, top in (("a", self.a, MAX_BOUND), ("b", self.b, math.inf),
+                               ("c", self.c, MAX_BOUND)):
+            bad = ~np.isfinite(arr) | (arr > top)
+            if name == "c":
+                bad &= ~unbounded  # c = inf: the joint is unconstrained
+            elif name == "a":
+                bad &= ~unbounded  # no width to add to an unconstrained joint
+            if np.any(bad):
+                what = "finite" if top == math.inf else f"finite and at most {top:g}"
+                raise ScenarioError(f"must be {what} for every joint (c = inf alone marks a "
+                                    f"joint unconstrained), got {arr.tolist()}",
+                                    key=f"{key}.{name}", value=arr.tolist())
+        narrow = np.flatnonzero(self.c < MIN_BOUND)
+        if narrow.size:
+            raise ScenarioError(
+                f"the envelope's width must be at least {MIN_BOUND:g} rad (MIN_BOUND: the "
+                "integrator resolves errors to its atol, 1e-5 by default, and the barrier's "
+                f"products underflow for tiny widths), got {self.c.tolist()}",
+                key=f"{key}.c", value=self.c.tolist())
         self._finite = np.isfinite(self.c)
         self.a = np.where(self._finite, self.a, 0.0)
 
@@ -91,7 +118,11 @@ class ConstantBound(ExponentialBound):
     """Ω(t) = c per joint [rad] (``inf``: unconstrained)."""
 
     def __init__(self, value: object, n: int, key: str = "bound") -> None:
-        super().__init__(0.0, 0.0, value, n, key)
+        try:
+            super().__init__(0.0, 0.0, value, n, key)
+        except ScenarioError as exc:  # the user gave `value`, not c
+            raise ScenarioError(exc.reason.replace("c = inf", "value = inf"),
+                                key=f"{key}.value", value=exc.value) from None
 
     def describe(self) -> dict[str, object]:
         return {"kind": "constant", "value": self.c.tolist()}

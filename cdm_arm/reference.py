@@ -73,6 +73,25 @@ class Quintic:
         self.coefficients = k
         self._zeros = np.zeros(n)
 
+    def extremum_times(self, t_end: float | None = None) -> np.ndarray:
+        """The times in [t0, min(t1, ``t_end``)] where some joint's q_d may be extreme: the
+        ends and every real root of the quintic's derivative (a quartic, by
+        :class:`numpy.polynomial.Polynomial`) inside the move, sorted. q_d between samples
+        taken at these times cannot exceed the sampled values (exact for every joint)."""
+        end = self.t1 if t_end is None else min(self.t1, float(t_end))
+        T = end - self.t0
+        times = [self.t0, end] if T > 0 else [self.t0]
+        k = self.coefficients
+        for j in range(self.n):
+            d = np.polynomial.Polynomial([k[1, j], 2 * k[2, j], 3 * k[3, j], 4 * k[4, j],
+                                          5 * k[5, j]]).trim()
+            if d.degree() < 1:
+                continue
+            for r in d.roots():
+                if abs(r.imag) <= 1e-9 * max(1.0, abs(r.real)) and 0.0 < r.real < T:
+                    times.append(self.t0 + float(r.real))
+        return np.unique(np.asarray(times, dtype=float))
+
     def sample(self, t: np.ndarray) -> np.ndarray:
         """q_d, q̇_d, q̈_d at every time of ``t`` at once, shape ``(len(t), 3, n)``: the
         expressions of :meth:`__call__`, vectorised."""

@@ -203,14 +203,27 @@ class Scenario:
                 raise ScenarioError(str(exc), source=self.source, key="arm") from exc
         return self._arm_cache[0]
 
-    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
-        arr = np.asarray(value, dtype=float) * scale
+    def _vec(self, value: object, n: int, key: str, scale: Any = 1.0) -> np.ndarray:
+        """One number or one per joint as shape ``(n,)``, times ``scale`` (a number, or the
+        per-joint factor of :meth:`_scale`)."""
+        arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
-            return np.full(n, float(arr))
+            arr = np.full(n, float(arr))
         if arr.shape != (n,):
             raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
                                 source=self.source, key=key, value=value)
-        return arr
+        return arr * scale
+
+    def _scale(self, table: Mapping[str, Any], path: str, n: int) -> Any:
+        """The factor of ``table``'s ``units`` to SI, per joint: degrees apply to revolute
+        joints only (a prismatic joint's values are metres whatever the units)."""
+        s = _units(table, path, self.source)
+        if s == 1.0:
+            return 1.0
+        revolute = self.build_arm().revolute
+        if revolute.shape != (n,):
+            return s
+        return np.where(revolute, s, 1.0)
 
     def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
         key = exc.key if exc.key and exc.key.startswith(prefix) else (
@@ -220,7 +233,7 @@ class Scenario:
 
     def build_reference(self, n: int) -> Quintic:
         tr = self.data["trajectory"]
-        s = _units(tr, "trajectory.", self.source)
+        s = self._scale(tr, "trajectory.", n)
         try:
             return Quintic(
                 self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
@@ -236,7 +249,7 @@ class Scenario:
         env = self.data.get("envelope")
         if env is None:
             return Envelope.unconstrained(n)
-        s = _units(env, "envelope.", self.source)
+        s = self._scale(env, "envelope.", n)
         bounds: list[Bound] = []
         for side in ("low", "high"):
             tab = env[side]
@@ -325,20 +338,20 @@ class Scenario:
                 f"TDE delay of {delay} control periods is not shorter than the run "
                 f"({K} periods of {self.control_period:g} s)", source=self.source,
                 key=f"{prefix}.tde_delay_steps", value=delay)
-        startup = gains.get("tde_startup")
-        if (isinstance(startup, int | float) and not isinstance(startup, bool)
-                and startup >= self.duration):
+        startup = _largest(gains.get("tde_startup"))
+        if startup is not None and startup >= self.duration:
             raise ScenarioError(
                 f"TDE start-up window {startup:g} s is not shorter than the run "
                 f"({self.duration:g} s): the estimator would never run", source=self.source,
-                key=f"{prefix}.tde_startup", value=startup)
-        fc = gains.get("tde_filter_hz")
+                key=f"{prefix}.tde_startup", value=gains.get("tde_startup"))
+        fc = _largest(gains.get("tde_filter_hz"))
         nyquist = 0.5 / self.control_period
-        if isinstance(fc, int | float) and not isinstance(fc, bool) and fc >= nyquist:
+        if fc is not None and fc >= nyquist:
             raise ScenarioError(
                 f"TDE filter cut-off {fc:g} Hz is not below the Nyquist frequency "
                 f"{nyquist:g} Hz of the control period {self.control_period:g} s",
-                source=self.source, key=f"{prefix}.tde_filter_hz", value=fc)
+                source=self.source, key=f"{prefix}.tde_filter_hz",
+                value=gains.get("tde_filter_hz"))
 
     def tuning(self, name: str) -> Tuning | None:
         """The automatic gains of controller label ``name`` (:mod:`cdm_arm.tuning`), or
@@ -487,7 +500,7 @@ class Scenario:
     def initial_position(self, n: int) -> np.ndarray | None:
         if "q0" not in self.data:
             return None
-        s = _units(self.data["trajectory"], "trajectory.", self.source)
+        s = self._scale(self.data["trajectory"], "trajectory.", n)
         return self._vec(self.data["q0"], n, "q0", s)
 
     def simulation_inputs(self, controller: str) -> dict[str, Any]:
@@ -580,6 +593,16 @@ class Scenario:
             way = "shorten the duration or raise control_period"
         raise ScenarioError(head + way, source=self.source, key="duration",
                             value=self.duration)
+
+
+def _largest(value: object) -> float | None:
+    """The largest of one number or a list of numbers (``None`` for anything else: the
+    gains dataclass reports it)."""
+    values = value if isinstance(value, list) else [value]
+    if not values or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                             for v in values):
+        return None
+    return float(max(values))
 
 
 #: Fraction of the available memory a run's recording may take.

@@ -55,7 +55,8 @@ DOC: dict[str, tuple[str, str, str]] = {
                    "control period (both engines; README, 'The plant and its integrator')."),
     # [trajectory]
     "trajectory.units": ("", '"rad"', '`"rad"` or `"deg"`: the unit of q0, q1, v0, a0 here '
-                         "and of the top-level q0."),
+                         "and of the top-level q0 (degrees apply to revolute joints; a "
+                         "prismatic joint's values are metres whatever the units)."),
     "trajectory.t0": ("s", "0", "Start of the move; q_d is held at q0 before it."),
     "trajectory.t1": ("s", "", "End of the move; q_d is held at q1 after it."),
     "trajectory.q0": ("units", "", "Start position (one number, or one per joint)."),
@@ -63,16 +64,20 @@ DOC: dict[str, tuple[str, str, str]] = {
     "trajectory.v0": ("units/s", "0", "Start velocity (the end velocity is 0)."),
     "trajectory.a0": ("units/s²", "0", "Start acceleration (the end acceleration is 0)."),
     # [envelope]
-    "envelope.units": ("", '"rad"', "Unit of the bounds' a, c and value."),
+    "envelope.units": ("", '"rad"', "Unit of the bounds' a, c and value (`\"deg\"` applies "
+                       "to revolute joints; a prismatic joint's are metres)."),
     "envelope.low": ("", "", "Ω_L, the bound below: e > −Ω_L. Same keys as `high`."),
     "envelope.high": ("", "", "Ω_H, the bound above: e < Ω_H."),
     "envelope.<side>.exponential.kind": ("", "", '`"exponential"`: Ω = a e^(−b t) + c (the '
                                          "paper's form)."),
-    "envelope.<side>.exponential.a": ("units", "", "Initial excess a (> 0 with c)."),
-    "envelope.<side>.exponential.b": ("1/s", "", "Decay rate b (>= 0)."),
-    "envelope.<side>.exponential.c": ("units", "", "Final width c (> 0)."),
+    "envelope.<side>.exponential.a": ("units", "", "Initial excess a (finite, >= 0, at most "
+                                      "1e6 rad)."),
+    "envelope.<side>.exponential.b": ("1/s", "", "Decay rate b (finite, >= 0)."),
+    "envelope.<side>.exponential.c": ("units", "", "Final width c (at least 1e-8 rad, at most "
+                                      "1e6 rad; `inf`: the joint unconstrained)."),
     "envelope.<side>.constant.kind": ("", "", '`"constant"`: Ω = value.'),
-    "envelope.<side>.constant.value": ("units", "", "The constant width (> 0)."),
+    "envelope.<side>.constant.value": ("units", "", "The constant width (at least 1e-8 rad, "
+                                       "at most 1e6 rad)."),
     "envelope.<side>.none.kind": ("", "", '`"none"`: unconstrained (Ω = ∞; both sides must '
                                   "be none for a joint)."),
     # [disturbance]
@@ -102,7 +107,10 @@ DOC: dict[str, tuple[str, str, str]] = {
     "integrator.atol": ("rad, rad/s", "1e-5", "Absolute tolerance of the error-controlled "
                         "sub-steps, on positions and velocities."),
     "integrator.substeps": ("", "none (error control)", "Fixed-step mode instead: this many "
-                            "equal steps per control period (no rtol / atol then)."),
+                            "equal steps per control period (no rtol / atol then), at most "
+                            "1000 (`cdm_arm.plant.MAX_SUBSTEPS`: h = Δt / 1000 is already "
+                            "far finer than any tableau needs; more only multiplies the "
+                            "cost)."),
     "integrator.jacobian_reuse": ("steps", "50 (W-methods), 0 (others)", "Most steps the "
                                   "link derivatives ∂q̈/∂q, ∂q̈/∂q̇ of the Jacobian serve (M⁻¹ "
                                   "and the cable and friction terms are new every step; a "
@@ -133,13 +141,16 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
     "astmftsm.epsilon": ("", "ε of the adaptive law: k1 grows while ‖S‖ > ε (Table 2: 0.01)."),
     "astmftsm.eta_q": ("", "η_q = k2 / k1 (Table 2: 1)."),
     "astmftsm.varpi": ("s", "ϖ, weight of the velocity error in S = η + ϖ e_ω (Table 2: 2)."),
-    "astmftsm.mu": ("", "μ, the floor of k1 (Table 2: 0.2)."),
+    "astmftsm.mu": ("", "μ, the floor of k1 (Table 2: 0.2); at most k1_init."),
     "astmftsm.k1_init": ("", "k1(0), not given by the paper [choice]."),
     "astmftsm.decoupled": ("", "true: one adaptive gain and norm per joint instead of the "
                            "Euclidean norm over the joints."),
     "astmftsm.barrier": ("", "false: no barrier transform (η = e, γ = 1, η_Ω = 0), the "
                          "ablation of the envelope; the run still stops outside it."),
-    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law) [choice: 10]."),
+    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law) [choice: 10]; "
+                               "at least k1_init. The implicit multivariable form (the "
+                               "default) takes one value of each adaptive gain for every "
+                               "joint."),
     "astmftsm_robust.implicit": ("", "Implicit discretization of the super-twisting terms "
                                  "(no sampled chattering)."),
     "astmftsm_robust.conditioned": ("", "Conditioned super-twisting integral (no wind-up of z "
@@ -151,8 +162,8 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
     "nftsm.eta": ("", "η, growth of ρ1 at its floor."),
     "nftsm.omega": ("", "ω, adaptation rate of ρ1."),
     "nftsm.mu": ("", "μ, the |s| threshold of the adaptation."),
-    "nftsm.rho1_min": ("", "Floor of ρ1."),
-    "nftsm.rho1_max": ("", "Ceiling of ρ1."),
+    "nftsm.rho1_min": ("", "Floor of ρ1 (at most rho1_max)."),
+    "nftsm.rho1_max": ("", "Ceiling of ρ1 (at least rho1_min and rho1_init)."),
     "nftsm.theta": ("", "θ of ρ2 = 2θρ1 + 4θ²."),
     "nftsm.rho1_init": ("", "ρ1(0), not printed [choice: ρ1min]."),
     "tdc.Kp": ("1/s²", "K_P of the PD error dynamics [choice: 100]."),
@@ -176,7 +187,11 @@ SWEEP_DOC: dict[str, tuple[str, str]] = {
     "controllers": ("the scenario's", "Controllers to run (the same variations for each)."),
     "runs": ("100", "Runs per controller."),
     "seed": ("0", "Seed of the draws."),
-    "chunk_size": ("automatic", "Variations per engine call (a chunk is one task)."),
+    "chunk_size": ("automatic", "Variations per engine call (a chunk is one task); a chunk "
+                   "may take at most 1 GiB of engine memory (`cdm_arm.batch."
+                   "CHUNK_MEMORY_LIMIT`, and its share of the available memory), estimated "
+                   "before any run: an automatic size fits, a larger one is refused. Chunks "
+                   "are streamed to the workers, two per worker queued at a time."),
     "sample": ("{}", "Distributions of the variation fields below."),
     "gains": ("{}", "`[gains.<controller>]`: distributions of that controller's gains."),
 }

@@ -289,6 +289,14 @@ def check_feasible(
             value=float(e0[j]),
         )
     times = np.linspace(0.0, duration, max(2, min(2001, round(duration / dt) + 1)))
+    if isinstance(reference, Quintic) and reference.t0 < duration:
+        # The move itself densely, and the quintic's extrema exactly (roots of q̇_d): a fast
+        # move cannot pass its joint limits between two samples.
+        move_end = min(reference.t1, duration)
+        times = np.union1d(times, np.concatenate([
+            np.linspace(max(reference.t0, 0.0), move_end, 2001),
+            reference.extremum_times(move_end)]))
+        times = times[(times >= 0.0) & (times <= duration)]
     qd = reference.sample(times)[:, 0] if isinstance(reference, Quintic) else np.array(
         [reference(float(t)).q for t in times])
     env = envelope.sample(times)
@@ -298,6 +306,12 @@ def check_feasible(
     bad = (low_edge < arm.lower_limits) | (high_edge > arm.upper_limits)
     if np.any(bad):
         k, j = (int(i) for i in np.argwhere(bad)[0])
+        if not envelope.constrained[j]:
+            raise ScenarioError(
+                f"the reference leaves the joint limits of '{arm.joint_names[j]}' at "
+                f"t = {times[k]:.6g} s: q_d = {qd[k, j]:.6g}, limits "
+                f"[{arm.lower_limits[j]:.6g}, {arm.upper_limits[j]:.6g}] (checked at the "
+                "quintic's extrema)", key="trajectory", value=float(qd[k, j]))
         raise ScenarioError(
             f"envelope infeasible for the joint limits of '{arm.joint_names[j]}' at "
             f"t = {times[k]:.6g} s: [q_d − Ω_L, q_d + Ω_H] = [{low_edge[k, j]:.6g}, "

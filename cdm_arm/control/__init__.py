@@ -76,7 +76,8 @@ def load_controller_class(spec: str, key: str = "controller") -> type[Controller
             mod = importlib.util.module_from_spec(loader_spec)
             sys.modules[mod_name] = mod
             loader_spec.loader.exec_module(mod)
-    except Exception as exc:  # the user's file: any error is theirs, reported in one line
+    except BaseException as exc:  # noqa: BLE001 - the user's file: SystemExit, a raised
+        # KeyboardInterrupt included, is theirs: reported in one line, never an exit 0
         sys.modules.pop(mod_name, None)
         raise ScenarioError(f"cannot load controller file {path_s}: "
                             f"{type(exc).__name__}: {exc}", key=key, value=spec) from None

@@ -98,10 +98,9 @@ class Variation:
             arr = np.asarray(value, dtype=float) if ok else None
             if arr is None or arr.ndim > 1 or not np.all(np.isfinite(arr)) or np.any(
                     arr <= low if strict else arr < low):
-                what = "> " if strict else ">= "
+                what = "" if low == -math.inf else (" > " if strict else " >= ") + f"{low:g}"
                 raise ScenarioError(f"Variation.{name} must be a finite number (or one per "
-                                    f"joint) {what}{low:g}, got {value!r}", key=name,
-                                    value=value)
+                                    f"joint){what}, got {value!r}", key=name, value=value)
 
         for name in ("payload", "noise_std"):
             numbers(name, 0.0, False)
@@ -406,6 +405,15 @@ def check_batch_inputs(scenario: Any, controller: Any, variations: Any, chunk_si
         if not isinstance(v, Variation):
             raise ScenarioError(f"variations[{i}] must be a Variation, got "
                                 f"{type(v).__name__} {v!r}", key=f"variations[{i}]", value=v)
+    n = scenario.build_arm().n_joints
+    for i, v in enumerate(variations):
+        for name in ("noise_std", "disturbance_amplitude", "disturbance_omega"):
+            value = getattr(v, name)
+            if type(value) not in (float, int) and value is not None and np.ndim(value) == 1 \
+                    and np.size(value) != n:
+                raise ScenarioError(f"variations[{i}].{name} has {np.size(value)} values, the "
+                                    f"arm has {n} joints", key=f"variations[{i}].{name}",
+                                    value=value)
     for name, value in (("chunk_size", chunk_size), ("threads", threads)):
         if value is None and name == "chunk_size":
             continue
@@ -615,6 +623,18 @@ class Sweep:
             out.append(Variation(**kw, gains={k: _py(v[i]) for k, v in gdraws.items()},
                                  seed=int(seeds[i]), tag=i))
         return out
+
+    def check_chunks(self, workers: int) -> None:
+        """Each controller's chunk plan (:func:`chunk_plan`: the memory of a chunk) with
+        ``workers`` workers, before any run."""
+        noisy = self.sample.get("noise_std", 0) != 0
+        for ctrl in self.controllers:
+            try:
+                chunk_plan(self.scenario, ctrl, self.runs, self.chunk_size, workers, False,
+                           noisy)
+            except ScenarioError as exc:
+                raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                    value=exc.value) from None
 
     def check_draws(self) -> None:
         """Every drawn value valid, before any run: per controller, a controller built with
@@ -855,6 +875,7 @@ def load_sweep(path: str | Path) -> Sweep:
                   seed=seed, chunk_size=chunk_size, sample=dict(sample), gains=dict(gains),
                   source=path)
     sweep.check_draws()
+    sweep.check_chunks(1)  # the memory of a chunk, with one worker (the least)
     return sweep
 
 
@@ -917,18 +938,14 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
             raise ScenarioError(f"runs must be an integer in [1, {MAX_RUNS}], got {runs!r}",
                                 key="runs", value=runs)
         sweep = dataclasses.replace(sweep, runs=runs)
+    # Every chunk plan checked before the first run (the memory of a chunk).
+    sweep.check_chunks((workers or os.cpu_count() or 1) if executor == "process"
+                       else _workers(executor))
     own_dir = not isinstance(out_dir, OutDir)
     out = OutDir(out_dir, fresh=True, force=force) if own_dir else out_dir
     from .report import SWEEP_PLOT_NAMES
 
     out.check_names(("runs.jsonl", "summary.json", "report.md", *SWEEP_PLOT_NAMES))
-    # Every chunk plan checked before the first run (the memory of a chunk).
-    pool_workers = (workers or os.cpu_count() or 1) if executor == "process" else _workers(
-        executor)
-    noisy = sweep.sample.get("noise_std", 0) != 0
-    for ctrl in sweep.controllers:
-        chunk_plan(sweep.scenario, ctrl, sweep.runs, sweep.chunk_size, pool_workers, False,
-                   noisy)
     own = None
     try:
         out.mark_partial("running (or killed)", finished=[])
@@ -1085,6 +1102,7 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
         sweep.check_draws()
     if chunk_size is not None:
         sweep = dataclasses.replace(sweep, chunk_size=chunk_size)
+    sweep.check_chunks(1 if workers == 1 else (workers or os.cpu_count() or 1))
     out_path = out_path or Path("out") / sweep.name
     if ready is not None:
         ready()  # the sweep is checked (the CLI prints the warnings it held back)

@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from .errors import ScenarioError
+from .errors import ScenarioError, is_numeric
 
 __all__ = ["Disturbance", "NoDisturbance", "CosineDisturbance"]
 
@@ -50,6 +50,9 @@ class CosineDisturbance(Disturbance):
         vals = {}
         for name, v in (("amplitude", amplitude), ("omega", omega), ("phase", phase),
                         ("offset", offset)):
+            if not is_numeric(v):
+                raise ScenarioError(f"expected a number or {n} numbers, got {v!r}",
+                                    key=f"{key}.{name}", value=v)
             arr = np.asarray(v, dtype=float)
             arr = np.full(n, float(arr)) if arr.ndim == 0 else arr
             if arr.shape != (n,) or not np.all(np.isfinite(arr)):

@@ -147,6 +147,24 @@ class EnvelopeViolation(CdmArmError):
         return {"joint": self.joint, "t": self.t, "error": self.error, "bound": self.bound}
 
 
+def is_numeric(value: object) -> bool:
+    """A number, or a (nested) list, tuple or array of numbers: no booleans, no strings
+    (what ``numpy.asarray(value, dtype=float)`` may be given without an error of its own)."""
+    import numbers
+
+    import numpy as np
+
+    if isinstance(value, bool | np.bool_):
+        return False
+    if isinstance(value, numbers.Real):
+        return True
+    if isinstance(value, list | tuple | np.ndarray):
+        if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+            return True
+        return all(is_numeric(v) for v in value)
+    return False
+
+
 #: Largest text input file read (scenario, transmission, sweep) [bytes].
 MAX_INPUT_BYTES = 4 * 1024 * 1024
 #: Deepest nesting of arrays / tables accepted in a TOML input.

@@ -763,11 +763,14 @@ def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
 ENGINES = ("fast", "reference")
 
 
-def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None,
+def run_scenario(scenario: Scenario | str | Path, controller: str,
+                 progress: bool | None = None,
                  engine: str = "fast", record_every: int | None = None
                  ) -> SimulationResult:
     """Run ``controller`` (a label of the scenario, a registered name, or
-    ``path/to/file.py:ClassName``) on the scenario; input errors are raised before the run.
+    ``path/to/file.py:ClassName``) on the scenario (a :class:`Scenario`, or a file path:
+    loaded and validated); input errors are raised before the run, as our
+    :class:`ScenarioError` naming the argument.
 
     ``engine``: ``"fast"`` (the default, as the CLI: :func:`cdm_arm.engine.simulate_fast`, the
     equations fused and compiled with numba; a controller without a compiled law runs in the
@@ -775,6 +778,20 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
     the plain NumPy loop, the definition; agrees to round-off, ~50x slower).
     ``record_every``: keep every N-th sample (default: the scenario's ``record_every``, 1).
     """
+    if isinstance(scenario, str | Path):
+        scenario = load_scenario(scenario)
+        scenario.validate(record_every)
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"scenario must be a Scenario (load_scenario) or a scenario file "
+                            f"path, got {type(scenario).__name__} {scenario!r}",
+                            key="scenario", value=scenario)
+    if not isinstance(controller, str):
+        raise ScenarioError(f"controller must be a controller name or label (a string), got "
+                            f"{type(controller).__name__} {controller!r}", key="controller",
+                            value=controller)
+    if progress is not None and not isinstance(progress, bool):
+        raise ScenarioError(f"progress must be true, false or None, got {progress!r}",
+                            key="progress", value=progress)
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
                             key="engine", value=engine)

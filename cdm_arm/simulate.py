@@ -23,7 +23,7 @@ from .arm import Arm
 from .control.base import Controller, Observation
 from .disturbance import Disturbance, NoDisturbance
 from .envelope import Envelope
-from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from .errors import EnvelopeViolation, ScenarioError, SimulationDiverged, is_numeric
 from .plant import DIVERGENCE_LIMIT, FlexiblePlant
 from .reference import Quintic
 
@@ -272,6 +272,19 @@ def check_run_inputs(arm: Arm, controller: Controller, duration: object, dt: obj
         )
 
 
+def check_faults(arm: Arm, faults: object) -> None:
+    """``faults`` a :class:`Faults` whose per-joint values (noise, torque limit) have one
+    number or one per joint of ``arm``."""
+    if not isinstance(faults, Faults):
+        raise ScenarioError(f"faults must be a Faults, got {type(faults).__name__}",
+                            key="faults", value=faults)
+    for name in ("noise_std", "torque_limit"):
+        v = getattr(faults, name)
+        if v is not None and np.ndim(v) == 1 and np.size(v) != arm.n_joints:
+            raise ScenarioError(f"has {np.size(v)} values, the arm has {arm.n_joints} joints",
+                                key=f"faults.{name}", value=v)
+
+
 def check_feasible(
     arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndarray, duration: float, dt: float
 ) -> None:
@@ -353,6 +366,26 @@ class Faults:
     delayed_samples: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        for name in ("noise_std", "torque_limit"):
+            v = getattr(self, name)
+            if not (v is None and name == "torque_limit") and (not is_numeric(v)
+                                                                or np.ndim(v) > 1):
+                raise ScenarioError(f"expected a number or one per joint, got {v!r}",
+                                    key=f"faults.{name}", value=v)
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(
+                self.seed, int | np.integer) or self.seed < 0):
+            raise ScenarioError(f"seed must be an integer >= 0 (or None: fresh noise), got "
+                                f"{self.seed!r}", key="faults.seed", value=self.seed)
+        for name in ("payload_change", "stiffness_drop"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, list | tuple) or not is_numeric(v)):
+                raise ScenarioError(f"expected (time >= 0 [s], value), got {v!r}",
+                                    key=f"faults.{name}", value=v)
+        for name in ("dropped_samples", "delayed_samples"):
+            if not isinstance(getattr(self, name), list | tuple | range):
+                raise ScenarioError(f"expected a list of sample indices, got "
+                                    f"{getattr(self, name)!r}", key=f"faults.{name}",
+                                    value=getattr(self, name))
         std = np.asarray(self.noise_std, dtype=float)
         if not np.all(np.isfinite(std)) or np.any(std < 0):
             raise ScenarioError(
@@ -489,6 +522,8 @@ def simulate(
         outside) stops there, the others run on and the envelope is only measured.
     """
     check_run_inputs(arm, controller, duration, dt, record_every)
+    if faults is not None:
+        check_faults(arm, faults)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     disturbance = disturbance or NoDisturbance(n)

@@ -18,7 +18,14 @@ from ..envelope import Envelope
 from ..errors import ScenarioError, SimulationDiverged
 from ..plant import FlexiblePlant
 from ..reference import Quintic
-from ..simulate import Faults, SimulationResult, check_feasible, check_run_inputs, simulate
+from ..simulate import (
+    Faults,
+    SimulationResult,
+    check_faults,
+    check_feasible,
+    check_run_inputs,
+    simulate,
+)
 from .core import Element, Engine
 from .sampling import disturbance_params
 
@@ -63,6 +70,8 @@ def simulate_fast(
         return simulate(arm, controller, reference, envelope, duration, dt, disturbance, q0,
                         plant, progress, meta, faults, record_every)
     check_run_inputs(arm, controller, duration, dt, record_every)
+    if faults is not None:
+        check_faults(arm, faults)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     faults = faults or Faults()

@@ -21,6 +21,7 @@ import colorsys
 import contextlib
 import copy
 import errno
+import html
 import io
 import math
 import socket
@@ -387,6 +388,10 @@ class ViewerApp:
             f"**{arm.name}** ({arm.n_joints} joints): "
             + ", ".join(f"<span style='color:{color}'>**{r.label}**</span>"
                         for r, (color, _) in zip(runs, run_styles(runs), strict=True)))
+        partial = [r for r in runs if r.partial is not None]
+        if partial:  # the reasons come from files: escaped
+            gui.add_markdown("**PARTIAL** (the command did not finish): " + "; ".join(
+                f"{html.escape(r.label)}: {html.escape(str(r.partial))}" for r in partial))
         with gui.add_folder("Playback"):
             self._play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self._time_md = gui.add_markdown(self._time_text(self._t))

@@ -66,6 +66,9 @@ class Run:
     arm_source: str
     arm: Arm | None = field(default=None, repr=False)
     ghost: bool = False
+    #: Why the folder is partial (its ``partial.json``, or an interrupted run's metadata):
+    #: the page says so; ``None`` for a complete run.
+    partial: str | None = None
 
     @property
     def controller(self) -> str:
@@ -189,7 +192,25 @@ def load_run(run_dir: str | Path) -> Run:
     if not isinstance(source, str) or not source:
         raise ViewerError(f"{mpath}: no meta.arm: cannot tell which arm the run is of")
     return Run(label=d.name, path=d, metrics=metrics, joint_names=names,
-               arm_source=source, **arrays)
+               arm_source=source, partial=_partial_reason(d, meta), **arrays)
+
+
+def _partial_reason(d: Path, meta: dict[str, Any]) -> str | None:
+    """Why run folder ``d`` is partial: the reason of its ``partial.json`` (the command did
+    not finish), or ``"interrupted"`` from the run's metadata; ``None`` if complete."""
+    from cdm_arm.outdir import PARTIAL_NAME
+
+    marker = d / PARTIAL_NAME
+    if marker.is_file():
+        try:
+            info = json.loads(marker.read_text(encoding="utf-8"))
+            reason = info.get("reason") if isinstance(info, dict) else None
+        except (OSError, ValueError, UnicodeDecodeError):
+            reason = None
+        return str(reason) if reason else "the command that wrote it did not finish"
+    if meta.get("interrupted"):
+        return "interrupted before the end of the run"
+    return None
 
 
 # ---------------------------------------------------------------------- the arm

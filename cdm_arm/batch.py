@@ -445,7 +445,7 @@ def chunk_bytes(scenario: Scenario, controller: str, size: int, record: bool,
     every = scenario.record_every
     Br, Nr = (size, K // every + 1) if record else (1, 1)
     Bn, Nn = (size, N) if noisy else (1, 1)
-    fsh = f_shapes(size, n, N, s, len(P) + 1, len(X) + 1, 1, Bn, Nn, Br, Nr)
+    fsh = f_shapes(size, n, N, s, max(1, len(P)), max(1, len(X)), 1, Bn, Nn, Br, Nr)
     ish = i_shapes(size, n, N, s)
     total = sum(8 * int(np.prod(v)) for v in (*fsh.values(), *ish.values()))
     if record:

@@ -52,7 +52,8 @@ from scipy.linalg import lu_factor, lu_solve
 from .arm import Arm
 from .errors import ModelError, SimulationDiverged, StepSizeTooSmall
 
-__all__ = ["MAX_SUBSTEPS", "FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
+__all__ = ["MAX_SUBSTEPS",
+           "FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
            "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS",
            "DEFAULT_JACOBIAN_REUSE"]
 

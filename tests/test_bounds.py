@@ -392,7 +392,8 @@ API_CASES = [
 
 @pytest.mark.parametrize(("call", "argument"), [(c[1], c[2]) for c in API_CASES],
                          ids=[c[0] for c in API_CASES])
-def test_api_arguments_are_checked_by_name(call, argument: str, no_simulation: list) -> None:  # type: ignore[no-untyped-def]
+def test_api_arguments_are_checked_by_name(call, argument: str,  # type: ignore[no-untyped-def]
+                                           no_simulation: list) -> None:
     """A wrong argument: our error (a CdmArmError) naming the argument, before any run."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

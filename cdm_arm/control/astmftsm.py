@@ -108,7 +108,7 @@ def adaptation_gains(g: AstMftsmGains, n: int) -> dict[str, np.ndarray]:
         raise ScenarioError(
             f"mu = {out['mu'][j]:g} (the floor of k1) is above k1_init = "
             f"{out['k1_init'][j]:g} (joint {j}): k1 would start below its floor",
-            key="mu", value=getattr(g, "mu"))
+            key="mu", value=g.mu)
     return out
 
 

@@ -23,10 +23,10 @@ state block ``X`` (the layout below) that every TDE-based law places at the star
 parameters and state; :class:`TimeDelayEstimator` is the same code behind a small object.
 
 Parameter block (``TDE_P0 + 3 n`` values): ``[L, averaged, t_threshold (n), filter_alpha (n),
-M̃ (n)]`` (M̃ ends the block) (start-up window and filter per joint: every gain takes one number or one
-per joint). State block (``tde_state_size(n, L)`` values): ``[q̈ estimate (n), f̂ (n),
-q history (L+1, n), τ history (L+1, n)]`` with ``q_hist[i] = q(t − (i+1)Δt)`` and
-``tau_hist[i] = τ(t − (i+1)Δt)`` before the current sample.
+M̃ (n)]`` (M̃ ends the block; start-up window and filter per joint: every gain takes
+one number or one per joint). State block (``tde_state_size(n, L)`` values):
+``[q̈ estimate (n), f̂ (n), q history (L+1, n), τ history (L+1, n)]`` with
+``q_hist[i] = q(t − (i+1)Δt)`` and ``tau_hist[i] = τ(t − (i+1)Δt)`` before the current sample.
 """
 
 from __future__ import annotations

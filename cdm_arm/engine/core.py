@@ -391,7 +391,7 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         :data:`CHUNK_SECONDS` each (one step first: a period of many sub-steps makes a
         short chunk); a chunk ends at each scheduled plant switch. Signals are polled
         inside the compiled loop (:mod:`cdm_arm.engine.interrupt`)."""
-        K, T, dt = self.K, self.T, self.dt
+        K = self.K
         wf, wi, off = self.wf, self.wi, self.off
         switches = list(switches or [])
         wall0 = time.perf_counter()

@@ -5,7 +5,7 @@ its partial result) in the caller, on the fused engine.
 
 The paper's 2-DOF arm on a 200 s reference with ``substeps`` fixed sub-steps per control
 period (the most allowed, ``cdm_arm.plant.MAX_SUBSTEPS``, by default: each period is 1000
-Rosenbrock steps), and with error control (``--substeps 0``). A timer thread sends SIGINT
+Rosenbrock steps), and with error control (``--substeps 0``). Another process sends SIGINT
 0.3 s after the engine's loop started; the table gives the latency of each repeat and the
 samples the partial result holds. The compiled loop polls the signal pipe every
 ``cdm_arm.engine.interrupt.POLL_EVERY`` Rosenbrock attempts (issue 21); before, a signal
@@ -17,15 +17,23 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import signal
 import statistics
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+
+#: Sends SIGINT to the pid 0.3 s after it starts; prints when (time.time()).
+KILLER = """import os, signal, sys, time
+time.sleep(0.3)
+t = time.time()
+os.kill(int(sys.argv[1]), signal.SIGINT)
+print(repr(t))
+"""
 
 
 def main() -> None:
@@ -47,31 +55,29 @@ def main() -> None:
     sc.validate()
     run_scenario(dataclasses.replace(sc, duration=0.05), "tdc", progress=False)  # compiled
 
-    original = core.Engine._native_chunk
+    original = core._k_run
     rows = []
     for _ in range(args.repeats):
         sent: dict[str, float] = {}
 
-        def chunk(self, k, *a, sent=sent, **kw):  # type: ignore[no-untyped-def]
-            if "armed" not in sent:
-                sent["armed"] = 1.0
+        def k_run(wf, wi, off, k, *a, sent=sent):  # type: ignore[no-untyped-def]
+            if "armed" not in sent:  # another process signals (a thread would wait for the
+                sent["armed"] = 1.0  # GIL, which the compiled loop holds)
+                sent["proc"] = subprocess.Popen(
+                    [sys.executable, "-c", KILLER, str(os.getpid())], stdout=subprocess.PIPE,
+                    text=True)
+            return original(wf, wi, off, k, *a)
 
-                def fire() -> None:
-                    sent["t"] = time.perf_counter()
-                    os.kill(os.getpid(), signal.SIGINT)
-
-                threading.Timer(0.3, fire).start()
-            return original(self, k, *a, **kw)
-
-        core.Engine._native_chunk = chunk
+        core._k_run = k_run
         try:
             run_scenario(sc, "tdc", progress=False)
             raise SystemExit("the run ended before the signal")
         except KeyboardInterrupt as exc:
-            latency = time.perf_counter() - sent["t"]
+            caught = time.time()
+            latency = caught - float(sent["proc"].communicate()[0])
             rows.append((latency, len(exc.partial_result.t)))
         finally:
-            core.Engine._native_chunk = original
+            core._k_run = original
     load = os.getloadavg()
     mode = f"{args.substeps} fixed sub-steps" if args.substeps else "error control"
     print(f"signal to KeyboardInterrupt, paper 2-DOF arm, tdc, {mode} per 1 ms period "

@@ -20,7 +20,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -147,18 +146,19 @@ def test_equal_lists_are_the_scalar() -> None:
 
 # ---------------------------------------------------------------------- signals
 def _resume_points(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Record, after each chunk of the compiled loop, where a signal left the period."""
-    from cdm_arm.engine.core import Engine
+    """Record, after each call of the compiled loop, where a signal left the period."""
+    from cdm_arm.engine import core
+    from cdm_arm.engine.layout import _IHDR
 
     seen: list[int] = []
-    original = Engine._native_chunk
+    original = core._k_run
 
-    def chunk(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        out = original(self, *args, **kwargs)
-        seen.append(int(self.IHDR[_H_RESUME]))
-        return out
+    def k_run(wf, wi, off, *args):  # type: ignore[no-untyped-def]
+        done = original(wf, wi, off, *args)
+        seen.append(int(wi[off[_IHDR] + _H_RESUME]))
+        return done
 
-    monkeypatch.setattr(Engine, "_native_chunk", chunk)
+    monkeypatch.setattr(core, "_k_run", k_run)
     return seen
 
 
@@ -166,8 +166,8 @@ def _resume_points(monkeypatch: pytest.MonkeyPatch) -> list[int]:
                          ids=["fixed", "error-control"])
 def test_signals_stop_the_compiled_loop_and_resume_exactly(
         integrator: dict, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Signals whose handler does not raise (SIGUSR1, counted), sent every 2 ms from a
-    thread: the compiled loop returns mid-period (``_H_RESUME`` set after a chunk) and the
+    """Signals whose handler does not raise (SIGUSR1, counted), sent every 2 ms by another
+    process: the compiled loop returns mid-period (``_H_RESUME`` set after a chunk) and the
     run resumes where it stopped: the trajectory is the same as without signals, bit for
     bit."""
     from cdm_arm import native
@@ -175,24 +175,19 @@ def test_signals_stop_the_compiled_loop_and_resume_exactly(
     if native.load() is None:
         pytest.skip("the native Pinocchio shim (a C++ compiler) is needed for the compiled loop")
     sc = load_scenario(TINY)
-    sc = dataclasses.replace(sc, duration=0.3, data={**sc.data, "integrator": integrator})
+    sc = dataclasses.replace(sc, duration=1.0, data={**sc.data, "integrator": integrator})
     quiet = run_scenario(sc, "tdc", progress=False)
     seen = _resume_points(monkeypatch)
     count = [0]
     previous = signal.signal(signal.SIGUSR1, lambda *_: count.__setitem__(0, count[0] + 1))
-    stop = threading.Event()
-
-    def pester() -> None:
-        while not stop.wait(0.002):
-            os.kill(os.getpid(), signal.SIGUSR1)
-
-    thread = threading.Thread(target=pester, daemon=True)
+    # Another process sends the signals: a thread of this one would wait for the GIL, which
+    # the compiled loop holds.
+    pester = subprocess.Popen([sys.executable, "-c", PESTER, str(os.getpid())])
     try:
-        thread.start()
         noisy = run_scenario(sc, "tdc", progress=False)
     finally:
-        stop.set()
-        thread.join()
+        pester.kill()
+        pester.wait()
         signal.signal(signal.SIGUSR1, previous)
     assert count[0] > 0
     assert any(r > 0 for r in seen), seen  # stopped inside a period at least once
@@ -200,6 +195,13 @@ def test_signals_stop_the_compiled_loop_and_resume_exactly(
     assert np.array_equal(noisy.tau_m, quiet.tau_m)
     assert noisy.meta["integrator"] == quiet.meta["integrator"]
 
+
+PESTER = """import os, signal, sys, time
+pid = int(sys.argv[1])
+while True:
+    os.kill(pid, signal.SIGUSR1)
+    time.sleep(0.002)
+"""
 
 LONG_RUN = """name = "long_run"
 arm = "{arm}"

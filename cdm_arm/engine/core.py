@@ -387,55 +387,34 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
     def _run_native(self, progress: Any, switches: list[tuple[float, list[FlexiblePlant]]]
                     | None, chunk: int = 1000) -> float:
         """:meth:`run` with the whole time loop compiled (:func:`_k_run`), in chunks of at
-        most ``chunk`` steps for the progress bar, sized to take about
-        :data:`CHUNK_SECONDS` each (one step first: a period of many sub-steps makes a
-        short chunk); a chunk ends at each scheduled plant switch. Signals are polled
-        inside the compiled loop (:mod:`cdm_arm.engine.interrupt`)."""
-        K = self.K
-        wf, wi, off = self.wf, self.wi, self.off
-        switches = list(switches or [])
-        wall0 = time.perf_counter()
+        most ``chunk`` steps sized to about :data:`CHUNK_SECONDS` each (one step first); a
+        chunk ends at each scheduled plant switch, and early on a signal (polled inside the
+        loop, :mod:`cdm_arm.engine.interrupt`): its handler runs at the next bytecode, or, if
+        it does not raise, the period resumes at the next call."""
+        K, T, dt, wf, wi, off = self.K, self.T, self.dt, self.wf, self.wi, self.off
+        switches, wall0 = list(switches or []), time.perf_counter()
         _k_control(wf, wi, off, 0)
-        k = 0
-        size = 1
+        k, size = 0, 1
         with watch_signals(self.IHDR):
             while k < K and self.ACTIVE.any():
                 t0 = time.perf_counter()
-                k_new = self._native_chunk(k, size, switches, progress)
-                spent = time.perf_counter() - t0
-                if k_new > k:
-                    per_step = max(spent, 1e-9) / (k_new - k)
+                k1, switch = min(K, k + size), False
+                if switches:  # the switch applies after the first step whose end reaches it
+                    k_sw = max(k, int(np.searchsorted(T[1:], switches[0][0] - 1e-12 * dt)))
+                    if k_sw < k1:
+                        k1, switch = k_sw + 1, True
+                done = int(_k_run(wf, wi, off, k, k1, not switch))
+                if self.IHDR[_H_STOP]:
+                    self.IHDR[_H_STOP] = 0
+                elif switch and done == k1:
+                    while switches and T[k1] >= switches[0][0] - 1e-12 * dt:
+                        for b, plant in enumerate(switches.pop(0)[1]):
+                            self._set_plant(b, plant)
+                    _k_control(wf, wi, off, k1)
+                if progress is not None:
+                    progress(done - k)
+                if done > k:
+                    per_step = max(time.perf_counter() - t0, 1e-9) / (done - k)
                     size = max(1, min(chunk, int(CHUNK_SECONDS / per_step)))
-                k = k_new
+                k = done
         return time.perf_counter() - wall0
-
-    def _native_chunk(self, k: int, chunk: int, switches: list[tuple[float, Any]],
-                      progress: Any) -> int:
-        """Steps k .. at most k + ``chunk`` of :meth:`_run_native`; returns the next step. A
-        signal returns early (the compiled loop polls, :mod:`cdm_arm.engine.interrupt`):
-        its Python handler runs at the next bytecode (KeyboardInterrupt), or, if it does not
-        raise, the interrupted period resumes at the next call."""
-        K, T, dt = self.K, self.T, self.dt
-        wf, wi, off = self.wf, self.wi, self.off
-        k1 = min(K, k + chunk)
-        switch = False
-        if switches:
-            # The switch applies after the first step whose end time reaches it.
-            t_sw = switches[0][0] - 1e-12 * dt
-            k_sw = max(k, int(np.searchsorted(T[1:], t_sw, side="left")))
-            if k_sw < k1:
-                k1, switch = k_sw + 1, True
-        done = int(_k_run(wf, wi, off, k, k1, not switch))
-        if self.IHDR[_H_STOP]:
-            self.IHDR[_H_STOP] = 0
-            if progress is not None:
-                progress(done - k)
-            return done
-        if switch and done == k1:
-            while switches and T[k1] >= switches[0][0] - 1e-12 * dt:
-                for b, plant in enumerate(switches.pop(0)[1]):
-                    self._set_plant(b, plant)
-            _k_control(wf, wi, off, k1)
-        if progress is not None:
-            progress(done - k)
-        return done

@@ -26,6 +26,7 @@ from ..plant.flexible import (
     RosenbrockTableau,
     StepControl,
 )
+from ..plant.kernels.interrupt import watch_signals
 from ..plant.kernels.layout import (
     _A_MARG,
     _E_ATOL,
@@ -50,6 +51,7 @@ from ..plant.kernels.layout import (
     _H_NX,
     _H_RECORD,
     _H_S,
+    _H_STOP,
     _H_SUB,
     _H_USEDTAB,
     _H_USEENV,
@@ -77,6 +79,9 @@ from .loop import (
 from .pyperiod import PythonCallPeriod
 from .results import EngineResults
 from .sampling import disturbance_params, sample_envelope, sample_reference
+
+#: Wall time a chunk of the compiled loop aims at [s] (the progress bar's update interval).
+CHUNK_SECONDS = 0.1
 
 __all__ = ["Element", "Engine"]
 
@@ -381,31 +386,35 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
 
     def _run_native(self, progress: Any, switches: list[tuple[float, list[FlexiblePlant]]]
                     | None, chunk: int = 1000) -> float:
-        """:meth:`run` with the whole time loop compiled (:func:`_k_run`), in chunks of
-        ``chunk`` steps for the progress bar; a chunk ends at each scheduled plant switch."""
-        K, T, dt = self.K, self.T, self.dt
-        wf, wi, off = self.wf, self.wi, self.off
-        switches = list(switches or [])
-        wall0 = time.perf_counter()
+        """:meth:`run` with the whole time loop compiled (:func:`_k_run`), in chunks of at
+        most ``chunk`` steps sized to about :data:`CHUNK_SECONDS` each (one step first); a
+        chunk ends at each scheduled plant switch, and early on a signal (polled inside the
+        loop, :mod:`cdm_arm.plant.kernels.interrupt`): its handler runs at the next bytecode, or, if
+        it does not raise, the period resumes at the next call."""
+        K, T, dt, wf, wi, off = self.K, self.T, self.dt, self.wf, self.wi, self.off
+        switches, wall0 = list(switches or []), time.perf_counter()
         _k_control(wf, wi, off, 0)
-        k = 0
-        while k < K and self.ACTIVE.any():
-            k1 = min(K, k + chunk)
-            switch = False
-            if switches:
-                # The switch applies after the first step whose end time reaches it.
-                t_sw = switches[0][0] - 1e-12 * dt
-                k_sw = max(k, int(np.searchsorted(T[1:], t_sw, side="left")))
-                if k_sw < k1:
-                    k1, switch = k_sw + 1, True
-            done = int(_k_run(wf, wi, off, k, k1, not switch))
-            if switch and done == k1:
-                while switches and T[k1] >= switches[0][0] - 1e-12 * dt:
-                    for b, plant in enumerate(switches.pop(0)[1]):
-                        self._set_plant(b, plant)
-                _k_control(wf, wi, off, k1)
-            if progress is not None:
-                progress(done - k)
-            k = done
+        k, size = 0, 1
+        with watch_signals(self.IHDR):
+            while k < K and self.ACTIVE.any():
+                t0 = time.perf_counter()
+                k1, switch = min(K, k + size), False
+                if switches:  # the switch applies after the first step whose end reaches it
+                    k_sw = max(k, int(np.searchsorted(T[1:], switches[0][0] - 1e-12 * dt)))
+                    if k_sw < k1:
+                        k1, switch = k_sw + 1, True
+                done = int(_k_run(wf, wi, off, k, k1, not switch))
+                if self.IHDR[_H_STOP]:
+                    self.IHDR[_H_STOP] = 0
+                elif switch and done == k1:
+                    while switches and T[k1] >= switches[0][0] - 1e-12 * dt:
+                        for b, plant in enumerate(switches.pop(0)[1]):
+                            self._set_plant(b, plant)
+                    _k_control(wf, wi, off, k1)
+                if progress is not None:
+                    progress(done - k)
+                if done > k:
+                    per_step = max(time.perf_counter() - t0, 1e-9) / (done - k)
+                    size = max(1, min(chunk, int(CHUNK_SECONDS / per_step)))
+                k = done
         return time.perf_counter() - wall0
-

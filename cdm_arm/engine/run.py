@@ -1,5 +1,5 @@
 """Single runs on the fused engine: :func:`simulate_fast`, the same arguments, checks, result
-and exceptions as :func:`cdm_arm.simulate`; and the one-time compilation."""
+and exceptions as :func:`cdm_arm.simulation.closed_loop`; and the one-time compilation."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ from ..signals.trajectory import Quintic
 from ..simulation.closed_loop import (
     Faults,
     SimulationResult,
+    check_faults,
     check_feasible,
     check_run_inputs,
     simulate,
@@ -50,7 +51,7 @@ def simulate_fast(
     faults: Faults | None = None,
     record_every: int = 1,
 ) -> SimulationResult:
-    """:func:`cdm_arm.simulate` on the fused engine: same arguments, same checks,
+    """:func:`cdm_arm.simulation.closed_loop` on the fused engine: same arguments, same checks,
     same :class:`SimulationResult` (to round-off), same exceptions.
 
     ``plant`` only selects the integrator (``FlexiblePlant(arm, method, substeps, control,
@@ -69,6 +70,8 @@ def simulate_fast(
         return simulate(arm, controller, reference, envelope, duration, dt, disturbance, q0,
                         plant, progress, meta, faults, record_every)
     check_run_inputs(arm, controller, duration, dt, record_every)
+    if faults is not None:
+        check_faults(arm, faults)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     faults = faults or Faults()

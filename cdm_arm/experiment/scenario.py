@@ -252,14 +252,27 @@ class Scenario:
             raise ScenarioError(str(exc).rsplit(": ", 1)[-1], source=self.source,
                                 key=f"inertia.{key}", value=exc.value) from None
 
-    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
-        arr = np.asarray(value, dtype=float) * scale
+    def _vec(self, value: object, n: int, key: str, scale: Any = 1.0) -> np.ndarray:
+        """One number or one per joint as shape ``(n,)``, times ``scale`` (a number, or the
+        per-joint factor of :meth:`_scale`)."""
+        arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
-            return np.full(n, float(arr))
+            arr = np.full(n, float(arr))
         if arr.shape != (n,):
             raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
                                 source=self.source, key=key, value=value)
-        return arr
+        return arr * scale
+
+    def _scale(self, table: Mapping[str, Any], path: str, n: int) -> Any:
+        """The factor of ``table``'s ``units`` to SI, per joint: degrees apply to revolute
+        joints only (a prismatic joint's values are metres whatever the units)."""
+        s = _units(table, path, self.source)
+        if s == 1.0:
+            return 1.0
+        revolute = self.build_arm().revolute
+        if revolute.shape != (n,):
+            return s
+        return np.where(revolute, s, 1.0)
 
     def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
         key = exc.key if exc.key and exc.key.startswith(prefix) else (
@@ -269,7 +282,7 @@ class Scenario:
 
     def build_reference(self, n: int) -> Quintic:
         tr = self.data["trajectory"]
-        s = _units(tr, "trajectory.", self.source)
+        s = self._scale(tr, "trajectory.", n)
         try:
             return Quintic(
                 self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
@@ -285,7 +298,7 @@ class Scenario:
         env = self.data.get("envelope")
         if env is None:
             return Envelope.unconstrained(n)
-        s = _units(env, "envelope.", self.source)
+        s = self._scale(env, "envelope.", n)
         bounds: list[Bound] = []
         for side in ("low", "high"):
             tab = env[side]
@@ -418,8 +431,8 @@ class Scenario:
 
     def settles_at(self) -> float:
         """When the reference settles [s]: the end t1 of the move (q_d held at q1 after it);
-        the post-move metrics of :meth:`~cdm_arm.simulate.SimulationResult.metrics` start
-        after it."""
+        the post-move metrics of
+        :meth:`~cdm_arm.simulation.closed_loop.SimulationResult.metrics` start after it."""
         return float(self.data["trajectory"]["t1"])
 
     def steps(self) -> int:
@@ -436,20 +449,20 @@ class Scenario:
                 f"TDE delay of {delay} control periods is not shorter than the run "
                 f"({K} periods of {self.control_period:g} s)", source=self.source,
                 key=f"{prefix}.tde_delay_steps", value=delay)
-        startup = gains.get("tde_startup")
-        if (isinstance(startup, int | float) and not isinstance(startup, bool)
-                and startup >= self.duration):
+        startup = _largest(gains.get("tde_startup"))
+        if startup is not None and startup >= self.duration:
             raise ScenarioError(
                 f"TDE start-up window {startup:g} s is not shorter than the run "
                 f"({self.duration:g} s): the estimator would never run", source=self.source,
-                key=f"{prefix}.tde_startup", value=startup)
-        fc = gains.get("tde_filter_hz")
+                key=f"{prefix}.tde_startup", value=gains.get("tde_startup"))
+        fc = _largest(gains.get("tde_filter_hz"))
         nyquist = 0.5 / self.control_period
-        if isinstance(fc, int | float) and not isinstance(fc, bool) and fc >= nyquist:
+        if fc is not None and fc >= nyquist:
             raise ScenarioError(
                 f"TDE filter cut-off {fc:g} Hz is not below the Nyquist frequency "
                 f"{nyquist:g} Hz of the control period {self.control_period:g} s",
-                source=self.source, key=f"{prefix}.tde_filter_hz", value=fc)
+                source=self.source, key=f"{prefix}.tde_filter_hz",
+                value=gains.get("tde_filter_hz"))
 
     def tuning(self, name: str) -> Tuning | None:
         """The automatic gains of controller label ``name`` (:mod:`cdm_arm.control.tuning`), or
@@ -586,7 +599,7 @@ class Scenario:
         """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
         integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
-        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
+        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, MAX_SUBSTEPS, StepControl
 
         t = self.data.get("integrator", {})
         sub = t.get("substeps", DEFAULT_SUBSTEPS)
@@ -594,6 +607,13 @@ class Scenario:
             raise ScenarioError(f"expected an integer >= 1 (fixed steps per control period), "
                                 f"got {sub!r}", source=self.source, key="integrator.substeps",
                                 value=sub)
+        if sub is not None and sub > MAX_SUBSTEPS:
+            raise ScenarioError(
+                f"{sub} fixed steps per control period is more than the {MAX_SUBSTEPS} "
+                f"allowed (h = control_period / {MAX_SUBSTEPS} is already far finer than any "
+                "tableau needs; more only multiplies the cost): give at most that many, or "
+                "leave substeps out for error control", source=self.source,
+                key="integrator.substeps", value=sub)
         if sub is not None and ("rtol" in t or "atol" in t):
             raise ScenarioError("rtol / atol set the error control; with substeps (fixed "
                                 "steps) they would be ignored: give one or the other",
@@ -621,11 +641,11 @@ class Scenario:
     def initial_position(self, n: int) -> np.ndarray | None:
         if "q0" not in self.data:
             return None
-        s = _units(self.data["trajectory"], "trajectory.", self.source)
+        s = self._scale(self.data["trajectory"], "trajectory.", n)
         return self._vec(self.data["q0"], n, "q0", s)
 
     def simulation_inputs(self, controller: str) -> dict[str, Any]:
-        """The keyword arguments of :func:`~cdm_arm.simulate` (and of
+        """The keyword arguments of :func:`~cdm_arm.simulation.closed_loop` (and of
         ``simulate_fast``) for ``controller`` on this scenario: ``arm``, ``controller``,
         ``reference``, ``envelope``, ``duration``, ``dt``, ``disturbance``, ``q0``, ``faults``,
         ``plant`` (the integrator of [integrator])."""
@@ -714,6 +734,16 @@ class Scenario:
             way = "shorten the duration or raise control_period"
         raise ScenarioError(head + way, source=self.source, key="duration",
                             value=self.duration)
+
+
+def _largest(value: object) -> float | None:
+    """The largest of one number or a list of numbers (``None`` for anything else: the
+    gains dataclass reports it)."""
+    values = value if isinstance(value, list) else [value]
+    if not values or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                             for v in values):
+        return None
+    return float(max(values))
 
 
 #: Fraction of the available memory a run's recording may take.
@@ -916,18 +946,35 @@ def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
 ENGINES = ("fast", "reference")
 
 
-def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None,
+def run_scenario(scenario: Scenario | str | Path, controller: str,
+                 progress: bool | None = None,
                  engine: str = "fast", record_every: int | None = None
                  ) -> SimulationResult:
     """Run ``controller`` (a label of the scenario, a registered name, or
-    ``path/to/file.py:ClassName``) on the scenario; input errors are raised before the run.
+    ``path/to/file.py:ClassName``) on the scenario (a :class:`Scenario`, or a file path:
+    loaded and validated); input errors are raised before the run, as our
+    :class:`ScenarioError` naming the argument.
 
     ``engine``: ``"fast"`` (the default, as the CLI: :func:`cdm_arm.engine.simulate_fast`, the
     equations fused and compiled with numba; a controller without a compiled law runs in the
-    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulate`,
+    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulation.closed_loop`,
     the plain NumPy loop, the definition; agrees to round-off, ~50x slower).
     ``record_every``: keep every N-th sample (default: the scenario's ``record_every``, 1).
     """
+    if isinstance(scenario, str | Path):
+        scenario = load_scenario(scenario)
+        scenario.validate(record_every)
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"scenario must be a Scenario (load_scenario) or a scenario file "
+                            f"path, got {type(scenario).__name__} {scenario!r}",
+                            key="scenario", value=scenario)
+    if not isinstance(controller, str):
+        raise ScenarioError(f"controller must be a controller name or label (a string), got "
+                            f"{type(controller).__name__} {controller!r}", key="controller",
+                            value=controller)
+    if progress is not None and not isinstance(progress, bool):
+        raise ScenarioError(f"progress must be true, false or None, got {progress!r}",
+                            key="progress", value=progress)
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
                             key="engine", value=engine)

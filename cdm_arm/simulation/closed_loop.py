@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..control.base import Controller, Observation
-from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged, is_numeric
 from ..model.arm import Arm
 from ..plant.flexible import DIVERGENCE_LIMIT, FlexiblePlant
 from ..signals.disturbance import Disturbance, NoDisturbance
@@ -167,8 +167,8 @@ class SimulationResult:
     def post_move(self) -> np.ndarray | None:
         """Boolean ``(N,)``: the samples after the reference settled plus
         :data:`POST_MOVE_MARGIN` (``meta["reference_settles_at"]``, the end of the move, set
-        by :func:`~cdm_arm.scenario.run_scenario`); ``None`` when the run does not say when
-        its reference settles, or stopped before."""
+        by :func:`~cdm_arm.experiment.scenario.run_scenario`); ``None`` when the run does not
+        say when its reference settles, or stopped before."""
         settles = self.meta.get("reference_settles_at")
         if settles is None:
             return None
@@ -312,6 +312,19 @@ def check_run_inputs(arm: Arm, controller: Controller, duration: object, dt: obj
         )
 
 
+def check_faults(arm: Arm, faults: object) -> None:
+    """``faults`` a :class:`Faults` whose per-joint values (noise, torque limit) have one
+    number or one per joint of ``arm``."""
+    if not isinstance(faults, Faults):
+        raise ScenarioError(f"faults must be a Faults, got {type(faults).__name__}",
+                            key="faults", value=faults)
+    for name in ("noise_std", "torque_limit"):
+        v = getattr(faults, name)
+        if v is not None and np.ndim(v) == 1 and np.size(v) != arm.n_joints:
+            raise ScenarioError(f"has {np.size(v)} values, the arm has {arm.n_joints} joints",
+                                key=f"faults.{name}", value=v)
+
+
 def check_feasible(
     arm: Arm, reference: Quintic, envelope: Envelope, q0: np.ndarray, duration: float, dt: float
 ) -> None:
@@ -329,6 +342,14 @@ def check_feasible(
             value=float(e0[j]),
         )
     times = np.linspace(0.0, duration, max(2, min(2001, round(duration / dt) + 1)))
+    if isinstance(reference, Quintic) and reference.t0 < duration:
+        # The move itself densely, and the quintic's extrema exactly (roots of q̇_d): a fast
+        # move cannot pass its joint limits between two samples.
+        move_end = min(reference.t1, duration)
+        times = np.union1d(times, np.concatenate([
+            np.linspace(max(reference.t0, 0.0), move_end, 2001),
+            reference.extremum_times(move_end)]))
+        times = times[(times >= 0.0) & (times <= duration)]
     qd = reference.sample(times)[:, 0] if isinstance(reference, Quintic) else np.array(
         [reference(float(t)).q for t in times])
     env = envelope.sample(times)
@@ -338,6 +359,12 @@ def check_feasible(
     bad = (low_edge < arm.lower_limits) | (high_edge > arm.upper_limits)
     if np.any(bad):
         k, j = (int(i) for i in np.argwhere(bad)[0])
+        if not envelope.constrained[j]:
+            raise ScenarioError(
+                f"the reference leaves the joint limits of '{arm.joint_names[j]}' at "
+                f"t = {times[k]:.6g} s: q_d = {qd[k, j]:.6g}, limits "
+                f"[{arm.lower_limits[j]:.6g}, {arm.upper_limits[j]:.6g}] (checked at the "
+                "quintic's extrema)", key="trajectory", value=float(qd[k, j]))
         raise ScenarioError(
             f"envelope infeasible for the joint limits of '{arm.joint_names[j]}' at "
             f"t = {times[k]:.6g} s: [q_d − Ω_L, q_d + Ω_H] = [{low_edge[k, j]:.6g}, "
@@ -379,6 +406,26 @@ class Faults:
     delayed_samples: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        for name in ("noise_std", "torque_limit"):
+            v = getattr(self, name)
+            if not (v is None and name == "torque_limit") and (not is_numeric(v)
+                                                                or np.ndim(v) > 1):
+                raise ScenarioError(f"expected a number or one per joint, got {v!r}",
+                                    key=f"faults.{name}", value=v)
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(
+                self.seed, int | np.integer) or self.seed < 0):
+            raise ScenarioError(f"seed must be an integer >= 0 (or None: fresh noise), got "
+                                f"{self.seed!r}", key="faults.seed", value=self.seed)
+        for name in ("payload_change", "stiffness_drop"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, list | tuple) or not is_numeric(v)):
+                raise ScenarioError(f"expected (time >= 0 [s], value), got {v!r}",
+                                    key=f"faults.{name}", value=v)
+        for name in ("dropped_samples", "delayed_samples"):
+            if not isinstance(getattr(self, name), list | tuple | range):
+                raise ScenarioError(f"expected a list of sample indices, got "
+                                    f"{getattr(self, name)!r}", key=f"faults.{name}",
+                                    value=getattr(self, name))
         std = np.asarray(self.noise_std, dtype=float)
         if not np.all(np.isfinite(std)) or np.any(std < 0):
             raise ScenarioError(
@@ -515,6 +562,8 @@ def simulate(
         outside) stops there, the others run on and the envelope is only measured.
     """
     check_run_inputs(arm, controller, duration, dt, record_every)
+    if faults is not None:
+        check_faults(arm, faults)
     n = arm.n_joints
     envelope = envelope or Envelope.unconstrained(n)
     disturbance = disturbance or NoDisturbance(n)

@@ -92,12 +92,12 @@ class Counting(FlexiblePlant):
         self.infos = []
         self.fresh = self.reused = 0
 
-    def _jacobian(self, x, tau_m, tau_d, links):
+    def _linearise(self, x, tau_m, tau_d, links):
         if links is None:
             self.fresh += 1
         else:
             self.reused += 1
-        return super()._jacobian(x, tau_m, tau_d, links)
+        return super()._linearise(x, tau_m, tau_d, links)
 
     def step_info(self, state, tau_m, dt, tau_d=None):
         new, info = super().step_info(state, tau_m, dt, tau_d)

@@ -11,7 +11,9 @@ method at the 1 ms control period diverges. :meth:`FlexiblePlant.step` uses a li
 Rosenbrock method with the Jacobian of the whole right-hand side: the cable, motor and friction
 terms analytically, the link terms from Pinocchio (∂q̈/∂q, ∂q̈/∂q̇ and M⁻¹ from
 ``computeABADerivatives``). A Rosenbrock method keeps its order only with the exact Jacobian
-(SPEC section 8); a W-method keeps it with an approximate one.
+(SPEC section 8); a W-method keeps it with an approximate one. The stage systems
+(I/(hγ) − J) k = r are solved with the motor rows eliminated in closed form
+(:mod:`cdm_arm.stage_system`): one n × n LU per step instead of a 4n × 4n one.
 
 Methods (:data:`TABLEAUS`, measured in ``benchmarks/integrator_accuracy.py``): the W-methods
 ROS34PW2 (Rang & Angermann: 4 stages, order 3, L-stable, stiffly accurate; the default) and
@@ -47,10 +49,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lu_factor, lu_solve
 
 from .arm import Arm
 from .errors import ModelError, SimulationDiverged, StepSizeTooSmall
+from .stage_system import CableDrive, Linearisation, StageSystem, dense_jacobian
 
 __all__ = ["FlexiblePlant", "PlantState", "RosenbrockTableau", "Rollout", "StepControl",
            "StepInfo", "TABLEAUS", "DIVERGENCE_LIMIT", "DEFAULT_METHOD", "DEFAULT_SUBSTEPS",
@@ -440,17 +442,8 @@ class FlexiblePlant:
         self._Fv = np.array(tr.viscous_friction)
         self._Fc = np.array(tr.coulomb_friction)
         self._vs = np.array(tr.coulomb_velocity)
+        self._drive = CableDrive(self._J, self._dm, self._ds, self._ks)
         n = self.n
-        # Constant part of the Jacobian: kinematic rows and the motor rows.
-        jac = np.zeros((4 * n, 4 * n))
-        idx = np.arange(n)
-        jac[idx, 2 * n + idx] = 1.0
-        jac[n + idx, 3 * n + idx] = 1.0
-        jac[3 * n + idx, idx] = self._ks / self._J
-        jac[3 * n + idx, n + idx] = -self._ks / self._J
-        jac[3 * n + idx, 2 * n + idx] = self._ds / self._J
-        jac[3 * n + idx, 3 * n + idx] = -(self._ds + self._dm) / self._J
-        self._jac_const = jac
         self._zeros = np.zeros(n)
         self._memory = _StepMemory()
 
@@ -491,17 +484,19 @@ class FlexiblePlant:
     def jacobian(
         self, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(∂f/∂x, f(x)): the exact Jacobian of :meth:`derivative`, and its value at x."""
-        return self._jacobian(x, tau_m, tau_d, None)[:2]
+        """(∂f/∂x, f(x)): the exact Jacobian of :meth:`derivative` (4n × 4n, assembled from
+        the blocks the step uses: :func:`cdm_arm.stage_system.dense_jacobian`), and f(x)."""
+        lin, f, _ = self._linearise(x, tau_m, tau_d, None)
+        return dense_jacobian(lin, self._drive), f
 
-    def _jacobian(
+    def _linearise(
         self, x: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray,
         links: tuple[np.ndarray, np.ndarray] | None,
-    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
-        """(∂f/∂x, f(x), (∂q̈/∂q, ∂q̈/∂q̇)). With ``links`` (the link derivatives of an
-        earlier point) those serve and only q̈ and M⁻¹ are evaluated at x (``aba`` then
-        ``computeMinverse``, which reuses its factorisation): the cable and friction terms,
-        the stiff ones, stay exact."""
+    ) -> tuple[Linearisation, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """(the link blocks of ∂f/∂x, f(x), (∂q̈/∂q, ∂q̈/∂q̇)). With ``links`` (the link
+        derivatives of an earlier point) those serve and only q̈ and M⁻¹ are evaluated at x
+        (``aba`` then ``computeMinverse``, which reuses its factorisation): the cable and
+        friction terms, the stiff ones, stay exact."""
         n = self.n
         q, th, v, w = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         tau_s = self._ds * (w - v) + self._ks * (th - q)
@@ -512,18 +507,13 @@ class FlexiblePlant:
                                                              tau)
             links = (np.array(ddq_dq), np.array(ddq_dv))
         else:
-            ddq_dq, ddq_dv = links
             pin.aba(self._model, self._data, q, v, tau, pin.Convention.WORLD)
             minv = pin.computeMinverse(self._model, self._data)
-        jac = self._jac_const.copy()
-        dfr_dv = self._Fv + self._Fc * (1.0 - tanh * tanh) / self._vs
-        jac[2 * n : 3 * n, :n] = ddq_dq - minv * self._ks
-        jac[2 * n : 3 * n, n : 2 * n] = minv * self._ks
-        jac[2 * n : 3 * n, 2 * n : 3 * n] = ddq_dv - minv * (self._ds + dfr_dv)
-        jac[2 * n : 3 * n, 3 * n :] = minv * self._ds
+        slope_v = self._ds + self._Fv + self._Fc * (1.0 - tanh * tanh) / self._vs
+        lin = Linearisation(links[0], links[1], np.array(minv), slope_v)
         ddth = (tau_m - tau_s - self._dm * w) / self._J
         f = np.concatenate([v, w, self._data.ddq, ddth])
-        return jac, f, links
+        return lin, f, links
 
     def energy(self, state: PlantState) -> float:
         """Total mechanical energy [J]: link kinetic + gravity potential, motor kinetic,
@@ -584,12 +574,10 @@ class FlexiblePlant:
         of x); the engine's kernels do the same."""
         tab = self.tableau
         mem = self._memory
-        jac, f0, links = self._jacobian(x, tau_m, tau_d, None if mem.age == 0 else mem.links)
+        lin, f0, links = self._linearise(x, tau_m, tau_d, None if mem.age == 0 else mem.links)
         if mem.age == 0:
             mem.links, mem.age = links, 1
-        lhs = -jac
-        lhs[np.diag_indices_from(lhs)] += 1.0 / (h * tab.gamma)
-        lu = lu_factor(lhs, check_finite=False)
+        system = self._stage_system(lin, h * tab.gamma)
         ks: list[np.ndarray] = []
         x_new = x.copy()
         err = np.zeros_like(x)
@@ -604,13 +592,18 @@ class FlexiblePlant:
             rhs = f.copy()
             for j in range(i):
                 rhs += (tab.c[i, j] / h) * ks[j]
-            k = lu_solve(lu, rhs, check_finite=False)
+            k = system.solve(rhs)
             ks.append(k)
             x_new += tab.m[i] * k
             e = tab.m[i] - tab.m_hat[i]
             if e != 0.0:
                 err += e * k
         return x_new, err
+
+    def _stage_system(self, lin: Linearisation, hg: float) -> StageSystem:
+        """(I/(hγ) − ∂f/∂x) of one step, factored with the motor rows eliminated
+        (:class:`~cdm_arm.stage_system.StageSystem`)."""
+        return StageSystem(lin, self._drive, hg)
 
     @property
     def error_controlled(self) -> bool:

@@ -96,9 +96,9 @@ class CountingLinks(FlexiblePlant):
         super().__init__(*args, backend="numpy", **kwargs)
         self.fresh = 0
 
-    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+    def _linearise(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
         self.fresh += links is None
-        return super()._jacobian(x, tau_m, tau_d, links)
+        return super()._linearise(x, tau_m, tau_d, links)
 
 
 def test_memory_serves_only_a_continuing_step(arm2) -> None:

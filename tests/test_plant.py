@@ -11,6 +11,7 @@ from cdm_arm import Arm, FlexiblePlant, ModelError, PlantState, SimulationDiverg
 from cdm_arm.errors import StepSizeTooSmall
 from cdm_arm.plant import DEFAULT_JACOBIAN_REUSE, TABLEAUS, StepControl
 from cdm_arm.plant_reference import integrate_reference, sub_stepped_rk4
+from cdm_arm.stage_system import Linearisation
 
 DT = 1e-3
 
@@ -204,23 +205,23 @@ class CountingJacobians(FlexiblePlant):
         super().__init__(arm, method, substeps=1, backend="numpy")
         self.jacobians = 0
 
-    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+    def _linearise(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
         self.jacobians += links is None
-        return super()._jacobian(x, tau_m, tau_d, links)
+        return super()._linearise(x, tau_m, tau_d, links)
 
 
 class PerturbedJacobian(FlexiblePlant):
-    """A plant whose Rosenbrock steps see the link block of the Jacobian 20 % off (the NumPy
-    step: the compiled one does not call :meth:`jacobian`)."""
+    """A plant whose Rosenbrock steps see the q̈ rows of the Jacobian 20 % off (the NumPy
+    step: the compiled one does not call :meth:`_linearise`)."""
 
     def __init__(self, arm: Arm, method: str, substeps: int) -> None:
         super().__init__(arm, method, substeps, backend="numpy", jacobian_reuse=0)
 
-    def _jacobian(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
-        jac, f, links = super()._jacobian(x, tau_m, tau_d, links)
-        n = self.n
-        jac[2 * n : 3 * n, :] *= 1.2
-        return jac, f, links
+    def _linearise(self, x, tau_m, tau_d, links):  # type: ignore[no-untyped-def]
+        lin, f, links = super()._linearise(x, tau_m, tau_d, links)
+        # Every entry of the q̈ rows of ∂f/∂x is linear in these three blocks.
+        return Linearisation(1.2 * lin.ddq_dq, 1.2 * lin.ddq_dv, 1.2 * lin.minv,
+                             lin.slope_v), f, links
 
 
 def test_w_method_keeps_its_order_with_an_approximate_jacobian(arm2: Arm) -> None:

@@ -76,7 +76,8 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
     m = 4 * n
     return {
         "HDR": (16,), "T": (N,), "REF": (N, 3, n), "ENV": (N, 4, n), "X": (B, m),
-        "XN": (B, m), "XI": (B, m), "F": (B, m), "KS": (B, s, m), "LU": (B, m, m),
+        "XN": (B, m), "XI": (B, m), "F": (B, m), "KS": (B, s, m),
+        "LU": (B, 3 * n + 4, n),  # the stage system's factors (engine/schur.py)
         "PP": (B, _NPP, n), "TAUM": (B, n), "TD": (B, n), "ACCA": (B, n), "DFR": (B, n),
         "PREV": (B, 2, n), "PIN": (3, B, n), "LP": (B, NP), "LX": (B, NX),
         "DIST": (B, 4, n), "DTAB": (Nd, n), "LIMIT": (B, n), "NOISE": (Bn, Nn, n),
@@ -89,7 +90,7 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
 
 def i_shapes(B: int, n: int, N: int, s: int) -> dict[str, tuple[int, ...]]:
     """Shapes of the int64 buffers."""
-    return {"IHDR": (_NIHDR,), "ACTIVE": (B,), "PIV": (B, 4 * n), "PTRS": (B, 4),
+    return {"IHDR": (_NIHDR,), "ACTIVE": (B,), "PIV": (B, n), "PTRS": (B, 4),
             "STRD": (B, 2), "LSZ": (B, 2), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
             "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,),
             "NAT": (B, 7), "NFN": (3,), "LAWFN": (2,), "STEPM": (B,), "REJL": (B,),

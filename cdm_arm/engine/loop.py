@@ -117,7 +117,7 @@ def _k_stage0(wf, wi, off, stepping):
     hdr = _v1(wf, off, _HDR, 16)
     _stage0(_mask(wf, wi, off, stepping, B), _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m),
             _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m),
-            _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+            _v3(wf, off, _LU, B, 3 * n + 4, n), _v2(wi, off, _PIV, B, n),
             _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
             _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wi, off, _STRD, B, 2),
             _v2(wf, off, _DFR, B, n), _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _TA, s, s),
@@ -135,7 +135,8 @@ def _k_stage(wf, wi, off, i, last, stepping):
     _stage(i, new_eval, next_eval, last, _mask(wf, wi, off, stepping, B),
            _v2(wf, off, _X, B, m),
            _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m),
-           _v2(wf, off, _F, B, m), _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+           _v2(wf, off, _F, B, m), _v3(wf, off, _LU, B, 3 * n + 4, n),
+           _v2(wi, off, _PIV, B, n),
            _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
            _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wf, off, _ACCA, B, n),
            _v1(wi, off, _ACCSEL, B), _v2(wf, off, _TA, s, s), _v2(wf, off, _TC, s, s),
@@ -254,7 +255,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     ne = _v1(wi, off, _NEWEVAL, s)
     X, XN, XI = _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m)
     KS, F = _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m)
-    LU, PIV = _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m)
+    LU, PIV = _v3(wf, off, _LU, B, 3 * n + 4, n), _v2(wi, off, _PIV, B, n)
     PP, TAUM, TD = _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD,
                                                                                   B, n)
     PIN, PTRS = _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4)

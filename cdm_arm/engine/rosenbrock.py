@@ -1,7 +1,8 @@
 """The plant's Rosenbrock step as kernels over a batch of elements (the tableaus and the
 equations of :class:`cdm_arm.plant.FlexiblePlant`, which is the readable definition): the
-cable / motor / friction terms, the 4n × 4n Jacobian with Pinocchio's derivatives read in
-place, its LU, the stage solves, and the divergence check of the new state.
+cable / motor / friction terms, the stage system factored with the motor rows eliminated
+(:mod:`.schur`, Pinocchio's derivatives read in place), the stage solves, and the divergence
+check of the new state.
 
 Between the kernels the caller runs Pinocchio on the inputs they prepare (PIN rows):
 ``computeABADerivatives`` before :func:`_stage0`, ``aba`` before each stage that needs a new
@@ -44,8 +45,8 @@ from .layout import (
     _S_DSTEP,
     _S_LAST,
 )
-from .linalg import _lu_factor, _lu_solve
 from .pointers import _view
+from .schur import _schur_factor, _schur_solve
 
 
 @nb.njit(cache=True, inline="always")
@@ -91,45 +92,13 @@ def _next_point(i, X, KS, tab_a, XI, m):
 
 
 @nb.njit(cache=True, inline="always")
-def _jacobian(x, pp, dqm, dvm, mim, s0, s1, dfr, A, n):
-    """A = −∂f/∂x at x (FlexiblePlant.jacobian), Pinocchio's derivatives (∂q̈/∂q, ∂q̈/∂q̇,
-    M⁻¹) read in place."""
-    m = 4 * n
-    for r in range(m):
-        for c in range(m):
-            A[r, c] = 0.0
-    for j in range(n):
-        J = pp[_P_J, j]
-        ks = pp[_P_KS, j]
-        ds = pp[_P_DS, j]
-        # Constant rows (kinematics and motor), as FlexiblePlant._jac_const.
-        A[j, 2 * n + j] = -1.0
-        A[n + j, 3 * n + j] = -1.0
-        A[3 * n + j, j] = -(ks / J)
-        A[3 * n + j, n + j] = -(-ks / J)
-        A[3 * n + j, 2 * n + j] = -(ds / J)
-        A[3 * n + j, 3 * n + j] = -(-(ds + pp[_P_DM, j]) / J)
-    for j in range(n):
-        th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
-        dfr[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th)
-                                 / pp[_P_VS, j])
-    for i in range(n):
-        for j in range(n):
-            mi = mim[i * s0 + j * s1]
-            ks = pp[_P_KS, j]
-            A[2 * n + i, j] = -(dqm[i * s0 + j * s1] - mi * ks)
-            A[2 * n + i, n + j] = -(mi * ks)
-            A[2 * n + i, 2 * n + j] = -(dvm[i * s0 + j * s1] - mi * dfr[j])
-            A[2 * n + i, 3 * n + j] = -(mi * pp[_P_DS, j])
-
-
-@nb.njit(cache=True, inline="always")
 def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, tab_a,
             tab_m, gamma, HB, n):
-    """First Rosenbrock stage for every active element (step size HB[b]): the Jacobian from
-    Pinocchio's outputs read in place (M⁻¹ and q̈ at x; ∂q̈/∂q, ∂q̈/∂q̇ at x or, when
-    reused, at the point JAGE[b] dates them from), the friction slope at x, the LU of
-    I/(hγ) − J, k_0, and the inputs of stage 1."""
+    """First Rosenbrock stage for every active element (step size HB[b]): the stage system
+    I/(hγ) − J factored with the motor rows eliminated (:mod:`.schur`) from Pinocchio's
+    outputs read in place (M⁻¹ and q̈ at x; ∂q̈/∂q, ∂q̈/∂q̇ at x or, when reused, at the
+    point JAGE[b] dates them from) and the friction slope at x, k_0, and the inputs of
+    stage 1."""
     m = 4 * n
     for b in range(X.shape[0]):
         if active[b] == 0:
@@ -137,20 +106,22 @@ def _stage0(active, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DF
         x = X[b]
         pp = PP[b]
         A = LU[b]
-        _jacobian(x, pp, _view(PTRS[b, 0], n * n), _view(PTRS[b, 1], n * n),
-                  _view(PTRS[b, 2], n * n), STRD[b, 0], STRD[b, 1], DFR[b], A, n)
+        dv = DFR[b]
+        for j in range(n):
+            th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
+            dv[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th)
+                                    / pp[_P_VS, j])
+        _schur_factor(pp, _view(PTRS[b, 0], n * n), _view(PTRS[b, 1], n * n),
+                      _view(PTRS[b, 2], n * n), STRD[b, 0], STRD[b, 1], dv, HB[b] * gamma, A,
+                      PIV[b], n)
         if JAGE[b, _J_AGE] == 0:
             JAGE[b, _J_AGE] = 1
-        inv_hg = 1.0 / (HB[b] * gamma)
-        for r in range(m):
-            A[r, r] += inv_hg
-        _lu_factor(A, PIV[b], m)
         f = F[b]
         _f_value(x, _view(PTRS[b, 3], n), pp, TAUM[b], f, n)
         k = KS[b, 0]
         for r in range(m):
             k[r] = f[r]
-        _lu_solve(A, PIV[b], k, m)
+        _schur_solve(A, PIV[b], pp, k, n)
         xn = XN[b]
         for r in range(m):
             xn[r] = x[r]
@@ -202,7 +173,7 @@ def _stage(i, new_eval, next_eval, last, active, X, XN, XI, KS, F, LU, PIV, PP, 
             cj = tab_c[i, j] / h
             for r in range(m):
                 k[r] += cj * ks[j, r]
-        _lu_solve(LU[b], PIV[b], k, m)
+        _schur_solve(LU[b], PIV[b], pp, k, n)
         xn = XN[b]
         mi = tab_m[i]
         for r in range(m):

@@ -116,7 +116,7 @@ def _k_rollout(wf, wi, off, taus, tds, xs):
     active, stepm = _v1(wi, off, _ACTIVE, 1), _v1(wi, off, _STEPM, 1)
     X, XN, XI = _v2(wf, off, _X, 1, m), _v2(wf, off, _XN, 1, m), _v2(wf, off, _XI, 1, m)
     KS, F = _v3(wf, off, _KS, 1, s, m), _v2(wf, off, _F, 1, m)
-    LU, PIV = _v3(wf, off, _LU, 1, m, m), _v2(wi, off, _PIV, 1, m)
+    LU, PIV = _v3(wf, off, _LU, 1, 3 * n + 4, n), _v2(wi, off, _PIV, 1, n)
     PP, TAUM, TD = _v3(wf, off, _PP, 1, _NPP, n), _v2(wf, off, _TAUM, 1, n), _v2(wf, off, _TD,
                                                                                   1, n)
     PIN, PTRS = _v3(wf, off, _PIN, 3, 1, n), _v2(wi, off, _PTRS, 1, 4)

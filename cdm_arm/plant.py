@@ -91,6 +91,15 @@ class PlantState:
         x.setflags(write=False)
         object.__setattr__(self, "x", x)
 
+    @classmethod
+    def _trusted(cls, t: float, x: np.ndarray) -> PlantState:
+        """A state from a flat read-only float array of 4n entries that this package made
+        (the compiled step's result): kept as is, without the checks and the copy."""
+        state = object.__new__(cls)
+        object.__setattr__(state, "t", t)
+        object.__setattr__(state, "x", x)
+        return state
+
     @property
     def n(self) -> int:
         return self.x.size // 4
@@ -551,7 +560,7 @@ class FlexiblePlant:
             raise ModelError(
                 f"state has {state.n} joints, the plant {self.n}", field="state", value=state.n
             )
-        if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
             raise ModelError(f"dt must be a finite number > 0 [s], got {dt!r}", field="dt",
                              value=dt)
         return self._vector(tau_m, "tau_m"), self._zeros if tau_d is None else self._vector(
@@ -561,7 +570,7 @@ class FlexiblePlant:
         """A finite float array of shape (n,): as is when it already is one (the hot path of
         a Python loop), else through :meth:`Arm.check_q` (its errors)."""
         if (type(v) is np.ndarray and v.shape == (self.n,) and v.dtype == np.float64
-                and np.isfinite(v).all()):
+                and math.isfinite(v @ v)):  # NaN and ±inf propagate (an overflow: checked)
             return v
         return self.arm.check_q(v, name)
 
@@ -639,11 +648,12 @@ class FlexiblePlant:
                 :data:`DIVERGENCE_LIMIT`; names the variable, joint and time.
             StepSizeTooSmall: (error control) a sub-step below ``control.min_step`` needed.
         """
-        stepper = self._compiled()
+        stepper = self._stepper or self._compiled()
         if stepper is None:
             return self.step_info(state, tau_m, dt, tau_d)[0]
         tau_m, tau_d = self._check_inputs(state, tau_m, tau_d, dt)
-        return PlantState(state.t + dt, stepper.step(state.t, state.x, tau_m, tau_d, float(dt)))
+        x = stepper.step(state.t, state.x, tau_m, tau_d, float(dt))
+        return PlantState._trusted(state.t + dt, x)
 
     def rollout(
         self, state: PlantState, tau_m: object, dt: float, tau_d: object = None

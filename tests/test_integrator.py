@@ -122,6 +122,12 @@ def test_memory_serves_only_a_continuing_step(arm2) -> None:
         np.testing.assert_array_equal(plant.step(later, taus[5], DT, tds[5]).x,
                                       FlexiblePlant(arm2, backend=backend).step(
                                           later, taus[5], DT, tds[5]).x)
+        # Another state at the time the last step ended: not a continuation either.
+        s = plant.step(s, taus[6], DT, tds[6])
+        moved = PlantState(s.t, s.x + np.r_[1e-9, np.zeros(s.x.size - 1)])
+        np.testing.assert_array_equal(plant.step(moved, taus[7], DT, tds[7]).x,
+                                      FlexiblePlant(arm2, backend=backend).step(
+                                          moved, taus[7], DT, tds[7]).x)
     counting = CountingLinks(arm2)
     s = counting.equilibrium_state(q0)
     for k in range(250):

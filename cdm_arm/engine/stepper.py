@@ -103,8 +103,58 @@ def native_library() -> Any:
 _WARNED = False
 
 
+@nb.njit(cache=True, inline="always")
+def _begin(wf, wi, off, x0, t0, dt, fresh):
+    """Start from x0 at t0 with period dt: the element active, its counters cleared, and the
+    integrator's memory (the reused link derivatives, the carried first sub-step) dropped
+    unless the step continues the last one: it serves only a step that starts where the last
+    one ended (FlexiblePlant's _StepMemory rule; ``fresh``: t0 is not the last end, else x0
+    is compared with it here)."""
+    ih = _v1(wi, off, _IHDR, 4)
+    n, substeps = ih[0], ih[3]
+    hdr = _v1(wf, off, _HDR, 16)
+    X, HB = _v2(wf, off, _X, 1, 4 * n), _v1(wf, off, _HB, 1)
+    JW, JAGE = _v2(wf, off, _JW, 1, 1), _v2(wi, off, _JAGE, 1, 2)
+    STAT, SUBC = _v2(wi, off, _STAT, 1, _NSTAT), _v2(wi, off, _SUBC, 1, 4)
+    for r in range(4 * n):
+        if fresh:
+            break
+        fresh = not (x0[r] == X[0, r])
+    if fresh:
+        JAGE[0, _J_AGE] = 0
+        JW[0, _J_CARRY] = 0.0
+    for r in range(4 * n):
+        X[0, r] = x0[r]
+    hdr[0] = dt
+    hdr[5] = t0
+    HB[0] = dt / (substeps if substeps > 0 else 1)
+    _v1(wi, off, _ACTIVE, 1)[0] = 1
+    for c in range(_NSTAT):
+        STAT[0, c] = 0
+    for c in range(4):
+        SUBC[0, c] = 0
+
+
 @nb.njit(cache=True)
-def _k_rollout(wf, wi, off, taus, tds, xs):
+def _k_step(wf, wi, off, x0, tau, td, t0, dt, fresh, xs):
+    """One period from x0 at t0 (:func:`_begin`) with the held inputs tau, td; xs[1] = the
+    state after it. Returns 1, or 0 if the element stopped."""
+    _begin(wf, wi, off, x0, t0, dt, fresh)
+    n = tau.shape[0]
+    return _periods(wf, wi, off, tau.reshape((1, n)), td.reshape((1, n)), xs)
+
+
+@nb.njit(cache=True)
+def _k_rollout(wf, wi, off, x0, taus, tds, t0, dt, fresh, xs):
+    """Periods k = 0 .. K-1 from x0 at t0 (:func:`_begin`) with the held inputs taus[k],
+    tds[k]; xs[k + 1] = the state after period k. Returns the number of periods done (fewer
+    if the element stopped)."""
+    _begin(wf, wi, off, x0, t0, dt, fresh)
+    return _periods(wf, wi, off, taus, tds, xs)
+
+
+@nb.njit(cache=True, inline="always")
+def _periods(wf, wi, off, taus, tds, xs):
     """Periods k = 0 .. K-1 from X with the held inputs taus[k], tds[k]; xs[k + 1] = the state
     after period k. Returns the number of periods done (fewer if the element stopped).
     Header: HDR = [dt, -, gamma, -, -, t0], IHDR = [n, s, error control, fixed sub-steps]."""
@@ -187,48 +237,34 @@ class CompiledStepper:
         g["JAGE"][0, _J_MAX] = plant.jacobian_reuse
         f["HDR"][[0, 2]] = [0.0, float(tab.gamma)]
         g["IHDR"][:4] = [n, s, int(plant.substeps is None), plant.substeps or 0]
-        self._h_fixed = plant.substeps
-        self.X, self.HDR, self.HB = f["X"], f["HDR"], f["HB"]
-        self.ACTIVE, self.STAT, self.SUBC = g["ACTIVE"], g["STAT"], g["SUBC"]
+        self.X, self.SUBC = f["X"], g["SUBC"]
         self._xs1 = np.empty((2, 4 * n))
-        self.JAGE, self.JW = g["JAGE"], f["JW"]
         self._t_end = math.nan
-
-    def _start(self, t0: float, x0: np.ndarray, dt: float) -> None:
-        # The integrator's memory (Jacobian, carried sub-step) only serves a step that starts
-        # where the last one ended (FlexiblePlant's _StepMemory rule).
-        if not (t0 == self._t_end and np.array_equal(x0, self.X[0])):
-            self.JAGE[0, _J_AGE] = 0
-            self.JW[0, _J_CARRY] = 0.0
-        self.X[0] = x0
-        self.HDR[0], self.HDR[5] = dt, t0
-        self.HB[0] = dt / (self._h_fixed or 1)
-        self.ACTIVE[0] = 1
-        self.STAT[:] = 0
-        self.SUBC[:] = 0
 
     def step(self, t0: float, x0: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray,
              dt: float) -> np.ndarray:
-        """The state after one period (a new array). Raises the plant's divergence errors."""
-        self._start(t0, x0, dt)
+        """The state after one period (a new read-only array). Raises the plant's divergence
+        errors."""
+        fresh = t0 != self._t_end
         xs = self._xs1
         self._t_end = math.nan
-        if _k_rollout(self.wf, self.wi, self.off, tau_m.reshape(1, -1), tau_d.reshape(1, -1),
-                      xs) < 1:
+        if _k_step(self.wf, self.wi, self.off, x0, tau_m, tau_d, t0, dt, fresh, xs) < 1:
             raise self._divergence()
         self._t_end = t0 + dt
-        return xs[1].copy()
+        x = xs[1].copy()
+        x.setflags(write=False)
+        return x
 
     def rollout(self, t0: float, x0: np.ndarray, taus: np.ndarray, tds: np.ndarray,
                 dt: float) -> tuple[np.ndarray, tuple[int, int, int]]:
         """States after each period, shape ``(K + 1, 4n)`` (row 0 = x0), and the sub-steps
         (accepted, most in one period, rejected). Raises the plant's divergence errors."""
-        self._start(t0, x0, dt)
+        fresh = t0 != self._t_end
         xs = np.empty((len(taus) + 1, x0.size))
         xs[0] = x0
         self._t_end = math.nan
-        done = _k_rollout(self.wf, self.wi, self.off, np.ascontiguousarray(taus),
-                          np.ascontiguousarray(tds), xs)
+        done = _k_rollout(self.wf, self.wi, self.off, x0, np.ascontiguousarray(taus),
+                          np.ascontiguousarray(tds), t0, dt, fresh, xs)
         c = self.SUBC[0]
         counts = (int(c[_C_ACC]), int(c[_C_MAX]), int(c[_C_REJ]))
         if done < len(taus):

@@ -187,7 +187,8 @@ def main() -> None:
                     "paper case), no noise, robustness")
     ap.add_argument("--skip-single", action="store_true", help="batches only")
     ap.add_argument("--integrators-skip", default="",
-                    help="with --in-process: integrator rows to leave out (comma-separated)")
+                    help="integrator rows to leave out (comma-separated: default, exact "
+                    "Jacobian, rodas4 ec, rodas4 x1)")
     ap.add_argument("--in-process", action="store_true",
                     help="batches in this process (no pool), timed in CPU time too: the "
                     "aggregate a dedicated core would give, times the cores (a loaded machine)")
@@ -320,7 +321,7 @@ def batches(paper, args) -> None:
                 for iname, table in integrators.items():
                     if B == 1 and (vname != "copies" or iname != "default"):
                         continue
-                    if args.in_process and iname in skip:
+                    if iname in skip:
                         continue
                     data = {**paper.data, "integrator": table} if table else paper.data
                     sc_b = replace(paper, duration=duration, data=data)

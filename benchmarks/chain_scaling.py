@@ -29,7 +29,7 @@ import numpy as np
 
 from cdm_arm import DefaultTransmissionWarning, FlexiblePlant, load_arm
 from cdm_arm.engine import simulate_fast
-from cdm_arm.scenario import scenario_from_mapping
+from cdm_arm.experiment.scenario import scenario_from_mapping
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from any_arm import any_arm_scenario  # noqa: E402

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from cdm_arm.engine import simulate_fast
-from cdm_arm.plant import FlexiblePlant, StepControl
-from cdm_arm.scenario import load_scenario
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.plant.flexible import FlexiblePlant, StepControl
 
 ROOT = Path(__file__).resolve().parent.parent
 

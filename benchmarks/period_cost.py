@@ -20,7 +20,7 @@ import numpy as np
 
 from cdm_arm import FlexiblePlant, load_arm
 from cdm_arm.engine import simulate_fast
-from cdm_arm.scenario import load_scenario
+from cdm_arm.experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = ("paper_2dof", "ur5_envelope", "panda_envelope")

@@ -1,9 +1,9 @@
 """``docs/scenario.md``, generated from the schema itself: the tables of
-:mod:`cdm_arm.scenario` (every key, its type and whether it is required), the gains dataclasses
-(``gains_class``) of :data:`cdm_arm.control.CONTROLLERS` (every gain and its default), the
-transmission fields of :data:`cdm_arm.transmission.FIELDS` and the sweep keys of
-:mod:`cdm_arm.batch`; this module adds one doc line per key (unit, default where the schema
-has none, meaning).
+:mod:`cdm_arm.experiment.scenario` (every key, its type and whether it is required), the gains
+dataclasses (``gains_class``) of :data:`cdm_arm.control.CONTROLLERS` (every gain and its
+default), the transmission fields of :data:`cdm_arm.model.transmission.FIELDS` and the sweep
+keys of :mod:`cdm_arm.runs.batch`; this module adds one doc line per key (unit, default where
+the schema has none, meaning).
 
     python -m cdm_arm.scenario_doc --write     # rewrite docs/scenario.md
     python -m cdm_arm.scenario_doc --check     # exit 1: a key without doc line, a stale page
@@ -95,6 +95,19 @@ DOC: dict[str, tuple[str, str, str]] = {
     "faults.dropped_samples": ("sample indices", "[]", "Commands lost: the drive holds the "
                                "previous torque."),
     "faults.delayed_samples": ("sample indices", "[]", "Measurements one period late."),
+    # [tde]
+    "tde": ("", "the paper's form for all (plain, L = 1)", "The one time-delay estimator "
+            "every TDE-based controller uses (a controller's own `tde_*` gain overrides it on "
+            "purpose, and compare, sweep and the report then print `unequal estimators: ...`)."),
+    "tde.delay_steps": ("control periods", "1", "L, the delay of the estimate (integer >= 1, "
+                        "shorter than the run); sets `tde_delay_steps` of every controller."),
+    "tde.averaged": ("", "false", "true: the torque averaged over the two periods the second "
+                     "difference spans (`tde_averaged`); on a rigid joint the plain form has "
+                     "a pole at z = −1 for every M̄ when L is even."),
+    "tde.filter_hz": ("Hz", "none", "Cut-off of the first-order low-pass on the acceleration "
+                      "estimate (`tde_filter_hz`), below the Nyquist frequency."),
+    "tde.startup": ("s", "(L + 1) Δt", "T_s of eq. (15): f̂ = τ before it (`tde_startup`), "
+                    "shorter than the run."),
     # [integrator]
     "integrator.method": ("", '"ros34pw2"', 'Rosenbrock tableau: `"ros34pw2"`, `"ros3pw"` '
                           '(W-methods), `"rodas4"`, `"rodas3"` or `"ros4"`.'),
@@ -139,9 +152,12 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
                            "Euclidean norm over the joints."),
     "astmftsm.barrier": ("", "false: no barrier transform (η = e, γ = 1, η_Ω = 0), the "
                          "ablation of the envelope; the run still stops outside it."),
-    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law) [choice: 10]."),
-    "astmftsm_robust.implicit": ("", "Implicit discretization of the super-twisting terms "
-                                 "(no sampled chattering)."),
+    "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law); automatic: "
+                               "the critical k1 of the linearised loop / 2 (k1(0) below it, so "
+                               "k1 adapts both ways)."),
+    "astmftsm_robust.implicit": ("", "Implicit Euler discretization of the super-twisting "
+                                 "terms (no sampled chattering; O(h): a one-step deadbeat near "
+                                 "S = 0, its own M̄ window in the tuner)."),
     "astmftsm_robust.conditioned": ("", "Conditioned super-twisting integral (no wind-up of z "
                                     "while the torque saturates)."),
     "nftsm.k1": ("1/s", "Surface gain on e."),
@@ -179,6 +195,8 @@ SWEEP_DOC: dict[str, tuple[str, str]] = {
     "chunk_size": ("automatic", "Variations per engine call (a chunk is one task)."),
     "sample": ("{}", "Distributions of the variation fields below."),
     "gains": ("{}", "`[gains.<controller>]`: distributions of that controller's gains."),
+    "tde": ("the scenario's `[tde]`", "The one estimator of every controller of the sweep "
+            "(the keys of a scenario's `[tde]`); it replaces the scenario's."),
 }
 
 VARIATION_DOC: dict[str, tuple[str, str]] = {
@@ -197,7 +215,7 @@ VARIATION_DOC: dict[str, tuple[str, str]] = {
 def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
     """(prefix, schema table) of every table of a scenario file, bounds and disturbances per
     kind."""
-    from . import scenario as sc
+    from .experiment import scenario as sc
 
     yield "", sc._TOP  # noqa: SLF001 - the schema lives there
     yield "trajectory.", sc._TRAJ  # noqa: SLF001
@@ -208,6 +226,7 @@ def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
         yield f"disturbance.{kind}.", table
     yield "faults.", sc._FAULTS  # noqa: SLF001
     yield "integrator.", sc._INTEGRATOR  # noqa: SLF001
+    yield "tde.", sc._TDE  # noqa: SLF001
     report = getattr(sc, "_REPORT", None)
     if report is not None:
         yield "report.", report
@@ -252,21 +271,21 @@ def _gain_doc(controller: str, gain: str) -> tuple[str, str] | None:
 def _tunable() -> dict[str, tuple[str, ...]]:
     """controller -> its gains that a scenario derives when not given (``tuning.TUNABLE``)."""
     try:
-        from .tuning import TUNABLE
+        from .control.tuning import TUNABLE
     except ImportError:
         return {}
     return dict(TUNABLE)
 
 
 def _sweep_keys() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    from . import batch
+    from .runs import batch
 
     return tuple(batch._SWEEP_KEYS), tuple(batch._VAR_FIELDS)  # noqa: SLF001
 
 
 def missing_docs() -> list[str]:
     """Keys of the schema without a doc line here (each one a failure of the test)."""
-    from .transmission import FIELDS
+    from .model.transmission import FIELDS
 
     missing = [k for k in schema_keys() if k not in DOC]
     missing += [f"controllers.{c}.{g}" for c, gains in gain_keys().items() for g in gains
@@ -280,7 +299,7 @@ def missing_docs() -> list[str]:
 
 def stale_docs() -> list[str]:
     """Doc lines here for keys the schema no longer has."""
-    from .transmission import FIELDS
+    from .model.transmission import FIELDS
 
     keys = schema_keys()
     gains = gain_keys()
@@ -322,15 +341,16 @@ def _key_rows(prefix: str, table: dict[str, tuple[str, bool]]) -> list[str]:
 
 def render() -> str:
     """The text of docs/scenario.md."""
-    from . import scenario as sc
-    from .transmission import FIELDS
+    from .experiment import scenario as sc
+    from .model.transmission import FIELDS
 
     out = [
         "# Scenario files: the reference",
         "",
         "<!-- Generated by `python -m cdm_arm.scenario_doc --write` from the schema in",
-        "cdm_arm/scenario.py, the gains dataclasses of cdm_arm/control and the doc lines of",
-        "cdm_arm/scenario_doc.py. Do not edit by hand: tests/test_scenario_doc.py checks it. -->",
+        "cdm_arm/experiment/scenario.py, the gains dataclasses of cdm_arm/control and the doc",
+        "lines of cdm_arm/scenario_doc.py. Do not edit by hand: tests/test_scenario_doc.py",
+        "checks it. -->",
         "",
         "A scenario is a TOML file: the arm, the reference, the envelope, the disturbance, the "
         "timing, the controllers and their gains, faults. Every key is checked before anything "
@@ -370,6 +390,14 @@ def render() -> str:
         out += [f"`kind = \"{kind}\"`:", "", *_key_rows(f"disturbance.{kind}.", table), ""]
     out += ["## `[faults]`", "", "Injected into every run of the scenario (all optional, "
             "seeded).", "", *_key_rows("faults.", sc._FAULTS), ""]  # noqa: SLF001
+    out += ["## `[tde]`: one estimator for every controller", "",
+            "The time-delay estimator is a property of the experiment, not of one law: every "
+            "TDE-based controller (all four) takes these settings, unless its own table sets "
+            "a `tde_*` gain (an explicit override, reported as `unequal estimators: ...` by "
+            "compare, sweep and their reports). A sweep file may carry a `[tde]` table of its "
+            "own, which replaces the scenario's for every controller "
+            "(`benchmarks/robustness_2dof.toml`: averaged).", "",
+            *_key_rows("tde.", sc._TDE), ""]  # noqa: SLF001
     out += ["## `[integrator]`", "", "The plant's integrator in both engines (all optional). By "
             "default each control period (torques held) is covered by error-controlled "
             "Rosenbrock sub-steps, as many as `rtol` / `atol` need (most periods: one); "
@@ -400,10 +428,10 @@ def render() -> str:
     if tunable:
         out += [
             "**Automatic gains.** The gains marked *auto* below are derived from the arm, the "
-            "reference, the envelope and the control period (`cdm_arm/tuning.py`: the stable "
-            "window of M̄ per joint from the sampled two-mass joint closed with TDE, and gains "
-            "inside it) when the file does not give them or gives `\"auto\"`; give a number to "
-            "pin one. `cdm-arm check FILE.toml` prints the chosen values and windows, and "
+            "reference, the envelope and the control period (`cdm_arm/control/tuning.py`: the "
+            "stable window of M̄ per joint from the sampled two-mass joint closed with TDE, and "
+            "gains inside it) when the file does not give them or gives `\"auto\"`; give a number "
+            "to pin one. `cdm-arm check FILE.toml` prints the chosen values and windows, and "
             "warns when a pinned M̄ is outside its joint's window. The number after *auto* is "
             "the default of the gains dataclass (Python, `make_controller`).",
             "",

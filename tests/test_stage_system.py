@@ -1,5 +1,5 @@
-"""The stage systems solved with the motor rows eliminated (cdm_arm.stage_system, the engine's
-cdm_arm.engine.schur) against the dense 4n × 4n solve: on random arms, transmissions, states,
+"""The stage systems solved with the motor rows eliminated (cdm_arm.plant.stage_system, the engine's
+cdm_arm.plant.kernels.schur) against the dense 4n × 4n solve: on random arms, transmissions, states,
 step sizes and right-hand sides to round-off; and whole error-controlled rollouts on the
 shipped arms take the same sub-steps, accepted and rejected, with either solve."""
 
@@ -16,9 +16,9 @@ from hypothesis import strategies as st
 from scipy.linalg import lu_factor, lu_solve
 
 from cdm_arm import Arm, DefaultTransmissionWarning, FlexiblePlant, PlantState, load_arm
-from cdm_arm.engine.schur import _schur_factor, _schur_solve
-from cdm_arm.plant import StepControl
-from cdm_arm.stage_system import StageSystem, dense_jacobian
+from cdm_arm.plant.flexible import StepControl
+from cdm_arm.plant.kernels.schur import _schur_factor, _schur_solve
+from cdm_arm.plant.stage_system import StageSystem, dense_jacobian
 
 from .strategies import serial_arm_urdf
 

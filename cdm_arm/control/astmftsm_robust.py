@@ -15,24 +15,32 @@ Changes (h = Δt, the control period)
 1. **Bounded adaptive gain** [fix] (``k1_max``, ``None``: no ceiling, the paper's law):
    k1 ← min(k1 + h k̇1, k1_max). The paper's (27) has no ceiling: with noise or low cable
    damping ‖S‖ stays above ε and k1 grows without end until the loop's linearisation at the
-   shoulder cable mode goes unstable (issue 11). :func:`k1_ceiling` computes that critical
-   gain for an arm and a run from :mod:`cdm_arm.tuning` (the sampled two-mass joint closed
-   with the TDE and the describing-function linearisation of this law); on the paper's arm
-   (S amplitude half the tightest envelope width) it is 37 with the plain TDE (L = 1), 66
-   with the averaged one (L = 1) and 116 (averaged, L = 2); the plain form at L = 2 has no
-   stable k1. The default k1_max = 10 = k1(0) [choice]: 3.7x or more under each, so k1 only
-   adapts downwards from its start.
-2. **Averaged TDE** [fix] (``tde_averaged``, default on): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) −
-   M̃ q̈_{k−L} (:mod:`cdm_arm.control.tde`); the plain form has a root at z = −1 for every M̃
-   once L = 2.
-3. **Implicit ("chattering-free") discretization of the super-twisting terms** [fix]
-   (``implicit``, default on). The explicit Euler form evaluates ξ1, ξ2 at S_k: the
-   ½ S/‖S‖ term of ξ2 steps z by ½ h k2 every sample however small S is, and S/‖S‖^½ has an
-   infinite slope at 0, so the sampled loop chatters. Following the implicit discretization
-   of the super-twisting algorithm (Brogliato, Polyakov, Efimov; the proper implicit
-   discretization of Seeber & Andritsch, Automatica 173 (2025) 112027, is of this family),
-   v is chosen so that the *predicted* sliding variable S⁺ = S_k + h v of the nominal loop
-   satisfies the law at S⁺ itself::
+   shoulder cable mode goes unstable (issue 11). :func:`cdm_arm.control.tuning.k1_ceiling`
+   computes that critical gain k1_crit for an arm and a run (the sampled two-mass joint
+   closed with the TDE and the describing-function linearisation of this law at the S
+   amplitude of half the tightest envelope width). In a scenario, ``k1_max`` is derived
+   (``"auto"``, or not given): k1_max = k1_crit / :data:`~cdm_arm.control.tuning.K1_MARGIN` (2, a
+   6 dB gain margin) at the run's M̃ and estimator; on the paper's arm k1_crit = 37 (plain
+   TDE, L = 1; 66 averaged, L = 1; 116 averaged, L = 2; the plain form at L = 2 has no stable
+   k1, issue 11's numbers), so k1_max ≈ 18 and k1(0) = 10 sits below it: k1 still adapts
+   both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε (issue 20;
+   tests/test_fair.py). Where no k1 is stable (k1_crit = 0) no ceiling can be derived and
+   k1_max = k1(0): k1 only adapts down. A controller built without a scenario takes the
+   default 20 [choice: about the paper arm's k1_crit / 2].
+2. **Averaged TDE** (``tde_averaged``, off by default as for every controller: a scenario
+   sets it for all in its ``[tde]`` table): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) − M̃ q̈_{k−L}
+   (:mod:`cdm_arm.control.tde`); on a rigid joint the plain form has a root at z = −1 for
+   every M̃ when L is even.
+3. **Implicit Euler discretization of the super-twisting terms** [fix] (``implicit``, default
+   on). The explicit Euler form evaluates ξ1, ξ2 at S_k: the ½ S/‖S‖ term of ξ2 steps z by
+   ½ h k2 every sample however small S is, and S/‖S‖^½ has an infinite slope at 0, so the
+   sampled loop chatters (paper case at the automatic M̃: shoulder torque variation 27-38
+   N·m/s explicit, 1.7 implicit). This is the implicit (backward) Euler discretization of
+   the super-twisting algorithm of the Brogliato-Polyakov-Efimov type (B. Brogliato, A.
+   Polyakov, D. Efimov, "The implicit discretization of the supertwisting sliding-mode
+   control algorithm", IEEE TAC 65(8), 2020; after V. Acary, B. Brogliato, Systems & Control
+   Letters 59, 2010): v is chosen so that the *predicted* sliding variable S⁺ = S_k + h v of the
+   nominal loop Ṡ = v satisfies the law at S⁺ itself::
 
        S⁺ = S_k + h (−k1 ξ1(S⁺) + z⁺),   z⁺ = z_k − h k2 ξ2(S⁺),   v = −k1 ξ1(S⁺) + z⁺
 
@@ -43,13 +51,18 @@ Changes (h = Δt, the control period)
        a r² + b r + c = ‖w‖,   a = 1 + h k1 k3 + h² k2 k3²,   b = h k1 + (3/2) h² k2 k3,
        c = ½ h² k2
 
-   If ‖w‖ <= c, S⁺ = 0 and the set-valued term is w / (h² k2): the law then cancels the
-   predicted S exactly with a bounded z step, which is what removes the chattering. The
-   closed loop keeps the continuous law's equilibria; with k1 → 0 it is the explicit form.
-   The multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is
-   then parallel to w); ``decoupled = true`` solves it per joint. [choice] The full text of
-   Seeber & Andritsch was not available to us (only its abstract): this is the implicit
-   Euler form derived here, not a copy of their equations.
+   If ‖w‖ <= c, S⁺ = 0 and the set-valued term is w / (h² k2): then z⁺ = −S_k / h and
+   v = −S_k / h, a **one-step deadbeat** of the nominal loop (whatever k1), which is what
+   removes the chattering. Order of accuracy: first order, O(h), near S = 0: z is reset
+   each sample, so a TDE error β2 leaves S_{k+1} = h β2 instead of being integrated out
+   (the explicit law's z converges to −β2). Measured on the paper case (docs/fair_comparison.md):
+   its error after the move is 2-3x the paper law's at the same M̃. Its small-signal loop
+   (ϖ u = −ė − S/h) has its own, much narrower M̃ window, which :mod:`cdm_arm.control.tuning`
+   models (case "implicit, S+ = 0"). With k1 → 0 it is the explicit form. The
+   multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is then
+   parallel to w); ``decoupled = true`` solves it per joint. [choice] This is the implicit
+   Euler form derived here; it is *not* the modified-sliding-variable discretization of
+   Seeber & Andritsch (Automatica 173 (2025) 112027), which an earlier docstring cited.
 4. **Conditioned super-twisting integral** (``conditioned``, default off [choice], see
    below), against saturation and dropped samples. The conditioning technique (Hanus), as Seeber &
    Reichhartinger (Automatica 116 (2020) 108921) apply it to the super-twisting algorithm:
@@ -84,15 +97,14 @@ engines run it.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numba as nb
 import numpy as np
 
-from ..envelope import barrier_terms
 from ..errors import ScenarioError
+from ..signals.envelope import barrier_terms
 from .astmftsm import BARRIER_CLAMP, AstMftsmGains, sign, xi_terms
 from .base import per_joint
 from .law import CompiledController
@@ -105,8 +117,7 @@ from .tde import (
     tde_state_size,
 )
 
-__all__ = ["AstMftsmRobustGains", "AstMftsmRobust", "astmftsm_robust_law", "k1_ceiling",
-           "st_solve"]
+__all__ = ["AstMftsmRobustGains", "AstMftsmRobust", "astmftsm_robust_law", "st_solve"]
 
 
 @dataclass(frozen=True)
@@ -116,15 +127,17 @@ class AstMftsmRobustGains(AstMftsmGains):
 
     Attributes:
         k1_max: Ceiling of k1 (``None``, or ``inf`` in a scenario file: none, the paper's law).
-            Default 10 [choice].
-        tde_averaged: Averaged TDE form (default on here).
+            In a scenario: derived, the critical k1 over :data:`~cdm_arm.control.tuning.K1_MARGIN`
+            (module docstring, change 1); built directly: 20 [choice].
+        tde_averaged: Averaged TDE form (off, as every controller's; a scenario's ``[tde]``
+            sets it for all).
         implicit: Implicit discretization of the super-twisting terms (default on).
         conditioned: Conditioned super-twisting integral (default off: see the docstring).
         barrier: The barrier transform of the envelope (off: η = e, γ = 1).
     """
 
-    k1_max: Any = 10.0
-    tde_averaged: bool = True
+    k1_max: Any = 20.0
+    tde_averaged: bool = False
     implicit: bool = True
     conditioned: bool = False
 
@@ -378,39 +391,3 @@ class AstMftsmRobust(CompiledController):
         """The adaptive gain k1, ``(n,)``."""
         ts = tde_state_size(self.n, self.delay_steps)
         return self.X[ts + self.n:ts + 2 * self.n].copy()
-
-
-def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 1e3,
-               rtol: float = 1e-2) -> float:
-    """The largest k1 at which the linearised explicit law (:func:`cdm_arm.tuning.outer_loops`
-    with k1 held) is stable on every joint and inertia of ``run`` (a
-    :class:`cdm_arm.tuning.RunModel`) at the given M̃ and TDE form; 0 if none is."""
-    from ..tuning import JointModel, _delay, _joint_loop, closed_loop_matrix, outer_loops
-    from ..tuning import spectral_radius as rho
-
-    g = {**AstMftsmGains().as_dict(), **dict(gains or {})}
-    n = run.n
-    Mb = np.broadcast_to(np.asarray(g["M_bar"], dtype=float), (n,))
-
-    def stable(k1: float) -> bool:
-        loop = outer_loops("astmftsm", {**g, "k1_init": k1, "mu": k1}, n, run.amplitude)[1]
-        for i in range(n):
-            for m in run.m_range[i]:
-                model = JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
-                                          run.f_v[i])
-                A, _, _ = closed_loop_matrix(model, Mb[i], _joint_loop(loop, i), run.dt,
-                                             _delay(g), g.get("tde_filter_hz"),
-                                             averaged=bool(g.get("tde_averaged")))
-                if rho(A) >= 1.0 - 1e-12:
-                    return False
-        return True
-
-    lo, hi = 1e-3, k1_hi
-    if not stable(lo):
-        return 0.0
-    if stable(hi):
-        return hi
-    while hi / lo > 1 + rtol:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-    return lo

@@ -3,9 +3,12 @@
 =======================  ====================================================================
 ``flexible``             :class:`FlexiblePlant`: the dynamics (SPEC section 2), the
                          Rosenbrock / W-method tableaus, fixed and error-controlled steps
+``stage_system``         the stage systems (I/(hγ) − J) k = r solved with the motor rows
+                         eliminated in closed form (one n × n LU per step)
 ``compiled_step``        the same step on the compiled kernels (``backend="compiled"``)
 ``kernels/``             numba kernels shared with the fused engine: workspace layout, C calls
-                         by address, LU, Rosenbrock stages, one control period
+                         by address, LU, the structured stage solve (``schur``), Rosenbrock
+                         stages, one control period
 ``native/``              Pinocchio's ABA and its derivatives behind a C ABI (built once)
 ``reference_solution``   the slow, tight reference solution (SciPy ``solve_ivp``) the
                          integrators are tested against

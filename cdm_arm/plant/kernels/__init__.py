@@ -4,7 +4,8 @@
 =================  ==========================================================================
 ``layout``         names and shapes of the workspace buffers (plant and engine)
 ``pointers``       calling C functions by address, views from raw addresses
-``linalg``         the in-place LU of the stage systems
+``linalg``         the in-place LU (of the n × n system the stage solve leaves)
+``schur``          the stage systems with the motor rows eliminated (plant.stage_system)
 ``rosenbrock``     the plant's Rosenbrock stages and the divergence check
 ``period``         one control period of the plant for every active element
 =================  ==========================================================================

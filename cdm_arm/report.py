@@ -8,7 +8,12 @@ Colours come from :mod:`cdm_arm.palette`: one per controller, the same in the vi
 Compare figures follow the paper's layout, per joint j (1-based), controllers overlaid:
 ``fig{3j-2}_tracking_<joint>.png``, ``fig{3j-1}_error_<joint>.png`` (with the envelope band),
 ``fig{3j}_torque_<joint>.png``; plus ``error_envelope.png`` (every joint, a grid that grows with
-the number of joints). Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
+the number of joints). Every error figure shows the error against its own bound, in two
+panels per joint: the normalised error (:func:`normalised_error`: e/Ω_H above 0, e/Ω_L below,
+so the envelope is ±1 for every joint and envelope shape) and the error in its band
+−Ω_L..Ω_H [rad], both on symlog axes (linear near 0, logarithmic beyond: a 1e-5 rad error and
+a 0.1 rad bound are both readable); the largest error is drawn first (behind), legends sit
+outside the axes, a violation is marked and has a legend entry. Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
 actually varied, and ``kept_by_dimension.png`` with all of them.
 """
 
@@ -28,7 +33,8 @@ from .simulate import SimulationResult
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
            "varied_dimensions", "write_report", "paper_claims", "Claim", "metrics_table",
-           "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES"]
+           "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES", "normalised_error",
+           "joint_verdict", "compare_figure_names"]
 
 
 @dataclass(frozen=True)
@@ -87,33 +93,184 @@ def _line_kw(label: str, lw: float = 1.0) -> dict[str, Any]:
     return {"color": st.color, "lw": lw, "ls": "--" if st.dashed else "-", "label": label}
 
 
-def _band(ax, r: SimulationResult, j: int) -> None:
-    lo, hi = r.env_low[:, j], r.env_high[:, j]
-    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-        ax.fill_between(r.t, -lo, hi, color="0.85", label="envelope (−Ω_L, Ω_H)")
-        ax.plot(r.t, hi, color="0.5", lw=0.8)
-        ax.plot(r.t, -lo, color="0.5", lw=0.8)
+#: Legend label of the violation marker (one entry, whatever the run).
+VIOLATION_LABEL = "left the envelope (first sample)"
 
 
-def _violation_marker(ax, r: SimulationResult, j: int) -> None:
-    v = r.violation
-    if v is not None and v.joint == r.joint_names[j]:
-        ax.plot([v.t], [v.error], "kx", ms=9, mew=2, label=f"violation t={v.t:.3f} s")
+def normalised_error(e: np.ndarray, env_low: np.ndarray, env_high: np.ndarray) -> np.ndarray:
+    """The error as a share of its own bound [-]: ê = e / Ω_H where e ≥ 0 and e / Ω_L where
+    e < 0 (SPEC's envelope −Ω_L < e < Ω_H becomes −1 < ê < 1 for every joint and envelope
+    shape); 0 where the bound is infinite (no envelope), ±inf where it is 0."""
+    e = np.asarray(e, dtype=float)
+    bound = np.where(e >= 0, env_high, env_low)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(np.isinf(bound), 0.0, e / bound)
+    return np.where(np.isnan(out), 0.0, out)
 
 
-def _error_scale(results: Sequence[SimulationResult], j: int, factor: float) -> float:
-    return max(max(float(np.abs(r.e[:, j]).max()) for r in results) * factor, 1e-6)
+def _finite_envelope(r: SimulationResult, j: int) -> bool:
+    return bool(np.all(np.isfinite(r.env_low[:, j])) and np.all(np.isfinite(r.env_high[:, j])))
+
+
+def _linthresh(traces: Sequence[np.ndarray]) -> float:
+    """Linear range of a symlog axis: the decade of the smallest trace's RMS, so that every
+    trace sits mostly in the logarithmic part and the smallest error stays readable."""
+    rms = [float(np.sqrt(np.mean(x[np.isfinite(x)] ** 2))) for x in traces if np.isfinite(x).any()]
+    rms = [v for v in rms if v > 0]
+    return 10.0 ** math.floor(math.log10(min(rms))) if rms else 1e-6
+
+
+def _largest_first(runs: Mapping[str, np.ndarray]) -> list[str]:
+    """Labels ordered by their trace's peak |value|, largest first: drawn first (behind), so
+    the smallest trace is drawn last, on top."""
+    def peak(x: np.ndarray) -> float:
+        x = np.abs(x[np.isfinite(x)])
+        return float(x.max()) if x.size else 0.0
+
+    return sorted(runs, key=lambda c: -peak(runs[c]))
+
+
+def _symlog(ax, lin: float, top: float) -> None:
+    """A symlog y axis from −top to top, linear within ±lin; ticks at 0 and at whole decades
+    above lin (every other one when there are many, always 10^0 when it is in range)."""
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    ax.set_yscale("symlog", linthresh=lin, linscale=0.5)
+    ax.set_ylim(-top, top)
+    k_low, k_high = round(math.log10(lin)) + 1, math.floor(math.log10(top))
+    step = 1 if k_high - k_low < 5 else 2
+    ks = [k for k in range(k_high, k_low - 1, -1) if (k_high - k) % step == 0
+          or (k == 0 and k_low <= 0 <= k_high)]
+    ticks = sorted({0.0, *(10.0 ** k for k in ks), *(-(10.0 ** k) for k in ks)})
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.axhline(0.0, color="0.5", lw=0.5, zorder=1)
+
+
+def _error_panels(normal_ax, abs_ax, results: Mapping[str, SimulationResult], j: int,
+                  joint: str) -> None:
+    """One joint's error against its bound: left the normalised error ê (bound ±1), right
+    the absolute error e [rad] inside its band −Ω_L..Ω_H; both on symlog axes (linear near
+    0, logarithmic beyond), every run overlaid, the largest error behind."""
+    first = next(iter(results.values()))
+    env = _finite_envelope(first, j)
+    errs = {c: r.e[:, j] for c, r in results.items()}
+    order = _largest_first(errs)
+    # -- absolute error in its band
+    if env:
+        lo, hi = first.env_low[:, j], first.env_high[:, j]
+        abs_ax.fill_between(first.t, -lo, hi, color="0.88", lw=0, zorder=0,
+                            label="envelope −Ω_L < e < Ω_H")
+        abs_ax.plot(first.t, hi, color="0.5", lw=0.8, zorder=1)
+        abs_ax.plot(first.t, -lo, color="0.5", lw=0.8, zorder=1)
+        span = max(float(np.max(hi)), float(np.max(lo)))
+    else:
+        span = 0.0
+    peak = max(float(np.nanmax(np.abs(x))) if np.isfinite(x).any() else 0.0
+               for x in errs.values())
+    for z, ctrl in enumerate(order):
+        abs_ax.plot(results[ctrl].t, errs[ctrl], **_line_kw(ctrl) | {"alpha": 0.9,
+                                                                     "zorder": 2 + z})
+    _symlog(abs_ax, _linthresh(list(errs.values())), 1.3 * max(span, peak, 1e-9))
+    abs_ax.set_ylabel("e [rad]")
+    abs_ax.set_title(f"{joint}: error e = q − q_d in its envelope", fontsize=9)
+    # -- normalised error, bound ±1
+    normal = {c: normalised_error(r.e[:, j], r.env_low[:, j], r.env_high[:, j])
+              for c, r in results.items()}
+    if env:
+        top = max(1.6, 1.3 * max(float(np.max(np.abs(x[np.isfinite(x)]), initial=0.0))
+                                 for x in normal.values()))
+        normal_ax.axhspan(1.0, top, color="#f4cccc", lw=0, zorder=0,
+                          label="outside the envelope")
+        normal_ax.axhspan(-top, -1.0, color="#f4cccc", lw=0, zorder=0)
+        normal_ax.axhline(1.0, color="k", lw=1.0, ls="--", zorder=1,
+                          label="bound: e / bound = ±1 (e = Ω_H, e = −Ω_L)")
+        normal_ax.axhline(-1.0, color="k", lw=1.0, ls="--", zorder=1)
+        for z, ctrl in enumerate(order):
+            normal_ax.plot(results[ctrl].t, normal[ctrl], **_line_kw(ctrl) | {
+                "alpha": 0.9, "zorder": 2 + z})
+        _symlog(normal_ax, _linthresh(list(normal.values())), top)
+        normal_ax.set_ylabel("e / bound [-]")
+        normal_ax.set_title(f"{joint}: error / its bound (e/Ω_H above 0, e/Ω_L below)",
+                            fontsize=9)
+    else:
+        normal_ax.text(0.5, 0.5, "no envelope on this joint", ha="center", va="center",
+                       transform=normal_ax.transAxes)
+        normal_ax.set_yticks([])
+        normal_ax.set_ylabel("e / bound [-]")
+    # -- violation markers
+    for ctrl, r in results.items():
+        v = r.violation
+        if v is None or v.joint != r.joint_names[j]:
+            continue
+        kw = {"marker": "X", "ms": 9, "mew": 1.0, "mec": "k", "ls": "none",
+              "color": style_of(ctrl).color, "zorder": 50, "label": VIOLATION_LABEL}
+        abs_ax.plot([v.t], [v.error], **kw)
+        if env:
+            k = int(np.searchsorted(r.t, v.t))
+            k = min(k, len(r.t) - 1)
+            normal_ax.plot([v.t], [normalised_error(np.array([v.error]), r.env_low[k:k + 1, j],
+                                                    r.env_high[k:k + 1, j])[0]], **kw)
+    for ax in (normal_ax, abs_ax):
+        ax.grid(alpha=0.3)
+
+
+def _figure_legend(fig, axes, first: Sequence[str] = (), loc: str = "outside lower center",
+                   ncols: int | None = None) -> None:
+    """One legend for the figure, outside the data, each label once: the labels ``first``
+    (the runs, in their order), then the rest, the violation marker last."""
+    seen: dict[str, Any] = {}
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    order = [x for x in first if x in seen] + [x for x in seen if x not in first]
+    seen = {x: seen[x] for x in order}
+    if VIOLATION_LABEL in seen:
+        seen[VIOLATION_LABEL] = seen.pop(VIOLATION_LABEL)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc=loc,
+                   ncols=ncols or min(len(seen), 4), fontsize=8)
+
+
+def _error_grid(results: Mapping[str, SimulationResult], title: str) -> Any:
+    """A figure with every joint's two error panels (:func:`_error_panels`), up to two joints
+    per row."""
+    first = next(iter(results.values()))
+    names = first.joint_names
+    rows, jcols = joint_grid(len(names))
+    fig = new_figure(4.4 * 2 * jcols, 2.6 * rows + 1.1)
+    axes = fig.subplots(rows, 2 * jcols, squeeze=False)
+    for j in range(rows * jcols):
+        r_, c_ = divmod(j, jcols)
+        normal_ax, abs_ax = axes[r_, 2 * c_], axes[r_, 2 * c_ + 1]
+        if j >= len(names):
+            normal_ax.set_visible(False)
+            abs_ax.set_visible(False)
+            continue
+        _error_panels(normal_ax, abs_ax, results, j, names[j])
+        if r_ == rows - 1 or j + jcols >= len(names):
+            normal_ax.set_xlabel("t [s]")
+            abs_ax.set_xlabel("t [s]")
+    _figure_legend(fig, axes, first=list(results))
+    fig.suptitle(title, fontsize=11)
+    return fig
 
 
 def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plot]:
     """tracking, error and torque of one run (``tracking.png``, ``error.png``,
-    ``torque.png`` when ``out_dir`` is given); one panel per joint, in a grid for many."""
+    ``torque.png`` when ``out_dir`` is given); one panel per joint (two for the error: its
+    share of the bound and its value in the band), in a grid for many joints."""
     out = _out(out_dir)
     n = len(r.joint_names)
     rows, cols = joint_grid(n)
     plots = []
     for kind in ("tracking", "error", "torque"):
-        fig = new_figure(6.5 * cols, 2.1 * rows + 0.7)
+        if kind == "error":
+            fig = _error_grid({r.controller: r}, f"{r.controller}: error against its bound "
+                              "(symlog axes: linear near 0, logarithmic beyond)")
+            plots.append(_emit(fig, "error.png", out))
+            continue
+        fig = new_figure(6.5 * cols, 2.1 * rows + 0.9)
         axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
         for j, ax in enumerate(axes):
             if j >= n:
@@ -121,17 +278,10 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
                 continue
             name = r.joint_names[j]
             if kind == "tracking":
-                ax.plot(r.t, np.degrees(r.q_ref[:, j]), "k--", lw=1, label="q_d")
+                ax.plot(r.t, np.degrees(r.q_ref[:, j]), "k--", lw=1, label="q_d", zorder=3)
                 ax.plot(r.t, np.degrees(r.q[:, j]), **_line_kw(r.controller, 1.2) | {
                     "label": "q"})
                 ax.set_ylabel(f"{name} [deg]")
-            elif kind == "error":
-                _band(ax, r, j)
-                ax.plot(r.t, r.e[:, j], **_line_kw(r.controller) | {"label": "e = q − q_d"})
-                _violation_marker(ax, r, j)
-                scale = _error_scale([r], j, 3.0)
-                ax.set_ylim(-scale, scale)
-                ax.set_ylabel(f"{name} e [rad]")
             else:
                 ax.plot(r.t, r.tau_m[:, j], **_line_kw(r.controller, 0.8) | {"label": "τ_m"})
                 ax.set_ylabel(f"{name} τ_m [N·m]")
@@ -139,11 +289,16 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
             if j >= n - cols:  # the lowest panel of its column (the grid may have a gap)
                 ax.set_xlabel("t [s]")
                 ax.xaxis.set_tick_params(labelbottom=True)
-        handles, labels = axes[0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="outside upper right", ncols=len(labels), fontsize=8)
-        fig.suptitle(f"{r.controller}: {kind}")
+        _figure_legend(fig, axes)
+        fig.suptitle(f"{r.controller}: {kind}", fontsize=11)
         plots.append(_emit(fig, f"{kind}.png", out))
     return plots
+
+
+def compare_figure_names(joint_names: Sequence[str]) -> list[str]:
+    """The file names :func:`plot_compare` writes for these joints."""
+    return [f"fig{3 * j + k + 1}_{kind}_{joint}.png" for j, joint in enumerate(joint_names)
+            for k, kind in enumerate(("tracking", "error", "torque"))] + ["error_envelope.png"]
 
 
 def plot_compare(results: Mapping[str, SimulationResult],
@@ -152,35 +307,42 @@ def plot_compare(results: Mapping[str, SimulationResult],
     out = _out(out_dir)
     first = next(iter(results.values()))
     names = first.joint_names
-    runs = list(results.values())
     plots = []
     for j, joint in enumerate(names):
         for offset, kind in enumerate(("tracking", "error", "torque")):
-            fig = new_figure(8, 3.6)
+            number = 3 * j + offset + 1
+            title = f"Fig. {number}: {kind}, joint '{joint}'"
+            if kind == "error":
+                fig = new_figure(11, 3.9)
+                normal_ax, abs_ax = fig.subplots(1, 2)
+                _error_panels(normal_ax, abs_ax, results, j, joint)
+                for ax in (normal_ax, abs_ax):
+                    ax.set_xlabel("t [s]")
+                _figure_legend(fig, [normal_ax, abs_ax], first=list(results))
+                fig.suptitle(title + ": the error against its bound", fontsize=11)
+                plots.append(_emit(fig, f"fig{number}_{kind}_{joint}.png", out))
+                continue
+            fig = new_figure(8, 3.9)
             ax = fig.subplots()
             if kind == "tracking":
-                ax.plot(first.t, np.degrees(first.q_ref[:, j]), "k--", lw=1.2, label="q_d")
-            if kind == "error":
-                _band(ax, first, j)
-            for ctrl, r in results.items():
-                if kind == "tracking":
-                    ax.plot(r.t, np.degrees(r.q[:, j]), **_line_kw(ctrl))
-                    ax.set_ylabel("q [deg]")
-                elif kind == "error":
-                    ax.plot(r.t, r.e[:, j], **_line_kw(ctrl))
-                    _violation_marker(ax, r, j)
-                    ax.set_ylabel("e [rad]")
-                else:
-                    ax.plot(r.t, r.tau_m[:, j], **_line_kw(ctrl, 0.8))
-                    ax.set_ylabel("τ_m [N·m]")
-            if kind == "error":
-                scale = _error_scale(runs, j, 3.0)
-                ax.set_ylim(-scale, scale)
+                ax.plot(first.t, np.degrees(first.q_ref[:, j]), "k--", lw=1.2, label="q_d",
+                        zorder=50)
+                for ctrl, r in results.items():
+                    ax.plot(r.t, np.degrees(r.q[:, j]), **_line_kw(ctrl) | {"alpha": 0.9})
+                ax.set_ylabel(f"{joint}: q [deg]")
+            else:
+                # The most chattering torque first (behind), the smoothest on top.
+                tv = {c: r.tau_m[:, j] - np.median(r.tau_m[:, j]) for c, r in results.items()}
+                for z, ctrl in enumerate(_largest_first(
+                        {c: np.diff(x) for c, x in tv.items()})):
+                    r = results[ctrl]
+                    ax.plot(r.t, r.tau_m[:, j], **_line_kw(ctrl, 0.8) | {"alpha": 0.85,
+                                                                          "zorder": 2 + z})
+                ax.set_ylabel(f"{joint}: τ_m [N·m]")
             ax.set_xlabel("t [s]")
             ax.grid(alpha=0.3)
-            ax.legend(loc="upper right", fontsize=8)
-            number = 3 * j + offset + 1
-            ax.set_title(f"Fig. {number}: {kind}, joint '{joint}'")
+            _figure_legend(fig, [ax], first=["q_d", *results], ncols=len(results) + 1)
+            fig.suptitle(title, fontsize=11)
             plots.append(_emit(fig, f"fig{number}_{kind}_{joint}.png", out))
     plots.append(plot_error_envelope(results, out))
     return plots
@@ -188,43 +350,12 @@ def plot_compare(results: Mapping[str, SimulationResult],
 
 def plot_error_envelope(results: Mapping[str, SimulationResult],
                         out_dir: str | Path | None = None) -> Plot:
-    """``error_envelope.png``: every joint's error with its envelope, controllers overlaid;
-    per joint two panels (the full band and a zoom on the errors), joints in a grid of up to
-    two joints per row."""
+    """``error_envelope.png``: every joint's error against its bound, controllers overlaid;
+    per joint two panels (the error as a share of its bound, ±1 at the envelope; the error in
+    its band), symlog axes, joints in a grid of up to two joints per row."""
     out = _out(out_dir)
-    first = next(iter(results.values()))
-    names = first.joint_names
-    runs = list(results.values())
-    rows, jcols = joint_grid(len(names))
-    fig = new_figure(4.2 * 2 * jcols, 2.5 * rows + 0.8)
-    axes = fig.subplots(rows, 2 * jcols, squeeze=False)
-    for j in range(rows * jcols):
-        r_, c_ = divmod(j, jcols)
-        full, zoom = axes[r_, 2 * c_], axes[r_, 2 * c_ + 1]
-        if j >= len(names):
-            full.set_visible(False)
-            zoom.set_visible(False)
-            continue
-        joint = names[j]
-        for ax, is_zoom in ((full, False), (zoom, True)):
-            _band(ax, first, j)
-            for ctrl, r in results.items():
-                ax.plot(r.t, r.e[:, j], **_line_kw(ctrl))
-                _violation_marker(ax, r, j)
-            if is_zoom:
-                scale = _error_scale(runs, j, 1.3)
-                ax.set_ylim(-scale, scale)
-                ax.set_title(f"{joint}: zoom on the errors", fontsize=10)
-            else:
-                ax.set_title(f"{joint}: error and envelope", fontsize=10)
-                ax.set_ylabel("e [rad]")
-            ax.grid(alpha=0.3)
-            if r_ == rows - 1 or j + jcols >= len(names):
-                ax.set_xlabel("t [s]")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    seen = dict(zip(labels, handles, strict=True))
-    fig.legend(list(seen.values()), list(seen), loc="outside upper center",
-               ncols=min(len(seen), 6), fontsize=9)
+    fig = _error_grid(results, "Each joint's error against its envelope (symlog axes: "
+                      "linear near 0, logarithmic beyond)")
     return _emit(fig, "error_envelope.png", out)
 
 
@@ -249,18 +380,35 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for ctrl, r in results.items():
         m = r.metrics(threshold)
-        kept = "yes" if m["envelope_violation"] is None else (
-            f"no: t = {m['envelope_violation']['t']:.3f} s")
-        if m["diverged"] is not None:
-            kept = f"diverged at t = {r.t[-1]:.3f} s"
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
                 ctrl, joint, _fmt(m["rms_error"][j]), _fmt(m["max_abs_error"][j]),
                 _fmt(m["final_abs_error"][j]), _fmt(m["convergence_time"][j]),
                 _fmt(m["rms_torque"][j]), _fmt(m["peak_torque"][j]),
-                _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]), kept,
+                _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]),
+                joint_verdict(r, j),
             ]) + " |")
     return "\n".join(rows)
+
+
+def joint_verdict(r: SimulationResult, j: int) -> str:
+    """The "envelope kept" cell of joint ``j``: from this joint's own samples, not the run's
+    first violation repeated on every joint. "yes" when its margin stayed positive over the
+    whole run; "yes until t = ... s" when the run stopped early (another joint left, or the
+    run diverged); "no: t = ... s" with the first sample where this joint was outside."""
+    outside = np.flatnonzero(~r.inside_envelope()[:, j])
+    v = r.violation
+    if v is not None and v.joint == r.joint_names[j]:  # recorded even between samples
+        return f"no: t = {v.t:.3f} s"
+    if outside.size:
+        return f"no: t = {r.t[outside[0]]:.3f} s"
+    if r.diverged is not None:
+        return f"yes until t = {r.t[-1]:.3f} s (the run diverged)"
+    if v is not None:  # another joint left: the run stopped (or the joint never left)
+        if r.reached_end:
+            return "yes"
+        return f"yes until t = {r.t[-1]:.3f} s (stopped: {v.joint} left)"
+    return "yes"
 
 
 @dataclass(frozen=True)

@@ -158,3 +158,72 @@ def test_sweep_plots_follow_the_varied_dimensions(tmp_path: Path) -> None:
     assert varied_dimensions(rows) == ["stiffness_scale", "noise_std"]
     # A dimension left unset takes the scenario's value (one value: not varied).
     assert varied_dimensions(sweep_rows({}), {"disturbance_amplitude": 0.5}) == []
+
+
+def test_normalised_error_puts_every_bound_at_one() -> None:
+    """ê = e/Ω_H above 0, e/Ω_L below: the envelope is −1 < ê < 1 whatever its shape; no
+    envelope gives 0 (nothing to compare with)."""
+    from cdm_arm.report import normalised_error
+
+    e = np.array([0.02, -0.01, 0.005, -0.0025, 0.0, 0.3])
+    low, high = np.full(6, 0.01), np.full(6, 0.02)
+    np.testing.assert_allclose(normalised_error(e, low, high), [1, -1, 0.25, -0.25, 0, 15])
+    assert np.all(normalised_error(e, np.full(6, np.inf), np.full(6, np.inf)) == 0)
+    r = synthetic("astmftsm", 3)
+    inside = r.inside_envelope()
+    n = normalised_error(r.e, r.env_low, r.env_high)
+    assert np.array_equal(inside, np.abs(n) < 1)  # the same test of the envelope
+
+
+def test_error_figures_show_the_bound_and_draw_the_largest_first() -> None:
+    """Each error figure has the normalised panel with the ±1 bound and the absolute panel
+    with the band; the largest error is drawn behind (lowest zorder), so the smallest stays
+    visible; every panel has a y label; the legend is the figure's (outside the axes)."""
+    results = {"astmftsm": synthetic("astmftsm", 2, scale=1e-5, seed=1),
+               "tdc": synthetic("tdc", 2, scale=1e-3, seed=2)}
+    fig = next(p.figure for p in plot_compare(results) if p.name.startswith("fig2_error"))
+    normal_ax, abs_ax = fig.axes
+    bounds = sorted(y for line in normal_ax.get_lines() for y in set(line.get_ydata())
+                    if line.get_color() == "k" and len(set(line.get_ydata())) == 1)
+    assert bounds == [-1.0, 1.0]
+    for ax in (normal_ax, abs_ax):
+        assert ax.get_yscale() == "symlog" and ax.get_ylabel()
+        z = {line.get_label(): line.get_zorder() for line in ax.get_lines()}
+        assert z["tdc"] < z["astmftsm"]
+        assert ax.get_legend() is None
+    assert fig.legends, "the legend is the figure's, outside the data"
+
+
+def test_violation_marker_has_a_legend_entry() -> None:
+    from cdm_arm.report import VIOLATION_LABEL
+    from cdm_arm.simulate import EnvelopeViolation
+
+    r = synthetic("astmftsm", 2, scale=0.05)
+    k = int(np.flatnonzero(~r.inside_envelope()[:, 1])[0])
+    r = dataclasses.replace(r, violation=EnvelopeViolation("joint_2", float(r.t[k]),
+                                                           float(r.e[k, 1]), 0.02))
+    fig = plot_error_envelope({"astmftsm": r}).figure
+    labels = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
+    assert VIOLATION_LABEL in labels
+
+
+def test_envelope_kept_is_per_joint(tmp_path: Path) -> None:
+    """A 4-joint run where only joint_4 leaves: the other joints read from their own margin,
+    not "no" repeated on every joint."""
+    from cdm_arm.report import joint_verdict
+    from cdm_arm.simulate import EnvelopeViolation
+
+    r = synthetic("tdc", 4, scale=1e-3)
+    e = r.e.copy()
+    e[300:, 3] = 0.05  # joint_4 leaves at sample 300 and stays out; the run goes on
+    r = dataclasses.replace(r, e=e, violation=EnvelopeViolation("joint_4", float(r.t[300]),
+                                                                0.05, 0.02))
+    assert [joint_verdict(r, j) for j in range(3)] == ["yes"] * 3
+    assert joint_verdict(r, 3) == f"no: t = {r.t[300]:.3f} s"
+    stopped = cut(r, 301)
+    stopped = dataclasses.replace(stopped, diverged=None)
+    assert joint_verdict(stopped, 0) == f"yes until t = {r.t[300]:.3f} s (stopped: joint_4 left)"
+    text = write_report({"tdc": r}, tmp_path, "x", 1e-4).read_text()
+    cells = [ln.split("|")[-2].strip() for ln in text.splitlines()
+             if ln.startswith("| tdc | joint_")]
+    assert cells == ["yes", "yes", "yes", f"no: t = {r.t[300]:.3f} s"]

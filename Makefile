@@ -36,10 +36,11 @@ ifndef HEADLESS
 	$(VENV)/bin/cdm-arm view $(OUT) --host $(or $(HOST),127.0.0.1) --port $(or $(PORT),8080)
 endif
 
+# Rewrites docs/benchmarks.md from the benchmark scripts' own output (quick mode: a few
+# minutes; `make bench BENCH_ARGS=--full` runs every row, much longer).
+BENCH_ARGS ?=
 bench: $(STAMP)
-	$(PY) benchmarks/plant_speed.py
-	$(PY) benchmarks/integrator_accuracy.py
-	$(PY) benchmarks/speed.py
+	$(PY) benchmarks/make_docs.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) out

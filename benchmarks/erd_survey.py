@@ -6,7 +6,7 @@ and, for comparison, whether Pinocchio's own fixed-base build of the same URDF (
 joints as Pinocchio models them, nothing locked) has a positive definite M(q) at the neutral
 pose and 16 random poses (eig_min > 1e-9 eig_max, the criterion of cdm_arm.model_check).
 
-    python benchmarks/erd_survey.py            # the table in the README ("Arms that load")
+    python benchmarks/erd_survey.py            # the table in docs/arms.md ("Arms that load")
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import ModelError, read_text_file
+from .errors import ModelError, did_you_mean, read_text_file
 from .model_check import check_mass_matrix, check_moving_bodies
 from .transmission import Transmission
 from .urdf_check import check_urdf_text, missing_meshes
@@ -35,7 +35,16 @@ class ArmNotice(UserWarning):
 
 
 class MissingMeshWarning(ArmNotice):
-    """A mesh file of the URDF cannot be found (dynamics are fine; viewers draw a capsule)."""
+    """Mesh files of the URDF cannot be found (dynamics are fine; viewers draw a capsule):
+    one warning per arm, its message a one-line summary.
+
+    Attributes:
+        meshes: Every missing mesh URI, in the file's order.
+    """
+
+    def __init__(self, message: str, meshes: Iterable[str] = ()) -> None:
+        super().__init__(message)
+        self.meshes = tuple(meshes)
 
 
 def _vector(x: object, n: int, name: str, source: object = None) -> np.ndarray:
@@ -287,8 +296,11 @@ def _load_robot_name(name: str) -> tuple[Path, tuple[str, ...], list[str]]:
     found as its loader finds it, without building the loader's own model)."""
     robots = _erd_loaders()
     if name not in robots:
+        arms = sorted(n for n, c in robots.items()
+                      if not c.free_flyer or n in DESK_ARMS_ON_FREE_FLYER)
         raise ModelError(
-            f"unknown robot name (not a file either); example-robot-data knows {sorted(robots)}",
+            f"unknown robot name, and not a file either{did_you_mean(name, arms)}; the arms "
+            f"example-robot-data knows (fixed base): {arms}",
             source=name,
             value=name,
         )
@@ -404,9 +416,13 @@ def load_arm(
     notices += built.notices
     for line in notices:
         warnings.warn(f"{label}: {line}", ArmNotice, stacklevel=2)
-    for uri in missing_meshes(summary, urdf_path, dirs):
-        warnings.warn(f"{urdf_path}: mesh file not found: {uri} (dynamics are fine; a viewer "
-                      "draws a capsule for this link)", MissingMeshWarning, stacklevel=2)
+    missing = list(missing_meshes(summary, urdf_path, dirs))
+    if missing:
+        what = ("mesh file not found: " + missing[0] if len(missing) == 1 else
+                f"{len(missing)} mesh files not found: {missing[0]} and {len(missing) - 1} more")
+        warnings.warn(MissingMeshWarning(
+            f"{urdf_path}: {what} (dynamics are fine; a viewer draws capsules for those links"
+            + ("; --verbose lists them)" if len(missing) > 1 else ")"), missing), stacklevel=2)
     if transmission is None and looks_like_path:
         sidecar = urdf_path.with_name(urdf_path.stem + ".transmission.toml")
         if sidecar.is_file():

@@ -47,7 +47,14 @@ from .arm import Arm
 from .control import CONTROLLERS, make_controller
 from .disturbance import CosineDisturbance, NoDisturbance
 from .engine import Element, Engine
-from .errors import ScenarioError, read_toml
+from .errors import (
+    EXIT_DIVERGED,
+    EXIT_OK,
+    EXIT_VIOLATION,
+    ScenarioError,
+    did_you_mean,
+    read_toml,
+)
 from .outdir import OutDir, atomic_write, dumps
 from .scenario import Scenario, ctrl_gains, load_scenario
 
@@ -619,7 +626,8 @@ def load_sweep(path: str | Path) -> Sweep:
     data = read_toml(path, "sweep", ScenarioError)
     unknown = sorted(set(data) - set(_SWEEP_KEYS))
     if unknown:
-        raise ScenarioError(f"unknown key; allowed: {list(_SWEEP_KEYS)}", source=path,
+        raise ScenarioError(f"unknown key{did_you_mean(unknown[0], _SWEEP_KEYS)}; allowed: "
+                            f"{list(_SWEEP_KEYS)}", source=path,
                             key=unknown[0], value=unknown[0])
     name = _sweep_name(data, path)
     if "description" in data and not isinstance(data["description"], str):
@@ -645,7 +653,8 @@ def load_sweep(path: str | Path) -> Sweep:
                             source=path, key="controllers", value=controllers)
     for c in controllers:
         if c not in CONTROLLERS:
-            raise ScenarioError(f"unknown controller {c!r}; choose from {sorted(CONTROLLERS)}",
+            raise ScenarioError(f"unknown controller {c!r}{did_you_mean(c, CONTROLLERS)}; "
+                                f"choose from {sorted(CONTROLLERS)}",
                                 source=path, key="controllers", value=c)
     dup = sorted({c for c in controllers if controllers.count(c) > 1})
     if dup:
@@ -926,7 +935,18 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
             f"{c['runs']} runs, {c['diverged']} diverged; aggregate "
             f"{c['aggregate_real_time_factor']:.0f}x real time")
     say(f"wrote {out_path / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
-    return 0
+    return sweep_exit_code(summary)
+
+
+def sweep_exit_code(summary: Mapping[str, Any]) -> int:
+    """The CLI's exit code of a sweep, by the rule of run and compare: 4 if a run diverged,
+    else 3 if a run left its envelope, else 0 (:data:`cdm_arm.errors.EXIT_OK`...)."""
+    ctrls = summary["controllers"].values()
+    if any(c["diverged"] for c in ctrls):
+        return EXIT_DIVERGED
+    if any(c["envelope_kept_fraction"] < 1.0 for c in ctrls):
+        return EXIT_VIOLATION
+    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,18 +1,22 @@
-"""`cdm-arm`: run, compare, view and tune scenarios. Thin: it parses arguments and calls the
-library (``tune``: change gains in the browser, each change re-run in a fraction of a second).
+"""cdm-arm: simulate and control cable-driven arms.
 
-Exit codes: 0 clean run; 2 bad input (one line on stderr); 3 the envelope was violated (files
-still written); 4 the simulation diverged (partial result written); 130 / 143 interrupted by
-SIGINT / SIGTERM (what finished is kept, the folder is marked partial in ``partial.json``).
+Run, compare and sweep controllers on a scenario file, check an arm or a scenario, view the
+results in the browser, or tune gains live in the browser. `cdm-arm COMMAND --help` gives
+each command's options. Output folders (--out) are checked before any work, locked against a
+second writer and written atomically.
 
-Output folders (``--out``) are checked before any work, locked against a second writer and
-written atomically (:mod:`cdm_arm.outdir`).
+Exit codes (run, compare, sweep): 0 every run kept its envelope; 3 a run left its envelope
+(files still written); 4 a run diverged (partial result written); 2 bad input (one line on
+stderr, nothing run); 1 internal error (a bug: a traceback); 130 / 143 interrupted by Ctrl-C /
+SIGTERM (what finished is kept, the folder is marked partial in partial.json). Over several
+runs the highest code wins.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import shlex
 import signal
 import sys
@@ -21,13 +25,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from . import __version__
 from .arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
-from .control import CONTROLLERS
+from .control import CONTROLLERS, is_path_spec
 from .errors import (
+    EXIT_DIVERGED,
+    EXIT_INPUT,
+    EXIT_OK,
+    EXIT_VIOLATION,
     CdmArmError,
     ScenarioError,
     SimulationDiverged,
     describe_file_kind,
+    did_you_mean,
     read_toml,
 )
 from .outdir import OutDir, check_out_arg
@@ -37,7 +47,6 @@ from .simulate import SimulationResult
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_INPUT, EXIT_VIOLATION, EXIT_DIVERGED = 0, 2, 3, 4
 #: A run that fails this early [s] most likely has gains that do not fit the arm.
 EARLY_FAILURE_S = 0.05
 
@@ -160,16 +169,34 @@ def _summary(result: SimulationResult, threshold: float) -> str:
             f"{m['wall_time_s']:.2f} s wall" + (f" ({rtf:.2f}x real time)" if rtf else ""))
 
 
-def _check_controllers(scenario: Scenario, names: list[str]) -> None:
+def _check_controllers(scenario: Scenario, names: list[str], option: str) -> None:
+    """Every name given with ``option`` (``--controller``) is a controller of the package, a
+    label of the scenario or a path spec, each once; then each is built (its gains checked).
+    Then a note for each one the scenario's [controllers] table does not configure: it runs
+    on automatic gains."""
+    table = scenario.data.get("controllers", {})
+    known = sorted(set(CONTROLLERS) | set(table))
+    for name in names:
+        if name not in known and not is_path_spec(name):
+            raise UsageError(f"{option}: unknown controller {name!r}"
+                             f"{did_you_mean(name, known)}; choose one of {known}, or give "
+                             "path/to/file.py:ClassName (your own controller)")
+    if len(set(names)) != len(names):
+        raise UsageError(f"{option}: a controller listed twice: {names}")
     n = scenario.build_arm().n_joints
     for name in names:
         scenario.build_controller(name, n)
+    unset = [n for n in names if n not in table and not is_path_spec(n)]
+    if table and unset:
+        _WARNINGS.emit(f"cdm-arm: note: {scenario.source}: no [controllers.<name>] table for "
+                       f"{', '.join(unset)}: {'it runs' if len(unset) == 1 else 'they run'} on "
+                       f"automatic gains (`cdm-arm check {scenario.source}` prints them)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     out_path = check_out_arg(args.out)
     scenario = _load(args.scenario, args.record_every)
-    _check_controllers(scenario, [args.controller])
+    _check_controllers(scenario, [args.controller], "--controller")
     inputs_ok()
     with OutDir(out_path, names=RUN_FILES, only=RUN_FILES) as out:
         out.clear()  # a previous run's files (only those are allowed): no stale plot survives
@@ -188,7 +215,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         out.mark_complete()
     if not args.quiet:
         say(_summary(result, scenario.convergence_threshold))
-        say(f"wrote {out_path / 'metrics.json'}, {out_path / 'trajectory.npz'}")
+        written = [out_path / f for f in RUN_FILES if (out_path / f).is_file()]
+        say("wrote " + ", ".join(str(f) for f in written))
     return code
 
 
@@ -212,14 +240,10 @@ def _command(args: argparse.Namespace) -> str:
 def cmd_compare(args: argparse.Namespace) -> int:
     out_path = check_out_arg(args.out)
     scenario = _load(args.scenario, args.record_every)
-    names = args.controllers.split(",") if args.controllers else scenario.controller_names()
-    known = set(CONTROLLERS) | set(scenario.data.get("controllers", {}))
-    unknown = [c for c in names if c not in known]
-    if unknown:
-        raise UsageError(f"unknown controller(s) {unknown}; choose from {sorted(known)}")
-    if len(set(names)) != len(names):
-        raise UsageError(f"controller listed twice in --controllers: {names}")
-    _check_controllers(scenario, names)
+    names = _names(args.controllers) if args.controllers else scenario.controller_names()
+    if not names:
+        raise UsageError(f"--controllers: no controller named in {args.controllers!r}")
+    _check_controllers(scenario, names, "--controllers")
     inputs_ok()
     results: dict[str, SimulationResult] = {}
     worst = EXIT_OK
@@ -238,7 +262,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                  command=_command(args))
                 if not args.quiet:
                     say(_summary(result, scenario.convergence_threshold))
-            plot_compare(results, out.path)
+            if not args.no_plots:
+                plot_compare(results, out.path)
             t1 = float(scenario.data["trajectory"]["t1"])
             report = write_report(results, out.path, f"{scenario.name}: {scenario.description}",
                                   scenario.convergence_threshold, t1=t1, command=_command(args),
@@ -251,7 +276,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             return _exit_code(exc)
         out.mark_complete()
     if not args.quiet:
-        say(f"wrote {out_path / report.name}")
+        figures = "" if args.no_plots else f" and its figures ({out_path}/*.png)"
+        say(f"wrote {out_path / report.name}{figures}, one folder per run")
     return worst
 
 
@@ -268,8 +294,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return _exit_code(exc)
 
 
-def _names(text: str | None) -> list[str]:
-    return [n.strip() for n in text.split(",") if n.strip()] if text else []
+def _names(text: str | Sequence[str] | None) -> list[str]:
+    """Names from a comma list (``"astmftsm, tdc"``: spaces tolerated), or from several
+    such arguments."""
+    if not text:
+        return []
+    parts = [text] if isinstance(text, str) else list(text)
+    return [n.strip() for part in parts for n in part.split(",") if n.strip()]
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -350,9 +381,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
                          f"{exc}") from exc
     _warn_if_public(args, "the tune page has no authentication, anyone who can reach this "
                     "address can run and save scenarios")
+    names = _names([*(args.controller or []), *(args.controllers or [])]) or None
     inputs_ok()
-    serve_tune(args.scenario, args.controller, host=args.host, port=args.port,
-               workers=args.workers)
+    serve_tune(args.scenario, names, host=args.host, port=args.port, workers=args.workers)
     return EXIT_OK
 
 
@@ -373,24 +404,52 @@ def _record_every_option(p: argparse.ArgumentParser) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``cdm-arm: error: ...``, exit 2)."""
+    """argparse with one-line errors (``cdm-arm: error: run: ...``, exit 2); ``cdm-arm``
+    alone prints its usage and the list of commands (to stderr, exit 2)."""
 
     def error(self, message: str) -> NoReturn:
-        print(f"cdm-arm: error: {self.prog}: {message}", file=sys.stderr)
+        if self.prog == "cdm-arm" and "required: COMMAND" in message:
+            self.print_help(sys.stderr)
+            raise SystemExit(EXIT_INPUT)
+        choice = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if choice:
+            options = re.findall(r"'?([\w-]+)'?", choice.group(2))
+            message += did_you_mean(choice.group(1), options)
+        where = self.prog.removeprefix("cdm-arm").strip()
+        print(f"cdm-arm: error: {where + ': ' if where else ''}{message}", file=sys.stderr)
         raise SystemExit(EXIT_INPUT)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="cdm-arm", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
 
-    p = sub.add_parser("run", help="run one controller on a scenario")
+
+#: The exit-code rule, for the help of run, compare and sweep.
+EXIT_HELP = ("exit codes: 0 every run kept its envelope; 3 a run left its envelope; 4 a run\n"
+             "diverged; 2 bad input; 1 internal error; 130 / 143 interrupted (the highest\n"
+             "code over the runs wins)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="cdm-arm", description=__doc__, formatter_class=_formatter)
+    parser.add_argument("--version", action="version", version=f"cdm-arm {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true",
+                        help="say more (e.g. every missing mesh file, not only their count)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                title="commands")
+
+    def add(name: str, help: str, epilog: str | None = None) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=help, epilog=epilog,
+                              parents=[common], formatter_class=_formatter)
+
+    p = add("run", "run one controller on a scenario", EXIT_HELP)
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--controller", required=True,
                    help=f"one of {sorted(CONTROLLERS)}, a label of the scenario, or "
                         "path/to/file.py:ClassName (your own controller)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-plots", action="store_true", help="write no figure")
     p.add_argument("--quiet", action="store_true", help="no summary, no progress bar")
     p.add_argument("--engine", choices=ENGINES, default="fast",
                    help="fast (numba-fused, default) or reference (plain NumPy); same results "
@@ -398,19 +457,23 @@ def build_parser() -> argparse.ArgumentParser:
     _record_every_option(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("compare", help="run every controller of a scenario and write a report")
-    p.add_argument("scenario")
-    p.add_argument("--out", required=True)
-    p.add_argument("--controllers", help="comma-separated subset (default: the scenario's)")
-    p.add_argument("--no-plots", action="store_true", help="skip the per-run PNG plots")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--engine", choices=ENGINES, default="fast")
+    p = add("compare", "run every controller of a scenario and write a report", EXIT_HELP)
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", metavar="A,B",
+                   help="comma-separated controllers, e.g. \"astmftsm, tdc\" (default: the "
+                        "scenario's, else every controller)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="write no figure (report.md and the runs' data only)")
+    p.add_argument("--quiet", action="store_true", help="no summary, no progress bar")
+    p.add_argument("--engine", choices=ENGINES, default="fast",
+                   help="fast (numba-fused, default) or reference (plain NumPy)")
     p.add_argument("--force", action="store_true",
                    help="clear an output folder that already holds results (else refused)")
     _record_every_option(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("sweep", help="Monte Carlo sweep of a scenario (batched, parallel)")
+    p = add("sweep", "Monte Carlo sweep of a scenario (batched, parallel)", EXIT_HELP)
     p.add_argument("sweep", help="sweep TOML file (e.g. benchmarks/robustness_2dof.toml)")
     p.add_argument("--out", help="output folder")
     p.add_argument("--runs", type=positive_int, help="override the runs per controller")
@@ -421,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clear an output folder that already holds results (else refused)")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("check", help="validate a scenario, or an arm and its transmission")
+    p = add("check", "validate a scenario, or an arm and its transmission")
     p.add_argument("target", help="scenario TOML, URDF path or example-robot-data name")
     p.add_argument("--transmission", help="transmission TOML (default: sidecar or rule)")
     p.add_argument("--lock", metavar="J1,J2", help="also lock these joints at 0")
@@ -431,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder where package:// meshes are looked up (repeatable)")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("view", help="serve the web viewer on run or compare folders")
+    p = add("view", "serve the web viewer on run or compare folders")
     p.add_argument("dirs", nargs="+", help="run folders, or compare folders")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (8080); a busy port is an error")
@@ -439,11 +502,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder where package:// meshes are looked up (repeatable)")
     p.set_defaults(func=cmd_view)
 
-    p = sub.add_parser("tune", help="tune gains in the browser: every change re-runs the "
-                                    "scenario (viewer on 127.0.0.1; save, sweep around here)")
+    p = add("tune", "tune gains in the browser: every change re-runs the scenario (viewer on "
+                    "127.0.0.1; save, sweep around here)")
     p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--controllers", action="append", metavar="A,B",
+                   help="comma-separated controllers (labels) of the page, e.g. \"astmftsm, "
+                        "tdc\" (default: the scenario's)")
     p.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
-                   help="controllers (labels) of the page (default: the scenario's)")
+                   help=argparse.SUPPRESS)  # the older spelling: --controller a b
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (8080); a busy port is an error")
     p.add_argument("--workers", type=positive_int, default=2,
@@ -460,8 +526,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: usage error (exit 2, one line) or --help (0)
         return int(exc.code or 0)
 
+    verbose = bool(getattr(args, "verbose", False))
+
     def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
         _WARNINGS.emit(f"cdm-arm: warning: {message}")
+        if verbose and isinstance(message, MissingMeshWarning):
+            for uri in message.meshes:
+                _WARNINGS.emit(f"cdm-arm: warning:   mesh file not found: {uri}")
 
     _WARNINGS.hold()
     code = EXIT_INPUT

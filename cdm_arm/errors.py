@@ -8,9 +8,31 @@ from __future__ import annotations
 
 from pathlib import Path
 
+#: Exit codes of ``cdm-arm`` (one rule for run, compare and sweep; the highest over the runs
+#: wins): every run kept its envelope; bad input (nothing run); a run left its envelope
+#: (files written); a run diverged (partial result written). 1 is an internal error (a
+#: traceback), 128 + signal an interruption.
+EXIT_OK, EXIT_INPUT, EXIT_VIOLATION, EXIT_DIVERGED = 0, 2, 3, 4
+
 
 class CdmArmError(Exception):
     """Base class of every error raised by cdm_arm on purpose."""
+
+
+def did_you_mean(word: object, choices: object) -> str:
+    """``" (did you mean 'a' or 'b'?)"`` for the choices close to a mistyped ``word``
+    (:func:`difflib.get_close_matches`, at most 3), else ``""``: appended to a message that
+    refuses an unknown name."""
+    import difflib
+
+    if not isinstance(word, str):
+        return ""
+    close = difflib.get_close_matches(word, [str(c) for c in choices], n=3, cutoff=0.6)
+    if not close:
+        return ""
+    quoted = [f"'{c}'" for c in close]
+    return " (did you mean " + (quoted[0] if len(quoted) == 1 else
+                                ", ".join(quoted[:-1]) + " or " + quoted[-1]) + "?)"
 
 
 def _prefixed(message: str, *parts: str | None) -> str:

@@ -13,8 +13,10 @@ panels per joint: the normalised error (:func:`normalised_error`: e/Ω_H above 0
 so the envelope is ±1 for every joint and envelope shape) and the error in its band
 −Ω_L..Ω_H [rad], both on symlog axes (linear near 0, logarithmic beyond: a 1e-5 rad error and
 a 0.1 rad bound are both readable); the largest error is drawn first (behind), legends sit
-outside the axes, a violation is marked and has a legend entry. Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
-actually varied, and ``kept_by_dimension.png`` with all of them.
+outside the axes, a violation is marked and has a legend entry.
+
+Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep actually varied, and
+``kept_by_dimension.png`` with all of them.
 """
 
 from __future__ import annotations
@@ -549,9 +551,12 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
             lines.append("Not checked: the claims compare `astmftsm` with `nftsm`, and this "
                          f"comparison has {sorted(results)}.")
         lines.append("")
-    lines += ["## Figures", "", "![error and envelope](error_envelope.png)", ""]
-    for p in sorted(out.glob("fig*.png"), key=lambda p: int(p.name[3:].split("_")[0])):
-        lines.append(f"- [{p.name}]({p.name})")
+    if (out / "error_envelope.png").is_file():  # not with --no-plots
+        lines += ["## Figures", "", "Each error against its own bound: left, e / bound (the "
+                  "envelope at ±1); right, e in its band; symlog axes.", "",
+                  "![error and envelope](error_envelope.png)", ""]
+        for p in sorted(out.glob("fig*.png"), key=lambda p: int(p.name[3:].split("_")[0])):
+            lines.append(f"- [{p.name}]({p.name})")
     path = out / "report.md"
     atomic_write(path, "\n".join(lines) + "\n")
     return path

@@ -36,7 +36,7 @@ from .arm import Arm, load_arm
 from .control import CONTROLLERS, Controller, is_path_spec, make_controller
 from .disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from .envelope import Bound, ConstantBound, Envelope, ExponentialBound
-from .errors import CdmArmError, ModelError, ScenarioError, read_toml
+from .errors import CdmArmError, ModelError, ScenarioError, did_you_mean, read_toml
 from .reference import Quintic
 from .simulate import (
     DEFAULT_CONVERGENCE_THRESHOLD,
@@ -86,8 +86,9 @@ def _check_table(table: Mapping[str, Any], schema: dict[str, tuple[str, bool]], 
     """Every key known, every required key present, every value of its type; numbers finite."""
     for key in table:
         if key not in schema:
-            raise ScenarioError(f"unknown key; allowed here: {sorted(schema)}", source=source,
-                                key=f"{path}{key}", value=key)
+            raise ScenarioError(f"unknown key{did_you_mean(key, schema)}; allowed here: "
+                                f"{sorted(schema)}", source=source, key=f"{path}{key}",
+                                value=key)
     for key, (kind, required) in schema.items():
         if key not in table:
             if required:
@@ -290,8 +291,9 @@ class Scenario:
         table = self.data.get("controllers", {})
         if name not in table and name not in CONTROLLERS and not is_path_spec(name):
             known = sorted(set(CONTROLLERS) | set(table))
-            raise ScenarioError(f"unknown controller {name!r}; choose one of {known}",
-                                source=self.source, key="controller", value=name)
+            raise ScenarioError(f"unknown controller {name!r}{did_you_mean(name, known)}; "
+                                f"choose one of {known}", source=self.source, key="controller",
+                                value=name)
         gains = dict(table.get(name, {}))
         kind = gains.pop("type", name)
         prefix = f"controllers.{name}" if name in table else "controller"

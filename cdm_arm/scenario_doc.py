@@ -52,7 +52,7 @@ DOC: dict[str, tuple[str, str, str]] = {
     "faults": ("", "none", "Measurement noise and faults injected into every run."),
     "report": ("", "", "What the compare report contains."),
     "integrator": ("", "error-controlled ROS34PW2", "How the plant is integrated inside each "
-                   "control period (both engines; README, 'The plant and its integrator')."),
+                   "control period (both engines; docs/integrator.md)."),
     # [trajectory]
     "trajectory.units": ("", '"rad"', '`"rad"` or `"deg"`: the unit of q0, q1, v0, a0 here '
                          "and of the top-level q0."),

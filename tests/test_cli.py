@@ -72,6 +72,8 @@ def test_run_exits_3_on_violation_and_still_writes(tmp_path: Path) -> None:
 
 
 def test_compare_writes_report_and_figures(tmp_path: Path) -> None:
+    """The report and, unless --no-plots, the comparison figures; --no-plots writes no
+    figure at all (nor a report section pointing at one)."""
     sc = short_scenario(tmp_path, duration=6.0)
     out = tmp_path / "cmp"
     assert main(["compare", str(sc), "--out", str(out), "--quiet", "--no-plots"]) == 0
@@ -79,9 +81,16 @@ def test_compare_writes_report_and_figures(tmp_path: Path) -> None:
     assert "| astmftsm | shoulder |" in report and "The paper's claims" in report
     for name in ("astmftsm", "nftsm", "tdc"):
         assert (out / name / "metrics.json").is_file()
+    assert not list(out.rglob("*.png")) and "## Figures" not in report
+    out = tmp_path / "cmp_plots"
+    assert main(["compare", str(sc), "--out", str(out), "--quiet",
+                 "--controllers", "astmftsm, nftsm"]) == 0
     figs = sorted(p.name for p in out.glob("fig*.png"))
     assert len(figs) == 6 and "fig2_error_shoulder.png" in figs
     assert (out / "error_envelope.png").is_file()
+    assert {p.name for p in (out / "nftsm").glob("*.png")} == {"tracking.png", "error.png",
+                                                               "torque.png"}
+    assert "## Figures" in (out / "report.md").read_text()
 
 
 @pytest.mark.parametrize(("replace", "words"), [

@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from .astmftsm import AstMftsm, AstMftsmGains
 from .astmftsm_robust import AstMftsmRobust, AstMftsmRobustGains
 from .base import Controller, Gains, Observation
@@ -36,7 +36,8 @@ __all__ = [
     "AstMftsm", "AstMftsmGains", "AstMftsmRobust", "AstMftsmRobustGains", "CONTROLLERS",
     "CompiledController", "Controller", "Gains",
     "Nftsm", "NftsmGains", "Observation", "Tdc", "TdcGains", "TimeDelayEstimator",
-    "controller_class", "law_addresses", "load_controller_class", "make_controller",
+    "controller_class", "is_path_spec", "law_addresses", "load_controller_class",
+    "make_controller",
 ]
 
 #: name -> controller class (its gains dataclass is ``cls.gains_class``).
@@ -108,7 +109,8 @@ def controller_class(name: str, key: str = "controller") -> type[Controller]:
         return load_controller_class(name, key)
     if name not in CONTROLLERS:
         raise ScenarioError(
-            f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)} or give "
+            f"unknown controller {name!r}{did_you_mean(name, CONTROLLERS)}; choose one of "
+            f"{sorted(CONTROLLERS)} or give "
             f"path/to/file.py:ClassName", key=key, value=name,
         )
     return CONTROLLERS[name]

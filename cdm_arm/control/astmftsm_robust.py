@@ -65,7 +65,7 @@ Changes (h = Δt, the control period)
    (the same quadratic in ‖S_r‖^½ without the 1 in ``a``). Without saturation v_a = v and
    S_r = S_k (explicit) or S⁺ (implicit): the law is unchanged; the step is only redone
    when some joint received something else than its command.
-   Why off by default (measured, README): once the TDE is fed the applied torque, f̂ is
+   Why off by default (measured, docs/paper_case.md): once the TDE is fed the applied torque, f̂ is
    itself an integrator of what the plant received, so v_a ≈ the realised Ṡ; conditioning
    then drives z towards the realised Ṡ, i.e. against the error while the arm lags behind
    a clipped command, and the recovery after the saturation is slower. On

@@ -22,7 +22,7 @@ from ..simulate import Faults, SimulationResult, check_feasible, check_run_input
 from .core import Element, Engine
 from .sampling import disturbance_params
 
-__all__ = ["simulate_fast", "warmup", "ReferenceEngineNotice"]
+__all__ = ["simulate_fast", "warmup", "kernels_cached", "ReferenceEngineNotice"]
 
 
 class ReferenceEngineNotice(UserWarning):
@@ -129,8 +129,8 @@ def _ensure_compiled(arm: Arm, controller: Controller, dt: float, announce: bool
     _COMPILED = True
     import sys
 
-    if announce:
-        print("cdm-arm: loading the fast engine (numba compiles it once, then caches it)",
+    if announce and not kernels_cached(controller):
+        print("cdm-arm: compiling the fast engine (numba, once: about 20 s; cached after)",
               file=sys.stderr)
     n = arm.n_joints
     q0 = np.clip(np.zeros(n), arm.lower_limits, arm.upper_limits)
@@ -139,6 +139,31 @@ def _ensure_compiled(arm: Arm, controller: Controller, dt: float, announce: bool
                       None, 20 * dt, dt, progress=False)
     except (SimulationDiverged, ScenarioError):
         pass  # the warm-up only needs the kernels compiled, not a good run
+
+
+def _engine_kernels(controller: Controller | None) -> list[Any]:
+    """The numba kernels a fused run calls from Python (numba caches only those: the
+    functions they call are compiled into them) and, where the controller has them, its
+    compiled law's."""
+    from . import loop
+
+    kernels = [loop._k_control, loop._k_run]
+    if controller is not None:
+        kernels += [getattr(type(controller), a, None) for a in ("law", "applied_law")]
+    return [k for k in kernels if getattr(k, "_cache", None) is not None
+            and hasattr(k._cache, "_cache_file")]
+
+
+def kernels_cached(controller: Controller | None = None) -> bool:
+    """Whether numba's on-disk cache holds every kernel of the fast engine (and of
+    ``controller``'s law) for the current sources: its index file exists and matches the
+    source file's stamp (numba's own check). ``False`` means the next run compiles them
+    (about 20 s); ``False`` too where the cache cannot be read (the notice errs on saying
+    it)."""
+    try:
+        return all(bool(k._cache._cache_file._load_index()) for k in _engine_kernels(controller))
+    except Exception:  # numba's private cache API moved: say that it may compile
+        return False
 
 
 def warmup() -> None:

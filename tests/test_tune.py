@@ -461,3 +461,24 @@ def test_cli_tune_serves_until_ctrl_c() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_unset_gains_show_as_unset() -> None:
+    """tde_startup and tde_filter_hz left out of the file read "unset" in their field (0 read
+    as T_s = 0 s); a number sets them, "unset" (or nothing) clears them, text is refused."""
+    from viewer.tune_settings import UNSET
+
+    settings = TuneSettings(load_scenario(PAPER), ["astmftsm"])
+    knobs = {k.name: k for k in settings.controller_knobs("astmftsm") if k.kind == "optional"}
+    assert set(knobs) == {"controllers.astmftsm.tde_startup",
+                          "controllers.astmftsm.tde_filter_hz"}
+    knob = knobs["controllers.astmftsm.tde_startup"]
+    assert settings.value(knob) == UNSET
+    assert settings.set(knob, " 0.05 ") == ["astmftsm"]
+    assert settings.data["controllers"]["astmftsm"]["tde_startup"] == 0.05
+    assert settings.value(knob) == "0.05"
+    settings.set(knob, "unset")
+    assert "tde_startup" not in settings.data["controllers"]["astmftsm"]
+    assert settings.value(knob) == UNSET
+    with pytest.raises(TuneError, match="expected a number or 'unset'"):
+        settings.set(knob, "soon")

@@ -609,3 +609,28 @@ def test_ghost_is_a_shell_around_the_arm(arm2) -> None:
         lo0, hi0 = urdf.scene.geometry[name].bounds
         growth = (hi - lo) - (hi0 - lo0)  # 2 d per axis along a face normal, 2 d/√3 at a corner
         assert np.all(growth > 2 * 0.004 / np.sqrt(3) - 1e-9) and np.all(growth < 0.008 + 1e-9)
+
+
+def test_a_diverged_ghost_does_not_flatten_the_good_run(run_dir: Path) -> None:
+    """After a failed run, its ghost (±4e4 N·m) must not set the axes: the y ranges come from
+    the current run alone, the ghost is clipped by the axis. A current run that diverged sets
+    its range from its percentiles, not from its blow-up."""
+    runs, _ = load_runs([run_dir])
+    good = runs[0]
+    bad_tau = good.tau_m.copy()
+    bad_tau[-5:] = 4e4  # the last samples of a run that diverged (it stops at the blow-up)
+    bad_e = good.e.copy()
+    bad_e[-5:] = 3.0
+    ghost = dataclasses.replace(good, label="astmftsm (previous)", tau_m=bad_tau, e=bad_e,
+                                ghost=True, metrics=dict(good.metrics, diverged="tau_m"))
+    page = [good, ghost]
+    err, tau = build_plots(page, TimeGrid(page))
+    alone_err, alone_tau = build_plots([good], TimeGrid([good]))
+    for j in range(len(good.joint_names)):
+        assert tau[j].y_range == alone_tau[j].y_range
+        assert err[j].y_range == alone_err[j].y_range
+        assert err[j].y_range_linear == alone_err[j].y_range_linear
+        assert tau[j].y_range[1] < 1e3
+    current = dataclasses.replace(ghost, ghost=False, label="astmftsm")
+    _, tau = build_plots([current], TimeGrid([current]))
+    assert tau[0].y_range[1] < 1e3  # the percentiles of the samples before the blow-up

@@ -437,8 +437,9 @@ class ViewerApp:
 
     @staticmethod
     def _metrics_text(runs: list[Run]) -> str:
-        # A scroll box: tables of many runs scroll sideways instead of being cut.
-        return ("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
+        # A scroll box: tables of many runs scroll sideways instead of being cut; a number
+        # is never wrapped mid-token (nowrap), the smaller font fits two runs in the panel.
+        return ("<div style='overflow-x: auto; font-size: 0.78em; white-space: nowrap'>\n\n"
                 f"{metrics_markdown(runs)}\n\n</div>")
 
     def _add_plot(self, spec: PlotSpec, log_like: bool = False) -> Any:

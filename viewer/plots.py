@@ -234,6 +234,26 @@ def _distinct_envelopes(runs: list[Run], j: int) -> list[Run]:
     return sorted(kept, key=lambda r: order[id(r)])
 
 
+def _axis_runs(runs: list[Run]) -> list[bool]:
+    """Which runs set a plot's y range: the current runs, not the ghosts of the runs before a
+    change (a diverged ghost at ±4e4 N·m would flatten every good run); the ghosts only when
+    there is nothing else. A ghost outside the range is clipped by the axis."""
+    current = [not r.ghost for r in runs]
+    return current if any(current) else [True] * len(runs)
+
+
+def _range_of(run: Run, s: np.ndarray) -> tuple[float, float]:
+    """(min, max) of one run's series for the axis; for a run that diverged, its 0.5 and 99.5
+    percentiles (the samples before it blew up set the scale; the blow-up is clipped)."""
+    finite = s[np.isfinite(s)]
+    if not finite.size:
+        return math.inf, -math.inf
+    if run.metrics.get("diverged"):
+        lo, hi = np.percentile(finite, [0.5, 99.5])
+        return float(lo), float(hi)
+    return float(finite.min()), float(finite.max())
+
+
 def _finite_max(a: np.ndarray) -> float:
     a = a[np.isfinite(a)]
     return float(a.max()) if a.size else -math.inf
@@ -270,6 +290,7 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
     the motor-torque plot (every run)."""
     names = runs[0].joint_names
     styles = run_styles(runs)
+    on_axis = _axis_runs(runs)
     err_plots: list[PlotSpec] = []
     tau_plots: list[PlotSpec] = []
     for j, joint in enumerate(names):
@@ -282,8 +303,12 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
             s = grid.resample(run.t, run.e[:, j])
             series.append(s)
             config.append(_line(run.label, styles[r][0], dash=styles[r][1]))
-            lo, hi = min(lo, _finite_min(s)), max(hi, _finite_max(s))
-            e_abs = max(e_abs, _finite_max(np.abs(s)))
+            if on_axis[r]:
+                s_lo, s_hi = _range_of(run, s)
+                lo, hi = min(lo, s_lo), max(hi, s_hi)
+                e_abs = max(e_abs, abs(s_lo) if math.isfinite(s_lo) else 0.0,
+                            abs(s_hi) if math.isfinite(s_hi) else 0.0)
+        e_lo, e_hi = lo, hi  # the errors alone: the linear axis zooms on them
         bands: list[dict[str, Any]] = []
         envelopes: list[tuple[np.ndarray, np.ndarray, str]] = []
         for run in _distinct_envelopes(runs, j):
@@ -299,9 +324,8 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
             config.append(_line(f"−Ω_L{suffix}", BAND_STROKE, 1.0))
             bands.append({"series": (len(series) - 1, len(series)), "fill": BAND_FILL})
             lo, hi = min(lo, _finite_min(s_lo)), max(hi, _finite_max(s_hi))
-        e_lo, e_hi = lo, hi  # the errors alone: the linear axis zooms on them
         nan_series: set[int] = set()
-        for run in runs:
+        for r, run in enumerate(runs):
             v = run.violation
             if v is None or v.get("joint") != joint:
                 continue
@@ -314,8 +338,9 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
             nan_series.add(len(series))
             series.append(m)
             config.append(_violation_cfg(run.label))
-            lo, hi = min(lo, ev), max(hi, ev)
-            e_lo, e_hi = min(e_lo, ev), max(e_hi, ev)
+            if on_axis[r]:
+                lo, hi = min(lo, ev), max(hi, ev)
+                e_lo, e_hi = min(e_lo, ev), max(e_hi, ev)
         config.append(_cursor_cfg())
         y_range = _nice_range(lo, hi)
         asinh = None
@@ -334,7 +359,9 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
             s = grid.resample(run.t, run.tau_m[:, j])
             series.append(s)
             config.append(_line(run.label, styles[r][0], dash=styles[r][1]))
-            lo, hi = min(lo, _finite_min(s)), max(hi, _finite_max(s))
+            if on_axis[r]:
+                s_lo, s_hi = _range_of(run, s)
+                lo, hi = min(lo, s_lo), max(hi, s_hi)
         config.append(_cursor_cfg())
         tau_plots.append(PlotSpec(
             title=f"τ_m(t): {joint} [N·m]", x=grid.x, series=series, config=config,

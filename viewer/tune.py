@@ -245,7 +245,7 @@ class TunePage:
         value = self.settings.value(knob)
         if knob.kind == "bool":
             h = gui.add_checkbox(knob.label, initial_value=bool(value), hint=knob.hint)
-        elif knob.kind == "vector":
+        elif knob.kind in ("vector", "optional"):  # optional: "unset" until a number is typed
             h = gui.add_text(knob.label, initial_value=str(value), hint=knob.hint)
         else:
             v = float(value)
@@ -258,10 +258,10 @@ class TunePage:
     def _on_field(self, event: Any, knob: Knob, handle: Any) -> None:
         if event.client is None or self._closed:  # set by the server: no run
             return
-        if knob.kind != "vector":
+        if knob.kind not in ("vector", "optional"):
             self.change(knob, handle.value)
             return
-        # A list is typed over several keystrokes ("0.1, 0.0" is on its way to "0.1, 0.05"):
+        # Text is typed over several keystrokes ("0.1, 0.0" is on its way to "0.1, 0.05"):
         # applied once the typing pauses.
         with self._lock:
             timer = self._timers.pop(knob.name, None)

@@ -33,6 +33,10 @@ __all__ = ["Knob", "TuneSettings", "TuneError", "dump_toml"]
 #: Half a decade each side: the range shown for a gain without a stability analysis.
 HALF_DECADE = math.sqrt(10.0)
 
+#: What an optional gain left unset (``tde_startup``, ``tde_filter_hz``: the law's default)
+#: shows in its field; typing it (or nothing) clears the gain again.
+UNSET = "unset"
+
 
 class TuneError(CdmArmError, ValueError):
     """A value the tune page refuses (not a number, NaN, a gain out of its domain, ...)."""
@@ -136,7 +140,9 @@ class TuneSettings:
             v = self.get(knob.key)
         if knob.key[0] == "faults":  # payload_change = [t, mass]
             return 0.0 if v is None else float(v[1])
-        if v is None and knob.kind in ("optional", "number"):
+        if knob.kind == "optional":  # shown as typed: "unset", or its number
+            return UNSET if v is None else f"{float(v):g}"
+        if v is None and knob.kind == "number":
             return 0.0
         if knob.index is not None:
             return float(v[knob.index])
@@ -160,8 +166,8 @@ class TuneSettings:
                 out.append(Knob(key, None, f.name, "bool", "on / off", label))
                 continue
             if v is None:
-                out.append(Knob(key, None, f.name, "optional", "0: unset (the default)",
-                                label))
+                out.append(Knob(key, None, f.name, "optional", "unset (the default); type a "
+                                "number to set it, 'unset' to clear it", label))
                 continue
             vals = np.ravel(np.asarray(v, dtype=float))
             per_joint = isinstance(v, list) and len(vals) == self.n
@@ -249,6 +255,15 @@ class TuneSettings:
         return [knob.group] if knob.group else list(self.labels)
 
     def _parse(self, knob: Knob, raw: Any) -> Any:
+        if knob.kind == "optional" and isinstance(raw, str):
+            text = raw.strip().lower()
+            if text in ("", UNSET, "none", "auto"):
+                return 0.0  # unset (popped from the table below)
+            try:
+                raw = float(text)
+            except ValueError:
+                raise TuneError(f"{knob.name}: expected a number or 'unset', got {raw!r}"
+                                ) from None
         if knob.kind == "bool":
             if not isinstance(raw, bool):
                 raise TuneError(f"{knob.name}: expected true or false, got {raw!r}")

@@ -342,7 +342,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         warnings.filterwarnings("default", category=MissingMeshWarning)
         arm = load_arm(target, args.transmission, lock=_names(args.lock),
                        keep=_names(args.keep), package_dirs=args.package_dir or ())
-    print(f"{target}: valid arm {arm!r}, transmission from {arm.transmission.source}")
+    print(f"{target}: valid arm {arm!r}, transmission from "
+          f"{_shown_path(arm.transmission.source)}")
     for line in arm.notices or ["nothing (every joint of the file is simulated as written)"]:
         print(f"  changed: {line}")
     groups: dict[str, list[str]] = {}
@@ -352,6 +353,19 @@ def cmd_check(args: argparse.Namespace) -> int:
         print("  merged (links on fixed joints, into the moving body they hang on; 'world' = "
               "the base): " + "; ".join(f"{j}: {', '.join(links)}" for j, links in groups.items()))
     return EXIT_OK
+
+
+def _shown_path(source: object) -> str:
+    """A file path as the user would type it: relative to the current folder when it is
+    below it, else as given (``default`` and robot names unchanged)."""
+    text = str(source)
+    try:
+        path = Path(text)
+        if path.is_absolute() and path.is_file():
+            return str(path.relative_to(Path.cwd()))
+    except (ValueError, OSError):
+        pass
+    return text
 
 
 def _warn_if_public(args: argparse.Namespace, what: str) -> None:

@@ -1,6 +1,6 @@
 """docs/bring_your_own_arm.md, run as written (issue 15): its files are written, its commands
 run in order in a scratch folder that sees the repository's tests/ folder, and each ```text
-block after a command must appear in what that command printed.
+block after a command (or a ```python block) must appear, line by line, in what it printed.
 
 Conventions of the guide: a ```toml block whose first line is ``# <path>`` is that file; every
 line of a ```sh block is a command (``cdm-arm`` is this checkout's CLI); a command commented
@@ -16,7 +16,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from .conftest import ROOT
@@ -86,7 +85,6 @@ def test_the_guide_runs_as_written(tmp_path: Path) -> None:
             for command in body.splitlines():
                 if not command.strip() or command.lstrip().startswith("#"):
                     continue
-                t0 = time.monotonic()
                 if SERVES in command:
                     printed += serve_then_interrupt(command, work, env)
                     continue
@@ -94,7 +92,6 @@ def test_the_guide_runs_as_written(tmp_path: Path) -> None:
                                       capture_output=True, text=True, timeout=900)
                 assert proc.returncode == 0, (command, proc.returncode, proc.stderr[-2000:])
                 printed += proc.stdout + proc.stderr
-                assert time.monotonic() - t0 < 900
         elif lang == "text":
             for line in body.splitlines():
                 if line.strip():
@@ -103,6 +100,7 @@ def test_the_guide_runs_as_written(tmp_path: Path) -> None:
             proc = subprocess.run([sys.executable, "-c", body], cwd=work, env=env,
                                   capture_output=True, text=True, timeout=900)
             assert proc.returncode == 0, proc.stderr[-2000:]
+            printed = proc.stdout + proc.stderr  # a ```text block after it checks this
     assert ran["sh"] >= 6 and ran["toml"] >= 3 and ran["text"] >= 3 and ran["python"] >= 1, ran
     # What the guide says of the results.
     report = (work / "out" / "my_arm" / "report.md").read_text(encoding="utf-8")

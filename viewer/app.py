@@ -91,8 +91,8 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
     if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{v['joint']}** at t = {_fmt(v.get('t'))} s (e = {_fmt(v.get('error'))}, "
-                f"bound {_fmt(v.get('bound'))})")
+        # Short enough for the panel: the error's size is in the max_abs_error rows.
+        return f"**{v['joint']}**, t = {_fmt(v.get('t'))} s"
     return str(v).replace("|", "\\|")
 
 

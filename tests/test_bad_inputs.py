@@ -149,8 +149,10 @@ def test_special_files_refused_without_blocking(case: dict, tmp_path: Path) -> N
     assert "not found" not in str(info.value)
     args = (["check", str(ARM_2DOF), "--transmission", str(path)]
             if case["feed"] == "transmission" else ["check", str(path)])
+    # The timeout catches a blocking read (a hang); it is not a speed bound: a process that
+    # imports Pinocchio on a loaded machine can take tens of seconds to start.
     proc = subprocess.run([sys.executable, "-m", "cdm_arm.cli", *args], capture_output=True,
-                          text=True, timeout=20)
+                          text=True, timeout=180)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 

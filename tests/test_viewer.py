@@ -154,10 +154,13 @@ def test_page_in_chromium(run_dir: Path, chromium: str) -> None:
                    "playback did not run to the end of the run")
         page.get_by_role("button", name="Play").wait_for(timeout=30_000)
         page.get_by_text("t = 2.000 s", exact=True).wait_for(timeout=30_000)
-        time.sleep(1.0)  # let the last pose render
-        after = png_pixels(canvas_png(page))
-        changed = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
-        assert changed.sum() > 200, "the arm did not move on the canvas"
+
+        def moved() -> bool:  # the last pose rendered (a loaded machine draws it late)
+            after = png_pixels(canvas_png(page))
+            changed = np.abs(after.astype(int) - before.astype(int)).max(axis=2) > 30
+            return int(changed.sum()) > 200
+
+        wait_until(moved, "the arm did not move on the canvas", timeout=60.0)
 
 
 # ---------------------------------------------------------------------- bad input

@@ -707,7 +707,8 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
     n = scenario.build_arm().n_joints
     for gain, spec in table.items():
         if gain not in names:
-            raise ScenarioError(f"unknown gain; {CONTROLLERS[ctrl].gains_class.__name__} has "
+            raise ScenarioError(f"unknown gain{did_you_mean(gain, names)}; "
+                                f"{CONTROLLERS[ctrl].gains_class.__name__} has "
                                 f"{sorted(names)}", source=path, key=f"{key}.{gain}",
                                 value=gain)
         for v in _check_distribution(spec, f"{key}.{gain}", path):

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from .errors import ScenarioError
+from .errors import ScenarioError, did_you_mean
 
 __all__ = [
     "JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",
@@ -788,7 +788,8 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     defaults = gains_cls().as_dict()
     unknown = sorted(set(fixed) - set(defaults))
     if unknown:
-        raise ScenarioError(f"unknown gain name(s) {unknown}; {gains_cls.__name__} has "
+        raise ScenarioError(f"unknown gain name(s) {unknown}"
+                            f"{did_you_mean(unknown[0], defaults)}; {gains_cls.__name__} has "
                             f"{sorted(defaults)}", key=unknown[0], value=unknown[0])
     gains_cls(**fixed)  # types and signs, as the controller will check them
     for k, v in fixed.items():

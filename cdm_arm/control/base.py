@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..envelope import EnvelopeSample
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from ..reference import ReferenceSample
 
 __all__ = ["Observation", "Controller", "Gains"]
@@ -79,7 +79,8 @@ class Gains:
         unknown = sorted(set(mapping) - names)
         if unknown:
             raise ScenarioError(
-                f"unknown gain name(s) {unknown}; {cls.__name__} has {sorted(names)}",
+                f"unknown gain name(s) {unknown}{did_you_mean(unknown[0], names)}; "
+                f"{cls.__name__} has {sorted(names)}",
                 key=f"{key}.{unknown[0]}", value=unknown[0],
             )
         try:

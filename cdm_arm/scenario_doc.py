@@ -52,7 +52,7 @@ DOC: dict[str, tuple[str, str, str]] = {
     "faults": ("", "none", "Measurement noise and faults injected into every run."),
     "report": ("", "", "What the compare report contains."),
     "integrator": ("", "error-controlled ROS34PW2", "How the plant is integrated inside each "
-                   "control period (both engines; README, 'The plant and its integrator')."),
+                   "control period (both engines; docs/integrator.md)."),
     "inertia": ("", "repair up to 2 %, no geometry", "How link inertias the file writes "
                 "unphysical or leaves out are made physical (docs/bring_your_own_arm.md, "
                 "'Vendor files as they are')."),

@@ -94,8 +94,8 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
     if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{md_escape(v['joint'])}** at t = {_fmt(v.get('t'))} s (e = "
-                f"{_fmt(v.get('error'))}, bound {_fmt(v.get('bound'))})")
+        # Short enough for the panel: the error's size is in the max_abs_error rows.
+        return f"**{md_escape(v['joint'])}**, t = {_fmt(v.get('t'))} s"
     return md_escape(v)
 
 
@@ -453,8 +453,9 @@ class ViewerApp:
 
     @staticmethod
     def _metrics_text(runs: list[Run]) -> str:
-        # A scroll box: tables of many runs scroll sideways instead of being cut.
-        return ("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
+        # A scroll box: tables of many runs scroll sideways instead of being cut; a number
+        # is never wrapped mid-token (nowrap), the smaller font fits two runs in the panel.
+        return ("<div style='overflow-x: auto; font-size: 0.78em; white-space: nowrap'>\n\n"
                 f"{metrics_markdown(runs)}\n\n</div>")
 
     def _add_plot(self, spec: PlotSpec, log_like: bool = False) -> Any:

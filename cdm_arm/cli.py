@@ -268,6 +268,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return _exit_code(exc)
 
 
+def cmd_optimize(args: argparse.Namespace) -> int:
+    from .optimize_report import optimize_command
+
+    try:
+        return optimize_command(args.scenario, args.sweep, args.trials,
+                                controllers=args.controllers, test=args.test,
+                                test_seed=args.test_seed, out=args.out, workers=args.workers,
+                                study=args.study, command=_command(args), say=say,
+                                ready=inputs_ok, progress=not args.quiet)
+    except KeyboardInterrupt as exc:
+        print(f"cdm-arm: interrupted ({exc or 'SIGINT'}); workers stopped, the study keeps "
+              "the finished trials (rerun the same command to resume), folder marked partial",
+              file=sys.stderr)
+        return _exit_code(exc)
+
+
 def _names(text: str | None) -> list[str]:
     return [n.strip() for n in text.split(",") if n.strip()] if text else []
 
@@ -367,6 +383,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
 def _record_every_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-every", type=positive_int, default=None, metavar="N",
                    help="record every N-th sample (default: the scenario's record_every, 1)")
@@ -420,6 +447,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="clear an output folder that already holds results (else refused)")
     p.set_defaults(func=cmd_sweep)
+
+    from .optimize import DEFAULT_TRIALS
+
+    p = sub.add_parser("optimize", help="tune every controller's gains with the same budget "
+                                        "and objective (Optuna) on a training sweep, then "
+                                        "score them on a held-out test set")
+    p.add_argument("scenario", help="scenario TOML file whose gains are tuned")
+    p.add_argument("--sweep", required=True,
+                   help="training set: a sweep file (its [sample], runs and seed), e.g. "
+                        "benchmarks/optimize_train.toml")
+    p.add_argument("--trials", type=positive_int, default=DEFAULT_TRIALS,
+                   help=f"trials per controller, the same for all ({DEFAULT_TRIALS})")
+    p.add_argument("--controllers", help="comma-separated subset (default: the scenario's)")
+    held = p.add_mutually_exclusive_group()
+    held.add_argument("--test", metavar="TEST.toml",
+                      help="test set: another sweep file (default: the training sweep drawn "
+                           "with --test-seed)")
+    held.add_argument("--test-seed", type=nonnegative_int, metavar="S",
+                      help="seed of the test set (default: the training seed + 1)")
+    p.add_argument("--out", help="output folder (default: out/optimize_<scenario name>); "
+                                 "rerun on it to resume")
+    p.add_argument("--workers", type=positive_int, help="worker processes (default: cores)")
+    p.add_argument("--study", metavar="study.db",
+                   help="the Optuna SQLite file (default: OUT/study.db); the same file "
+                        "resumes its studies")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_optimize)
 
     p = sub.add_parser("check", help="validate a scenario, or an arm and its transmission")
     p.add_argument("target", help="scenario TOML, URDF path or example-robot-data name")

@@ -278,7 +278,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
                                 study=args.study, command=_command(args), say=say,
                                 ready=inputs_ok, progress=not args.quiet)
     except KeyboardInterrupt as exc:
-        print(f"cdm-arm: interrupted ({exc or 'SIGINT'}); workers stopped, the study keeps "
+        print(f"cdm-arm: interrupted ({str(exc) or 'SIGINT'}); workers stopped, the study keeps "
               "the finished trials (rerun the same command to resume), folder marked partial",
               file=sys.stderr)
         return _exit_code(exc)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import functools
 import hashlib
 import json
 import math
@@ -46,7 +47,8 @@ if TYPE_CHECKING:  # the batch engine (numba) is imported when a study runs, not
 __all__ = ["SPAN", "DIGITS", "PENALTY", "TV_WEIGHT", "LOG_CLIP", "DEFAULT_TRIALS",
            "N_STARTUP_TRIALS", "GainParameter", "SearchSpace", "search_space", "kept",
            "run_cost", "objective", "trial_metrics", "Plan", "plan_optimization",
-           "run_trials", "evaluate_plan", "StudyError", "study_trials"]
+           "run_trials", "run_batches", "evaluate_plan", "StudyError", "study_trials", "Studies",
+           "check_study"]
 
 # ---------------------------------------------------------------------- the search space
 #: Every gain's range spans this ratio high / low (one decade), centred in log on the
@@ -286,10 +288,11 @@ def trial_metrics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 #: Trials per controller when ``--trials`` is not given: a trial of 8 training runs of the
 #: paper case takes 5-12 s of one core (noise makes the integrator take more sub-steps), so
 #: four controllers at 20 trials stay within the 20 minutes of issue 20 on two cores.
-DEFAULT_TRIALS = 20
-#: Trials of TPE's random start-up (Optuna's default); the first trial is the scenario's
-#: own gains (enqueued).
-N_STARTUP_TRIALS = 10
+DEFAULT_TRIALS = 16
+#: Trials of TPE's random start-up (Optuna's default is 10, for any dimension; the spaces here
+#: have 4 to 6): the first trial is the scenario's own gains (enqueued), then 5 random ones,
+#: then TPE.
+N_STARTUP_TRIALS = 6
 
 
 class StudyError(OutputError):
@@ -550,7 +553,85 @@ def _with_gains(variations: Sequence[Variation], gains: Mapping[str, Any]) -> li
     return [dataclasses.replace(v, gains={**v.gains, **gains}) for v in variations]
 
 
-def run_trials(plan: Plan, executor: Any = None, progress: bool = True,
+class Studies:
+    """The studies of a plan in their SQLite file, opened and checked (:func:`check_study`)
+    before any work; held (``flock``) until :meth:`close`.
+
+    Attributes:
+        plan: The plan. file: The study file. before: Completed trials per controller found.
+    """
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.file = _StudyFile(plan.study_path)
+        try:
+            self.before = check_study(plan, self.file)
+        except BaseException:
+            self.file.close()
+            raise
+        self._open: dict[str, Any] = {}
+
+    def study(self, controller: str) -> Any:
+        """The controller's Optuna study (created or loaded on first use)."""
+        if controller not in self._open:
+            self._open[controller] = _open_study(self.plan, self.file, controller)
+        return self._open[controller]
+
+    def close(self) -> None:
+        self.file.close()
+
+    def __enter__(self) -> Studies:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _start_workers(executor: Any) -> None:
+    """Start a process pool's workers from this thread. The workers of
+    :func:`~cdm_arm.batch.worker_pool` die with the thread that forked them
+    (``PR_SET_PDEATHSIG`` follows the creating thread, not the process): forked from a
+    short-lived batch thread they would be killed when it ends."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    if isinstance(executor, ProcessPoolExecutor):
+        n = getattr(executor, "_max_workers", 1)
+        for fut in [executor.submit(os.getpid) for _ in range(n)]:
+            fut.result()
+
+
+def run_batches(scenario: Scenario, jobs: Mapping[Any, tuple[str, Sequence[Variation]]],
+                executor: Any, done: Callable[[Any, list[dict[str, Any]]], None]) -> None:
+    """Run several batches at once: ``jobs`` maps a key to (controller, variations); each
+    batch is one :func:`~cdm_arm.batch.simulate_batch` on ``executor``, all submitted
+    together (one thread each waits on its chunks), so the pool's workers stay busy across
+    batches; ``done(key, rows)`` is called in this thread as each batch finishes.
+    ``executor=None``: one after the other, in this process. Interrupted, the waiting
+    threads are left to end when the caller stops the pool (``stop_pool``)."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    from .batch import simulate_batch
+
+    if executor is None or len(jobs) == 1:
+        for key, (controller, variations) in jobs.items():
+            done(key, simulate_batch(scenario, controller, variations, executor=executor,
+                                     progress=False))
+        return
+    _start_workers(executor)
+    threads = ThreadPoolExecutor(max_workers=len(jobs), thread_name_prefix="cdm-arm-batch")
+    try:
+        pending = {threads.submit(simulate_batch, scenario, controller, variations,
+                                  executor=executor, progress=False): key
+                   for key, (controller, variations) in jobs.items()}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                done(pending.pop(fut), fut.result())
+    finally:
+        threads.shutdown(wait=False, cancel_futures=True)
+
+
+def run_trials(plan: Plan, studies: Studies, executor: Any = None, progress: bool = True,
                on_trial: Callable[[str, int], None] | None = None) -> dict[str, Any]:
     """Run every controller's study to ``plan.trials`` completed trials, round-robin (one
     trial of each controller in turn, so an interrupted command leaves the controllers within
@@ -561,80 +642,73 @@ def run_trials(plan: Plan, executor: Any = None, progress: bool = True,
     the same study runs only the missing ones. Interrupted (Ctrl-C, SIGTERM), the running
     trial is marked failed and the KeyboardInterrupt re-raised.
 
-    Returns ``{"studies": {controller: optuna Study}, "ran": trials run now,
-    "kept_from_before": completed trials found, "wall_time_s": ...}``.
+    Returns ``{"ran": trials run now, "kept_from_before": completed trials found,
+    "wall_time_s": ...}``.
     """
     import optuna
 
-    from .batch import simulate_batch
+    train = {c: plan.train.variations(c) for c in plan.controllers}
+    done = dict(studies.before)
+    total = plan.trials * len(plan.controllers)
+    bar = None
+    if progress:
+        from tqdm import tqdm
 
-    file = _StudyFile(plan.study_path)
+        bar = tqdm(total=total, initial=sum(min(d, plan.trials) for d in done.values()),
+                   desc="optimize", unit="trial")
+    t0 = time.perf_counter()
+
+    def finished(asked: dict[str, Any], gains: dict[str, Any], c: str,
+                 rows: list[dict[str, Any]]) -> None:
+        trial = asked.pop(c)
+        m = trial_metrics(rows)
+        trial.set_user_attr("gains", _plain(gains[c]))
+        trial.set_user_attr("metrics", m)
+        studies.study(c).tell(trial, m["objective"])
+        done[c] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{c} J={m['objective']:.4g}")
+        if on_trial is not None:
+            on_trial(c, trial.number)
+
     try:
-        before = check_study(plan, file)
-        studies = {c: _open_study(plan, file, c) for c in plan.controllers}
-        train = {c: plan.train.variations(c) for c in plan.controllers}
-        done = dict(before)
-        total = plan.trials * len(plan.controllers)
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, initial=min(total, sum(min(d, plan.trials)
-                                                           for d in done.values())),
-                       desc="optimize", unit="trial")
-        ran = 0
-        t0 = time.perf_counter()
-        try:
-            while any(done[c] < plan.trials for c in plan.controllers):
-                for c in plan.controllers:
-                    if done[c] >= plan.trials:
-                        continue
-                    study, space = studies[c], plan.spaces[c]
-                    trial = study.ask(space.distributions())
+        while any(done[c] < plan.trials for c in plan.controllers):
+            todo = [c for c in plan.controllers if done[c] < plan.trials]
+            asked = {c: studies.study(c).ask(plan.spaces[c].distributions()) for c in todo}
+            gains = {c: plan.spaces[c].gains(t.params) for c, t in asked.items()}
+            try:
+                run_batches(plan.scenario, {c: (c, _with_gains(train[c], gains[c]))
+                                            for c in todo}, executor,
+                            functools.partial(finished, asked, gains))
+            except BaseException:
+                for c, trial in asked.items():  # the trials still running: failed
                     try:
-                        gains = space.gains(trial.params)
-                        rows = simulate_batch(plan.scenario, c, _with_gains(train[c], gains),
-                                              executor=executor, progress=False)
-                    except BaseException:
-                        try:
-                            study.tell(trial, state=optuna.trial.TrialState.FAIL)
-                        except Exception:  # pragma: no cover - the storage itself failed
-                            pass
-                        raise
-                    m = trial_metrics(rows)
-                    trial.set_user_attr("gains", _plain(gains))
-                    trial.set_user_attr("metrics", m)
-                    study.tell(trial, m["objective"])
-                    done[c] += 1
-                    ran += 1
-                    if bar is not None:
-                        bar.update(1)
-                        bar.set_postfix_str(f"{c} J={m['objective']:.4g}")
-                    if on_trial is not None:
-                        on_trial(c, trial.number)
-        finally:
-            if bar is not None:
-                bar.close()
-        return {"studies": studies, "ran": ran, "kept_from_before": before,
-                "wall_time_s": time.perf_counter() - t0, "file": file}
-    except BaseException:
-        file.close()
-        raise
+                        studies.study(c).tell(trial, state=optuna.trial.TrialState.FAIL)
+                    except Exception:  # pragma: no cover - the storage itself failed
+                        pass
+                raise
+    finally:
+        if bar is not None:
+            bar.close()
+    ran = sum(done.values()) - sum(studies.before.values())
+    return {"ran": ran, "kept_from_before": dict(studies.before),
+            "wall_time_s": time.perf_counter() - t0}
 
 
 # ---------------------------------------------------------------------- evaluation
-def evaluate_plan(plan: Plan, studies: Mapping[str, Any], executor: Any = None
-                  ) -> dict[str, Any]:
+def evaluate_plan(plan: Plan, studies: Studies, executor: Any = None) -> dict[str, Any]:
     """Per controller: the tuned gains (the best of the first ``plan.trials`` completed
     trials) and the scenario's own, each scored on the training set (from the study), the
     held-out test set and the scenario itself (one unvaried run, what ``cdm-arm run`` gives).
     """
     from .batch import Variation, simulate_batch
 
-    out: dict[str, Any] = {}
+    entries: dict[str, Any] = {}
+    jobs: dict[tuple[str, str, str], tuple[str, list[Variation]]] = {}
     for c in plan.controllers:
         space = plan.spaces[c]
-        trials = study_trials(studies[c], plan.trials)
+        trials = study_trials(studies.study(c), plan.trials)
         if len(trials) < plan.trials:
             raise ScenarioError(f"the study of {c} has {len(trials)} completed trials, fewer "
                                 f"than the budget {plan.trials}", key="trials",
@@ -654,14 +728,18 @@ def evaluate_plan(plan: Plan, studies: Mapping[str, Any], executor: Any = None
             "train": {"printed": train_printed, "tuned": best.user_attrs["metrics"]},
             "test": {}, "nominal": {},
         }
-        test_vars = plan.test.variations(c)
+        entries[c] = entry
         for label, gains in (("printed", printed), ("tuned", tuned)):
-            entry["test"][label] = trial_metrics(simulate_batch(
-                plan.scenario, c, _with_gains(test_vars, gains), executor=executor,
-                progress=False))
-            row, = simulate_batch(plan.scenario, c, [Variation(gains=dict(gains))],
-                                  executor=None, progress=False)
-            row.pop("variation", None)
-            entry["nominal"][label] = {**trial_metrics([row]), "run": row}
-        out[c] = entry
-    return out
+            jobs[(c, "test", label)] = (c, _with_gains(plan.test.variations(c), gains))
+            jobs[(c, "nominal", label)] = (c, [Variation(gains=dict(gains))])
+
+    def finished(key: tuple[str, str, str], rows: list[dict[str, Any]]) -> None:
+        c, which, label = key
+        m = trial_metrics(rows)
+        if which == "nominal":
+            rows[0].pop("variation", None)
+            m["run"] = rows[0]
+        entries[c][which][label] = m
+
+    run_batches(plan.scenario, jobs, executor, finished)
+    return {c: entries[c] for c in plan.controllers}

@@ -31,6 +31,7 @@ from .optimize import (
     SPAN,
     TV_WEIGHT,
     Plan,
+    Studies,
     evaluate_plan,
     plan_optimization,
     run_trials,
@@ -155,7 +156,7 @@ def _markdown(plan: Plan, results: Mapping[str, Any], info: Mapping[str, Any]) -
                    f"× [{ps[0]['low']:.3g}, {ps[0]['high']:.3g}]")
             lines.append(f"| {c} | {gain} | {_gain(r['gains']['printed'][gain])} | "
                          f"{_gain(r['gains']['tuned'][gain])} | {rng} |")
-    lines += ["", f"Best trial per controller: " + ", ".join(
+    lines += ["", "Best trial per controller: " + ", ".join(
         f"{c} #{r['best_trial']}" for c, r in results.items())
         + f". Trials run by this command: {info['ran']} (completed before: "
         + ", ".join(f"{c} {n}" for c, n in info["kept_from_before"].items())
@@ -188,6 +189,16 @@ def write_outputs(plan: Plan, results: Mapping[str, Any], out: OutDir,
                  "seed": plan.test.seed, "sample": plan.test.sample},
         "trials": plan.trials, "settings": plan.settings(), **info,
         "controllers": results, "table": rows})
+
+
+def _done(plan: Plan, studies: Studies) -> dict[str, int]:
+    """Completed trials per controller (for partial.json; nothing if the file fails)."""
+    from .optimize import study_trials
+
+    try:
+        return {c: len(study_trials(studies.study(c), 10**9)) for c in plan.controllers}
+    except Exception:  # pragma: no cover - the storage itself failed
+        return {}
 
 
 def _check_folder(path: Path, study: Path) -> None:
@@ -240,33 +251,32 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
     out_path = check_out_arg(out) if out is not None else Path("out") / f"optimize_{sc.name}"
     plan = plan_optimization(scenario, sweep, trials, names, test, test_seed, study, out_path)
     _check_folder(out_path, plan.study_path)
-    if ready is not None:
-        ready()
     t0 = time.perf_counter()
     with OutDir(out_path, names=(*OUTPUT_FILES, _STUDY_NAME)) as folder:
         _check_folder(folder.path, plan.study_path)  # again, under the lock
-        folder.mark_partial("running (or killed); the study keeps the finished trials: "
-                            "rerun the same command to resume", command=command,
-                            study=str(plan.study_path))
-        pool = None if workers == 1 else worker_pool(workers)
-        state = None
-        try:
-            state = run_trials(plan, executor=pool, progress=progress)
-            results = evaluate_plan(plan, state["studies"], executor=pool)
-        except BaseException as exc:
-            if pool is not None:
-                stop_pool(pool)
-                pool = None
-            if isinstance(exc, KeyboardInterrupt):
-                folder.mark_partial(f"interrupted ({exc or 'SIGINT'}); the study keeps the "
-                                    "finished trials: rerun the same command to resume",
-                                    command=command, study=str(plan.study_path))
-            raise
-        finally:
-            if pool is not None:
-                pool.shutdown()
-            if state is not None:
-                state["file"].close()
+        with Studies(plan) as studies:  # the study file checked before any work
+            if ready is not None:
+                ready()
+            folder.mark_partial("running (or killed); the study keeps the finished trials: "
+                                "rerun the same command to resume", command=command,
+                                study=str(plan.study_path))
+            pool = None if workers == 1 else worker_pool(workers)
+            try:
+                state = run_trials(plan, studies, executor=pool, progress=progress)
+                results = evaluate_plan(plan, studies, executor=pool)
+            except BaseException as exc:
+                if pool is not None:
+                    stop_pool(pool)
+                    pool = None
+                if isinstance(exc, KeyboardInterrupt):
+                    folder.mark_partial(
+                        f"interrupted ({str(exc) or 'SIGINT'}); the study keeps the finished "
+                        "trials: rerun the same command to resume", command=command,
+                        study=str(plan.study_path), trials_done=_done(plan, studies))
+                raise
+            finally:
+                if pool is not None:
+                    pool.shutdown()
         info = {"command": command or "cdm-arm optimize", "ran": state["ran"],
                 "kept_from_before": state["kept_from_before"],
                 "study": str(plan.study_path), "trials_wall_time_s": state["wall_time_s"],

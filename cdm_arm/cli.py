@@ -269,7 +269,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
-    from .optimize_report import optimize_command
+    from .optimize import optimize_command
 
     try:
         return optimize_command(args.scenario, args.sweep, args.trials,

@@ -1,4 +1,4 @@
-"""The outputs of ``cdm-arm optimize`` (:mod:`cdm_arm.optimize`), and the command itself.
+"""The outputs of ``cdm-arm optimize``, and the command itself (:func:`optimize_command`).
 
 In the output folder:
 
@@ -23,20 +23,13 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import CdmArmError, OutputError
-from .optimize import (
-    LOG_CLIP,
-    N_STARTUP_TRIALS,
-    PENALTY,
-    SPAN,
-    TV_WEIGHT,
-    Plan,
-    Studies,
-    evaluate_plan,
-    plan_optimization,
-    run_trials,
-)
-from .outdir import LOCK_NAME, PARTIAL_NAME, OutDir, check_out_arg
+from ..errors import CdmArmError, OutputError, ScenarioError
+from ..outdir import LOCK_NAME, PARTIAL_NAME, OutDir, check_out_arg
+from .evaluate import evaluate_plan
+from .objective import LOG_CLIP, PENALTY, TV_WEIGHT
+from .plan import N_STARTUP_TRIALS, Plan, plan_optimization
+from .space import SPAN
+from .study import Studies, run_trials, study_trials
 
 __all__ = ["OUTPUT_FILES", "tuned_scenario_toml", "optimize_table", "write_outputs",
            "optimize_command"]
@@ -193,8 +186,6 @@ def write_outputs(plan: Plan, results: Mapping[str, Any], out: OutDir,
 
 def _done(plan: Plan, studies: Studies) -> dict[str, int]:
     """Completed trials per controller (for partial.json; nothing if the file fails)."""
-    from .optimize import study_trials
-
     try:
         return {c: len(study_trials(studies.study(c), 10**9)) for c in plan.controllers}
     except Exception:  # pragma: no cover - the storage itself failed
@@ -230,7 +221,7 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
     any work, run the studies on a process pool, evaluate, write. Interrupted, the study keeps
     the finished trials and the folder is marked partial; the KeyboardInterrupt is
     re-raised."""
-    from .batch import stop_pool, worker_pool
+    from ..batch import stop_pool, worker_pool
 
     try:
         import optuna  # noqa: F401
@@ -242,10 +233,8 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
     names = ([n.strip() for n in controllers.split(",") if n.strip()]
              if controllers is not None else None)
     if controllers is not None and not names:
-        from .errors import ScenarioError
-
         raise ScenarioError("--controllers is empty", key="controllers", value=controllers)
-    from .scenario import load_scenario
+    from ..scenario import load_scenario
 
     sc = load_scenario(scenario)
     out_path = check_out_arg(out) if out is not None else Path("out") / f"optimize_{sc.name}"

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -127,6 +128,9 @@ def _markdown(plan: Plan, results: Mapping[str, Any], info: Mapping[str, Any]) -
         f"Search space: the gains of `cdm_arm.tuning.TUNABLE`, each over one decade (×/÷ "
         f"{SPAN ** 0.5:.3g}) around the scenario's value, M̄ per joint clipped to its stable "
         "window (docs/optimize.md).", "",
+        "## Test set (held out)", "",
+        *_headline(results), "",
+        "## Train, test and the scenario itself", "",
         "| controller | gains | set | runs | kept | mean worst-joint RMS [rad] | mean "
         "worst-joint torque variation [N·m/s] | objective |",
         "|---|---|---|---|---|---|---|---|",
@@ -144,9 +148,16 @@ def _markdown(plan: Plan, results: Mapping[str, Any], info: Mapping[str, Any]) -
         params = r["space"]["params"]
         for gain in r["gains"]["tuned"]:
             ps = [p for p in params if p["gain"] == gain]
-            rng = ("; ".join(f"[{p['low']:.3g}, {p['high']:.3g}]" for p in ps)
-                   if ps[0]["joint"] is not None else
-                   f"× [{ps[0]['low']:.3g}, {ps[0]['high']:.3g}]")
+            if ps[0]["joint"] is not None:
+                half = SPAN ** 0.5
+                rng = "; ".join(f"[{p['low']:.3g}, {p['high']:.3g}]" + (
+                    " (window)" if (p["low"] > p["center"] / half * (1 + 1e-9)
+                                    or p["high"] < p["center"] * half * (1 - 1e-9)) else "")
+                    for p in ps)
+            else:
+                c0 = r["gains"]["printed"][gain]
+                rng = "; ".join(f"[{float(v) * ps[0]['low']:.3g}, {float(v) * ps[0]['high']:.3g}]"
+                                for v in (c0 if isinstance(c0, list) else [c0]))
             lines.append(f"| {c} | {gain} | {_gain(r['gains']['printed'][gain])} | "
                          f"{_gain(r['gains']['tuned'][gain])} | {rng} |")
     lines += ["", "Best trial per controller: " + ", ".join(
@@ -156,6 +167,22 @@ def _markdown(plan: Plan, results: Mapping[str, Any], info: Mapping[str, Any]) -
         + f"); study: `{info['study']}`. Tuned scenario: `tuned.toml`; all numbers: "
         "`optimize.json`, `optimize.csv`."]
     return "\n".join(lines) + "\n"
+
+
+def _headline(results: Mapping[str, Any]) -> list[str]:
+    """The test-set table: per controller, the scenario's gains -> the tuned ones."""
+    lines = ["| controller | runs kept | mean worst-joint RMS [rad] | mean worst-joint torque "
+             "variation [N·m/s] | objective | gains |", "|---|---|---|---|---|---|"]
+    for c, r in results.items():
+        a, b = r["test"]["printed"], r["test"]["tuned"]
+        lines.append(
+            f"| {c} | {a['kept']} -> {b['kept']} of {b['runs']} | "
+            f"{_f(a['rms_error_worst_joint_mean'])} -> {_f(b['rms_error_worst_joint_mean'])} | "
+            f"{_f(a['torque_variation_worst_joint_mean'])} -> "
+            f"{_f(b['torque_variation_worst_joint_mean'])} | {a['objective']:.4g} -> "
+            f"{b['objective']:.4g} | {r['gains_source']} -> tuned (trial {r['best_trial']} of "
+            f"{r['trials']}) |")
+    return lines
 
 
 def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -182,6 +209,11 @@ def write_outputs(plan: Plan, results: Mapping[str, Any], out: OutDir,
                  "seed": plan.test.seed, "sample": plan.test.sample},
         "trials": plan.trials, "settings": plan.settings(), **info,
         "controllers": results, "table": rows})
+
+
+def _slug(name: str) -> str:
+    """A plain folder name from a scenario's name (data: no '/', no leading dot)."""
+    return re.sub(r"[^A-Za-z0-9._+-]", "_", name).lstrip("._")[:100] or "optimize"
 
 
 def _done(plan: Plan, studies: Studies) -> dict[str, int]:
@@ -237,8 +269,10 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
     from ..scenario import load_scenario
 
     sc = load_scenario(scenario)
-    out_path = check_out_arg(out) if out is not None else Path("out") / f"optimize_{sc.name}"
-    plan = plan_optimization(scenario, sweep, trials, names, test, test_seed, study, out_path)
+    sc.validate()
+    out_path = check_out_arg(out) if out is not None else Path("out") / _slug(
+        f"optimize_{sc.name}")
+    plan = plan_optimization(sc, sweep, trials, names, test, test_seed, study, out_path)
     _check_folder(out_path, plan.study_path)
     t0 = time.perf_counter()
     with OutDir(out_path, names=(*OUTPUT_FILES, _STUDY_NAME)) as folder:

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 __all__ = ["Studies", "check_study", "study_trials", "run_batches", "run_trials",
            "with_gains"]
 
+
 def _quiet_optuna() -> Any:
     import optuna
 
@@ -147,6 +148,7 @@ def study_trials(study: Any, budget: int) -> list[Any]:
 
 
 def with_gains(variations: Sequence[Variation], gains: Mapping[str, Any]) -> list[Variation]:
+    """The variations with ``gains`` as their gain overrides (on top of their own)."""
     return [dataclasses.replace(v, gains={**v.gains, **gains}) for v in variations]
 
 

@@ -363,3 +363,11 @@ def test_a_folder_in_use_and_a_study_of_other_settings_are_refused(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "another cdm-arm is writing to this folder" in err[0]
     assert no_simulation == []
+
+
+@pytest.mark.parametrize("trials", [0, -1, 2.5, True])
+def test_the_library_refuses_a_budget_below_one_trial(tmp_path: Path, trials) -> None:
+    from cdm_arm.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="trials.*expected an integer >= 1"):
+        plan_optimization(_scenario(tmp_path), _train(tmp_path), trials, out=tmp_path / "o")

@@ -22,9 +22,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from cdm_arm.batch import Variation, simulate_batch
 from cdm_arm.cli import main as cli_main
-from cdm_arm.optimize import (
+from cdm_arm.control.tuning import TUNABLE
+from cdm_arm.experiment.scenario import load_scenario, run_scenario
+from cdm_arm.runs.batch import Variation, simulate_batch
+from cdm_arm.runs.optimize import (
     LOG_CLIP,
     PENALTY,
     SPAN,
@@ -34,8 +36,6 @@ from cdm_arm.optimize import (
     run_cost,
     search_space,
 )
-from cdm_arm.scenario import load_scenario, run_scenario
-from cdm_arm.tuning import TUNABLE
 
 from .conftest import ROOT
 
@@ -113,8 +113,10 @@ def test_search_space_is_one_rule_for_every_controller(controller: str) -> None:
         c = float(np.broadcast_to(tuning.gains["M_bar"], (2,))[p.joint])
         w = tuning.windows[p.joint].window
         assert p.window == pytest.approx(w)
-        assert p.low == pytest.approx(max(c / half, w[0]))
-        assert p.high == pytest.approx(min(c * half, w[1]))
+        # The decade cut by the window, stretched to the scenario's value if it lies outside
+        # (the printed M̄ of astmftsm_robust is above its window since issue 20's model).
+        assert p.low == pytest.approx(min(max(c / half, w[0]), c))
+        assert p.high == pytest.approx(max(min(c * half, w[1]), c))
         assert p.low <= p.center == c <= p.high
     assert space.gains(space.center_params()) == {g: tuning.gains[g] for g in TUNABLE[
         controller]}
@@ -202,8 +204,8 @@ def test_every_controller_gets_the_same_budget_objective_and_sampler(done: dict)
             assert len(trials) == 2
             first = min(trials, key=lambda t: t.number)
             assert first.user_attrs["center"] is True
-            table = sc.data["controllers"][c]
-            assert all(first.user_attrs["gains"][g] == table[g] for g in TUNABLE[c])
+            ran_with = sc.check_gains(c)[0].gains  # the file's gains, automatic ones resolved
+            assert all(first.user_attrs["gains"][g] == ran_with[g] for g in TUNABLE[c])
     finally:
         storage.engine.dispose()
     for r in done["json"]["controllers"].values():
@@ -225,7 +227,7 @@ def test_tuned_scenario_reproduces_the_tables(done: dict) -> None:
         for key in ("rms_error", "torque_variation", "max_abs_error"):
             np.testing.assert_allclose(m[key], want[key], rtol=1e-9, err_msg=f"{c} {key}")
         rows = simulate_batch(tuned, c, plan.test.variations(c), progress=False)
-        from cdm_arm.optimize import trial_metrics
+        from cdm_arm.runs.optimize import trial_metrics
 
         assert trial_metrics(rows) == r["test"]["tuned"]
     csv_lines = (done["out"] / "optimize.csv").read_text().splitlines()

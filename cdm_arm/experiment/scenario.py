@@ -232,7 +232,9 @@ class Scenario:
                 # The default rule at the largest link inertia of the run's poses, not at the
                 # neutral pose (an arm upright at q = 0 folds during the move).
                 n = arm.n_joints
-                poses = move_poses(self.build_reference(n), self.initial_position(n))
+                # (the raw arm's revolute joints scale degrees: this arm is not cached yet)
+                poses = move_poses(self.build_reference(n, revolute=arm.revolute),
+                                   self.initial_position(n, revolute=arm.revolute))
                 arm = arm.with_transmission(Transmission.default_for(
                     arm.joint_names, inertia_over(arm, poses)[1],
                     source="default (rule at the largest M_ii over the scenario's poses)"))
@@ -264,13 +266,16 @@ class Scenario:
                                 source=self.source, key=key, value=value)
         return arr * scale
 
-    def _scale(self, table: Mapping[str, Any], path: str, n: int) -> Any:
+    def _scale(self, table: Mapping[str, Any], path: str, n: int,
+               revolute: np.ndarray | None = None) -> Any:
         """The factor of ``table``'s ``units`` to SI, per joint: degrees apply to revolute
-        joints only (a prismatic joint's values are metres whatever the units)."""
+        joints only (a prismatic joint's values are metres whatever the units). ``revolute``:
+        which joints are, if known (else from :meth:`build_arm`)."""
         s = _units(table, path, self.source)
         if s == 1.0:
             return 1.0
-        revolute = self.build_arm().revolute
+        if revolute is None:
+            revolute = self.build_arm().revolute
         if revolute.shape != (n,):
             return s
         return np.where(revolute, s, 1.0)
@@ -281,9 +286,9 @@ class Scenario:
         msg = exc.reason
         return ScenarioError(msg, source=self.source, key=key, value=exc.value)
 
-    def build_reference(self, n: int) -> Quintic:
+    def build_reference(self, n: int, revolute: np.ndarray | None = None) -> Quintic:
         tr = self.data["trajectory"]
-        s = self._scale(tr, "trajectory.", n)
+        s = self._scale(tr, "trajectory.", n, revolute)
         try:
             return Quintic(
                 self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
@@ -640,10 +645,11 @@ class Scenario:
             raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
                                 key=f"integrator.{exc.field}", value=exc.value) from None
 
-    def initial_position(self, n: int) -> np.ndarray | None:
+    def initial_position(self, n: int, revolute: np.ndarray | None = None
+                         ) -> np.ndarray | None:
         if "q0" not in self.data:
             return None
-        s = self._scale(self.data["trajectory"], "trajectory.", n)
+        s = self._scale(self.data["trajectory"], "trajectory.", n, revolute)
         return self._vec(self.data["q0"], n, "q0", s)
 
     def simulation_inputs(self, controller: str) -> dict[str, Any]:

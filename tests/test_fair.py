@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ from cdm_arm.control.tuning import (
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
 from cdm_arm.experiment.scenario import load_scenario, scenario_from_mapping
+from cdm_arm.names import md_escape
 from cdm_arm.runs.batch import comparison_table, summarise
 from cdm_arm.simulation.closed_loop import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
 
@@ -93,8 +95,9 @@ def test_an_override_is_reported_in_one_line(tmp_path: Path, capsys) -> None:
     printed = capsys.readouterr().out.splitlines()
     assert printed.count(line) == 1
     report = (out / "report.md").read_text(encoding="utf-8")
-    assert "**unequal estimators: astmftsm, astmftsm_robust, nftsm (averaged, L = 1); tdc " \
-           "(plain, L = 1)**" in report
+    # markdown-escaped as every text the report carries (cdm_arm.names.md_escape, i21)
+    assert "**" + md_escape("unequal estimators: astmftsm, astmftsm_robust, nftsm (averaged, "
+                            "L = 1); tdc (plain, L = 1)") + "**" in report
 
 
 def test_equal_estimators_say_so_in_the_report(tmp_path: Path, capsys) -> None:
@@ -256,6 +259,29 @@ def test_the_tuner_models_the_implicit_step_that_runs(paper_run_model) -> None:
         return r.metrics()["torque_variation"][0]
 
     assert variation(2.0 * top) > 2.0 * variation(0.5 * top)
+
+
+def test_the_robust_law_gets_stable_automatic_gains_on_ur5() -> None:
+    """Regression (fbf2682): UR5's elbow's deadbeat window lies below the explicit law's
+    (0.0008 .. 0.011 against 0.017 .. 0.14 at k1(0) = 5, k3 = 4) and does not move with the
+    gains, so required on every joint it failed every candidate (gains at the ladder's bottom,
+    "no M_bar is stable" on four joints). There the deadbeat case gives way to the explicit
+    ones (:meth:`RunModel.loops`): no problems, a stable coupled loop, a ceiling above k1(0)."""
+    with warnings.catch_warnings():  # UR5 has no transmission sidecar: the default rule
+        warnings.simplefilter("ignore")
+        sc = load_scenario(ROOT / "benchmarks" / "ur5_envelope.toml")
+        robust = sc.tuning("astmftsm_robust")
+    run = sc.run_model()
+    assert robust.problems(run.dt) == []
+    assert robust.coupled_radius < 1.0
+    assert robust.gains["k1_init"] < robust.gains["k1_max"]
+    raw = outer_loops("astmftsm_robust", robust.gains, run.n, run.amplitude, run.dt)
+    used = run.loops("astmftsm_robust", robust.gains)
+    assert raw[0].label == used[0].label == "implicit, S+ = 0"
+    elbow = run.joint_names.index("elbow_joint")
+    assert np.asarray(raw[0].kd)[elbow] == pytest.approx(
+        1.0 / np.asarray(robust.gains["varpi"], dtype=float).reshape(-1)[0] + 1.0 / run.dt)
+    assert np.asarray(used[0].kd)[elbow] == pytest.approx(np.asarray(raw[-1].kd)[elbow])
 
 
 def test_one_tuning_rule_for_every_law() -> None:

@@ -326,6 +326,11 @@ def _arr(gains: Mapping[str, Any], name: str, n: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(gains[name], dtype=float), (n,)).copy()
 
 
+#: Label of the robust law's deadbeat case (its implicit step at S⁺ = 0), see
+#: :meth:`RunModel.loops`.
+IMPLICIT_CASE = "implicit, S+ = 0"
+
+
 def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
                 dt: float | None = None) -> list[OuterLoop]:
     """The linearised laws of controller ``kind`` with ``gains`` (every gain given), at
@@ -344,7 +349,9 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
       ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S⁺ = 0",
       first). Its window is far narrower than the explicit law's (paper shoulder: upper edge
       ≈ 0.13 against 0.60), which is why it must be modelled: linearising the explicit law
-      there picked an M̄ at which the implicit law chatters (issue 20).
+      there picked an M̄ at which the implicit law chatters (issue 20). :meth:`RunModel.loops`
+      keeps that case only on the joints where it can hold S = 0 at an M̄ the explicit cases
+      also hold (a window overlap of :data:`GAIN_MARGIN`²); this function returns it for all.
     - AST-NFTSM (|e| < Δ: β ≈ r1 e, s = ė + λ e, λ = k1 + k2 r1): u = −λ ė − ρ1 sig(s)^½ + v,
       v̇ = −ρ2 sign(s), ρ2 = 2θρ1 + 4θ²; cases ρ1 = ρ1min and ρ1 = ρ1max.
     """
@@ -361,7 +368,7 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         out = []
         if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
             out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
-                                 label="implicit, S+ = 0"))
+                                 label=IMPLICIT_CASE))
         for k1, label in ((mu, "k1 = mu"), (max(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
@@ -544,13 +551,60 @@ class RunModel:
     def n(self) -> int:
         return len(self.joint_names)
 
+    def loops(self, kind: str, gains: Mapping[str, Any],
+              joints: Sequence[int] | None = None) -> list[OuterLoop]:
+        """:func:`outer_loops` of ``kind`` for this run, with the robust law's deadbeat case
+        ("implicit, S+ = 0") kept only on the joints where its implicit step can hold S = 0:
+        those (of ``joints``, default all) whose deadbeat window of M̄ and the explicit cases'
+        window overlap by at least :data:`GAIN_MARGIN`² (an M̄ with the margin to both). On the
+        others that case is replaced by the "k1 = k1_init" one.
+
+        Why (issue 20 regression): the deadbeat loop ϖ u = −ė − S/h does not depend on k1, k3,
+        and on a stiff-inertia joint (UR5 elbow, J + M_ii = 1.69 kg·m² at h = 1 ms) its window
+        lies below the explicit law's (0.0008 .. 0.011 against 0.017 .. 0.14). Required on every
+        joint it made every candidate fail, the gains fell to the ladder's bottom and M̄ to an
+        unstable compromise. It is only the law's small-signal loop inside the set-valued
+        region ‖S + h z‖ <= ½ h² k2; where it cannot be stable with the explicit cases, S
+        leaves that region and the implicit step runs on its super-twisting branch, which
+        the explicit cases linearise (the law as it ran before the deadbeat case was added,
+        commit 11b7349: UR5 and Panda kept the envelope)."""
+        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
+        if not loops or loops[0].label != IMPLICIT_CASE:
+            return loops
+        idx = list(range(self.n)) if joints is None else list(joints)
+
+        def win(cases: Sequence[OuterLoop]) -> list[JointWindow]:
+            return joint_windows([self.joint_names[i] for i in idx], self.J[idx],
+                                 self.m_range[idx], self.k_s[idx], self.d_s[idx],
+                                 self.d_m[idx], self.f_v[idx],
+                                 [_joint_subset(c, idx) for c in cases], self.dt,
+                                 _delay(gains), gains.get("tde_filter_hz"),
+                                 bool(gains.get("tde_averaged", False)))
+
+        holds = np.zeros(self.n, dtype=bool)
+        for i, a, b in zip(idx, win(loops[:1]), win(loops[1:]), strict=True):
+            if a.window is not None and b.window is not None:
+                lo, hi = max(a.window[0], b.window[0]), min(a.window[1], b.window[1])
+                holds[i] = hi >= GAIN_MARGIN ** 2 * lo
+        if holds.all():
+            return loops
+        dead, start = loops[0], loops[-1]
+
+        def mix(x: Any, y: Any) -> np.ndarray:
+            return np.where(holds, np.broadcast_to(np.asarray(x, dtype=float), (self.n,)),
+                            np.broadcast_to(np.asarray(y, dtype=float), (self.n,)))
+
+        return [OuterLoop(mix(dead.kp, start.kp), mix(dead.kd, start.kd),
+                          mix(dead.ki_e, start.ki_e), mix(dead.ki_d, start.ki_d),
+                          dead.label), *loops[1:]]
+
     def windows(self, kind: str, gains: Mapping[str, Any],
                 joints: Sequence[int] | None = None) -> list[JointWindow]:
         """Per joint (all, or those of ``joints``), the stable window of M̄ of the one-joint
         model for the law ``kind`` with every gain given, over the inertias the reference
         visits (:func:`joint_windows`)."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
         idx = list(range(self.n)) if joints is None else list(joints)
+        loops = self.loops(kind, gains, idx)
         return joint_windows([self.joint_names[i] for i in idx], self.J[idx],
                              self.m_range[idx], self.k_s[idx], self.d_s[idx],
                              self.d_m[idx],
@@ -570,7 +624,7 @@ class RunModel:
         """Largest spectral radius of the coupled linear loop (the full M(q) of each sampled
         pose, every joint with its M̄ and law) over the poses (all, or the indices ``poses``)
         and the adaptive-gain cases."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
+        loops = self.loops(kind, gains)
         worst = 0.0
         for k in range(len(self.M)) if poses is None else poses:
             model, sampled = self._pose(k)
@@ -586,7 +640,7 @@ class RunModel:
         ``omega`` [rad/s]: the law as it starts (AST-MFTSM at k1(0), AST-NFTSM at ρ1min, TDC
         as given; the stability cases' floor of k1 is not where the law runs), the worst of
         the held inertias M_ii the reference visits."""
-        loops = outer_loops(kind, gains, self.n, self.amplitude, self.dt)
+        loops = self.loops(kind, gains)
         nominal = loops[-1] if kind in ("astmftsm", "astmftsm_robust") else loops[0]
         Mb = np.broadcast_to(np.asarray(gains["M_bar"], dtype=float), (self.n,))
         out = np.zeros(self.n)
@@ -765,7 +819,7 @@ def _margin(windows: list[JointWindow], M_bar: Any) -> float:
 def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) -> float:
     """M̄ of joint ``i`` minimising the worst spectral radius (over cases and inertias) on the
     scan grid: the choice when no M̄ is stable."""
-    loops = outer_loops(kind, gains, run.n, run.amplitude, run.dt)
+    loops = run.loops(kind, gains)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
                        _delay(gains), gains.get("tde_filter_hz"),
@@ -938,7 +992,7 @@ def _raise_on_coupled(run: RunModel, kind: str, gains: dict[str, Any],
     arm). Its window is widened to what the coupled check proved. Updates ``gains``."""
     Mb = np.array(gains["M_bar"], dtype=float)
     held = joint_windows(run.joint_names, run.J, run.m_range[:, 1:], run.k_s, run.d_s,
-                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude, run.dt),
+                         run.d_m, run.f_v, run.loops(kind, gains),
                          run.dt, _delay(gains), gains.get("tde_filter_hz"),
                          bool(gains.get("tde_averaged", False)))
     out = list(windows)

@@ -58,13 +58,13 @@ Changes (h = Δt, the control period)
    (the explicit law's z converges to −β2). Measured on the paper case (docs/fair_comparison.md):
    its error after the move is 2-3x the paper law's at the same M̃. Its small-signal loop
    (ϖ u = −ė − S/h) has its own, much narrower M̃ window, which :mod:`cdm_arm.control.tuning`
-   models (case "implicit, S+ = 0") on the joints where that loop and the explicit law's
-   share a window of M̄ (elsewhere, e.g. UR5's elbow, S leaves the set-valued region and the
-   explicit cases apply: :meth:`cdm_arm.control.tuning.RunModel.loops`). With k1 → 0 it is
-   the explicit form. The multivariable (Euclidean-norm) form needs one k3 for every joint
-   (the vector S⁺ is then parallel to w); ``decoupled = true`` solves it per joint. [choice] This is the implicit
-   Euler form derived here; it is *not* the modified-sliding-variable discretization of
-   Seeber & Andritsch (Automatica 173 (2025) 112027), which an earlier docstring cited.
+   models (case "implicit, S+ = 0") on the joints where that loop and the explicit law's share a
+   window of M̄ (elsewhere, e.g. UR5's elbow, S leaves the set-valued region and the explicit
+   cases apply: :meth:`cdm_arm.control.tuning.RunModel.loops`). With k1 → 0 it is the explicit
+   form. The multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is
+   then parallel to w); ``decoupled = true`` solves it per joint. [choice] This is the implicit
+   Euler form derived here; it is *not* the modified-sliding-variable discretization of Seeber &
+   Andritsch (Automatica 173 (2025) 112027), which an earlier docstring cited.
 4. **Conditioned super-twisting integral** (``conditioned``, default off [choice], see
    below), against saturation and dropped samples. The conditioning technique (Hanus), as Seeber &
    Reichhartinger (Automatica 116 (2020) 108921) apply it to the super-twisting algorithm:

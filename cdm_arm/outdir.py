@@ -164,7 +164,7 @@ _MANIFEST_TAG = "cdm-arm output folder manifest"
 #: A temporary file of :func:`atomic_open` for file ``\1``.
 _TMP = re.compile(r"\.(.+)\.\d+\.[0-9a-f]{8}\.tmp")
 #: Kinds of output folder (the command that writes one).
-KINDS = ("run", "compare", "sweep")
+KINDS = ("run", "compare", "sweep", "optimize")
 
 
 def _shown(names: Iterable[str]) -> str:

@@ -18,6 +18,7 @@ import pytest
 from cdm_arm import __version__
 from cdm_arm.cli import RUN_FILES, _names, build_parser, main
 from cdm_arm.errors import EXIT_DIVERGED, EXIT_OK, EXIT_VIOLATION, did_you_mean
+from cdm_arm.outdir import MANIFEST_NAME
 
 from .conftest import ARM_2DOF, ROOT
 
@@ -113,7 +114,10 @@ def test_auto_gains_note_and_every_file_listed(tmp_path: Path,
     cap = capsys.readouterr()
     assert "no [controllers.<name>] table for astmftsm: it runs on automatic gains" in cap.err
     wrote = next(line for line in cap.out.splitlines() if line.startswith("wrote "))
-    written = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    # Every result file, beside the folder's manifest (cdm-arm's own record of what it wrote)
+    assert (out / MANIFEST_NAME).is_file()
+    written = sorted(p.name for p in out.iterdir()
+                     if not p.name.startswith(".") and p.name != MANIFEST_NAME)
     assert written == sorted(set(RUN_FILES) - {"partial.json"})
     assert all(str(out / name) in wrote for name in written)
     assert main(["run", str(sc), "--controller", "tdc", "--out", str(out), "--no-plots"]) == 0

@@ -225,5 +225,5 @@ def test_envelope_kept_is_per_joint(tmp_path: Path) -> None:
     assert joint_verdict(stopped, 0) == f"yes until t = {r.t[300]:.3f} s (stopped: joint_4 left)"
     text = write_report({"tdc": r}, tmp_path, "x", 1e-4).read_text()
     cells = [ln.split("|")[-2].strip() for ln in text.splitlines()
-             if ln.startswith("| tdc | joint_")]
-    assert cells == ["yes", "yes", "yes", f"no: t = {r.t[300]:.3f} s"]
+             if ln.startswith("| tdc | joint\\_")]  # names are markdown-escaped
+    assert cells[:4] == ["yes", "yes", "yes", f"no: t = {r.t[300]:.3f} s"]  # the metrics table

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import CdmArmError, OutputError, ScenarioError
-from ...outdir import LOCK_NAME, PARTIAL_NAME, OutDir, check_out_arg
+from ...outdir import LOCK_NAME, MANIFEST_NAME, PARTIAL_NAME, OutDir, check_out_arg
 from .evaluate import evaluate_plan
 from .objective import LOG_CLIP, PENALTY, TV_WEIGHT
 from .plan import N_STARTUP_TRIALS, Plan, plan_optimization
@@ -230,7 +230,7 @@ def _check_folder(path: Path, study: Path) -> None:
     if not path.is_dir():
         return
     study_here = study.resolve().parent == path.resolve()
-    allowed = {*OUTPUT_FILES, PARTIAL_NAME, LOCK_NAME}
+    allowed = {*OUTPUT_FILES, PARTIAL_NAME, LOCK_NAME, MANIFEST_NAME}
     if study_here:
         allowed |= {study.name, f"{study.name}-journal", f"{study.name}-wal",
                     f"{study.name}-shm"}
@@ -275,8 +275,10 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
     plan = plan_optimization(sc, sweep, trials, names, test, test_seed, study, out_path)
     _check_folder(out_path, plan.study_path)
     t0 = time.perf_counter()
-    with OutDir(out_path, names=(*OUTPUT_FILES, _STUDY_NAME)) as folder:
+    with OutDir(out_path, kind="optimize", names=(*OUTPUT_FILES, _STUDY_NAME)) as folder:
         _check_folder(folder.path, plan.study_path)  # again, under the lock
+        if plan.study_path.resolve().parent == folder.path.resolve():
+            folder.claim(plan.study_path.name)  # in the manifest before Optuna creates it
         with Studies(plan) as studies:  # the study file checked before any work
             if ready is not None:
                 ready()

@@ -116,6 +116,23 @@ class SearchSpace:
                     out[gain] = [_sig(float(v) * f) for v in np.ravel(c)]
                 else:
                     out[gain] = _sig(float(c) * f)
+        return self._ordered(out)
+
+    #: Ceilings a law requires to be at least another gain (checked when a law is built):
+    #: a sampled ceiling below its gain is raised to it, so every trial is a valid law.
+    ORDERED = (("mu", "k1_init"), ("k1_init", "k1_max"), ("rho1_min", "rho1_max"),
+               ("rho1_init", "rho1_max"))  # in this order: k1_init is raised before k1_max
+
+    def _ordered(self, out: dict[str, Any]) -> dict[str, Any]:
+        for low, high in self.ORDERED:
+            if high not in out or (low not in out and low not in self.center):
+                continue
+            lo = np.max(np.asarray(out.get(low, self.center[low]), dtype=float))
+            hi = out[high]
+            if np.ndim(hi):
+                out[high] = [max(float(v), float(lo)) for v in np.ravel(hi)]
+            elif hi is not None and float(hi) < lo:
+                out[high] = float(lo)
         return out
 
     def describe(self) -> dict[str, Any]:

@@ -50,7 +50,8 @@ from .experiment.scenario import Scenario, load_scenario, run_scenario
 from .model.arm import Arm, ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .model.transmission import Transmission
 from .plant.flexible import FlexiblePlant, PlantState
-from .simulation.closed_loop import Faults, SimulationResult, simulate
+from .simulation.closed_loop import Faults, simulate
+from .simulation.result import SimulationResult
 
 __all__ = [
     "Arm", "ArmNotice", "CdmArmError", "DefaultTransmissionWarning", "EnvelopeViolation",

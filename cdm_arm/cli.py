@@ -33,7 +33,7 @@ from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning
 from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
 from .runs.report import plot_compare, plot_run, write_report
-from .simulation.closed_loop import SimulationResult
+from .simulation.result import SimulationResult
 
 __all__ = ["main"]
 

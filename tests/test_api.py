@@ -61,7 +61,7 @@ def test_metrics_in_python_equal_metrics_json(tmp_path: Path, threshold: str) ->
 
 
 def test_default_threshold_is_the_scenarios() -> None:
-    from cdm_arm.simulation.closed_loop import DEFAULT_CONVERGENCE_THRESHOLD
+    from cdm_arm.simulation.result import DEFAULT_CONVERGENCE_THRESHOLD
 
     data = tomllib.loads((ROOT / "benchmarks" / "paper_2dof.toml").read_text())
     assert DEFAULT_CONVERGENCE_THRESHOLD == data["convergence_threshold"]

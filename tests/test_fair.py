@@ -29,7 +29,7 @@ from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
 from cdm_arm.experiment.scenario import load_scenario, scenario_from_mapping
 from cdm_arm.runs.batch import comparison_table, summarise
-from cdm_arm.simulation.closed_loop import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
+from cdm_arm.simulation.result import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "benchmarks" / "paper_2dof.toml"

@@ -16,7 +16,8 @@ from cdm_arm import SimulationDiverged, load_arm
 from cdm_arm.control import make_controller
 from cdm_arm.experiment.scenario import Scenario, load_scenario, run_scenario
 from cdm_arm.signals.trajectory import Quintic
-from cdm_arm.simulation.closed_loop import Faults, SimulationResult, simulate
+from cdm_arm.simulation.closed_loop import Faults, simulate
+from cdm_arm.simulation.result import SimulationResult
 
 from .conftest import ARM_2DOF, ROOT
 

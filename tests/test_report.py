@@ -22,7 +22,7 @@ from cdm_arm.runs.report import (
     varied_dimensions,
     write_report,
 )
-from cdm_arm.simulation.closed_loop import SimulationResult
+from cdm_arm.simulation.result import SimulationResult
 
 from .conftest import ROOT
 

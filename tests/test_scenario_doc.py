@@ -7,7 +7,7 @@ import dataclasses
 
 from cdm_arm import scenario_doc
 from cdm_arm.experiment.scenario import scenario_from_mapping
-from cdm_arm.simulation.closed_loop import DEFAULT_CONVERGENCE_THRESHOLD
+from cdm_arm.simulation.result import DEFAULT_CONVERGENCE_THRESHOLD
 
 FIX = "add its doc line in cdm_arm/scenario_doc.py, then python -m cdm_arm.scenario_doc --write"
 

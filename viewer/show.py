@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from cdm_arm.errors import CdmArmError
-from cdm_arm.simulation.closed_loop import SimulationResult
+from cdm_arm.simulation.result import SimulationResult
 
 __all__ = ["show"]
 

@@ -41,7 +41,7 @@ from ..plant.kernels.layout import (
     _S_VJ,
     _S_VK,
 )
-from ..simulation.closed_loop import SimulationResult
+from ..simulation.result import SimulationResult
 
 
 class EngineResults:

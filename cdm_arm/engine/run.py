@@ -18,13 +18,8 @@ from ..plant.flexible import FlexiblePlant
 from ..signals.disturbance import Disturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
-from ..simulation.closed_loop import (
-    Faults,
-    SimulationResult,
-    check_feasible,
-    check_run_inputs,
-    simulate,
-)
+from ..simulation.closed_loop import Faults, check_feasible, check_run_inputs, simulate
+from ..simulation.result import SimulationResult
 from .core import Element, Engine
 from .sampling import disturbance_params
 

@@ -49,14 +49,8 @@ from ..model.arm import Arm, load_arm
 from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
 from ..signals.trajectory import Quintic
-from ..simulation.closed_loop import (
-    DEFAULT_CONVERGENCE_THRESHOLD,
-    TRAJECTORY_ARRAYS,
-    Faults,
-    SimulationResult,
-    check_feasible,
-    simulate,
-)
+from ..simulation.closed_loop import Faults, check_feasible, simulate
+from ..simulation.result import DEFAULT_CONVERGENCE_THRESHOLD, TRAJECTORY_ARRAYS, SimulationResult
 
 __all__ = ["Scenario", "load_scenario", "run_scenario"]
 

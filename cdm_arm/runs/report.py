@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..outdir import atomic_write
-from ..simulation.closed_loop import POST_MOVE_MARGIN, SimulationResult
+from ..simulation.result import POST_MOVE_MARGIN, SimulationResult
 from .palette import style_of
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",

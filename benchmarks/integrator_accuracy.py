@@ -42,8 +42,10 @@ from scipy.linalg import lu_factor, lu_solve
 
 from cdm_arm import FlexiblePlant, load_arm
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, TABLEAUS, StepControl
+from cdm_arm.plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS
 from cdm_arm.plant.reference_solution import ReferencePlant, integrate_reference, sub_stepped_rk4
+from cdm_arm.plant.step_control import StepControl
+from cdm_arm.plant.tableaus import TABLEAUS
 from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent

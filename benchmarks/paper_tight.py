@@ -15,7 +15,8 @@ import numpy as np
 
 from cdm_arm.engine import simulate_fast, warmup
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.plant.flexible import FlexiblePlant, StepControl
+from cdm_arm.plant.flexible import FlexiblePlant
+from cdm_arm.plant.step_control import StepControl
 
 KEYS = ("rms_error", "max_abs_error", "final_abs_error", "convergence_time", "rms_torque",
         "peak_torque", "torque_variation", "envelope_min_margin")

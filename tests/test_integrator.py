@@ -16,7 +16,7 @@ from cdm_arm import FlexiblePlant, PlantState, ScenarioError, SimulationDiverged
 from cdm_arm.engine import Element, Engine, simulate_fast
 from cdm_arm.errors import StepSizeTooSmall
 from cdm_arm.experiment.scenario import run_scenario, scenario_from_mapping
-from cdm_arm.plant.flexible import StepControl
+from cdm_arm.plant.step_control import StepControl
 from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -9,8 +9,10 @@ from scipy.integrate import solve_ivp
 
 from cdm_arm import Arm, FlexiblePlant, ModelError, PlantState, SimulationDiverged
 from cdm_arm.errors import StepSizeTooSmall
-from cdm_arm.plant.flexible import DEFAULT_JACOBIAN_REUSE, TABLEAUS, StepControl
+from cdm_arm.plant.flexible import DEFAULT_JACOBIAN_REUSE
 from cdm_arm.plant.reference_solution import integrate_reference, sub_stepped_rk4
+from cdm_arm.plant.step_control import StepControl
+from cdm_arm.plant.tableaus import TABLEAUS
 
 DT = 1e-3
 

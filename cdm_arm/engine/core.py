@@ -18,14 +18,7 @@ from ..control.law import CompiledController, law_addresses
 from ..errors import ScenarioError
 from ..model.arm import Arm
 from ..plant import native as _native
-from ..plant.flexible import (
-    DEFAULT_METHOD,
-    DEFAULT_SUBSTEPS,
-    DIVERGENCE_LIMIT,
-    FlexiblePlant,
-    RosenbrockTableau,
-    StepControl,
-)
+from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, DIVERGENCE_LIMIT, FlexiblePlant
 from ..plant.kernels.layout import (
     _A_MARG,
     _E_ATOL,
@@ -63,6 +56,8 @@ from ..plant.kernels.layout import (
     i_shapes,
 )
 from ..plant.kernels.rosenbrock import _jacobian_aged
+from ..plant.step_control import StepControl
+from ..plant.tableaus import RosenbrockTableau
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
 from .bridge import PinocchioBridge

@@ -505,7 +505,8 @@ class Scenario:
         """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
         integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
-        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, StepControl
+        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS
+        from ..plant.step_control import StepControl
 
         t = self.data.get("integrator", {})
         sub = t.get("substeps", DEFAULT_SUBSTEPS)

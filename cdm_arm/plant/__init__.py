@@ -1,8 +1,10 @@
 """The plant: the coupled link + cable + motor dynamics and their integrators.
 
 =======================  ====================================================================
-``flexible``             :class:`FlexiblePlant`: the dynamics (SPEC section 2), the
-                         Rosenbrock / W-method tableaus, fixed and error-controlled steps
+``flexible``             :class:`FlexiblePlant`: the dynamics (SPEC section 2), fixed and
+                         error-controlled steps
+``tableaus``             the Rosenbrock / W-method tableaus (:data:`TABLEAUS`)
+``step_control``         the step-size control, the memory between periods, step reports
 ``compiled_step``        the same step on the compiled kernels (``backend="compiled"``)
 ``kernels/``             numba kernels shared with the fused engine: workspace layout, C calls
                          by address, LU, Rosenbrock stages, one control period

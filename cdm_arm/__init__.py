@@ -25,7 +25,7 @@ The layers, one package each; a module imports only from its own layer and the l
      8  experiment/             scenario files: schema, loading, run_scenario
      7  engine/                 the fused, compiled closed loop (simulate_fast, Engine)
      6  simulation/             the closed loop in Python, its result and faults
-     5  control/tuning.py       the automatic gain tuner (linearised loops, stable windows)
+     5  control/tuning/         the automatic gain tuner (linearised loops, stable windows)
      4  control/                the controller interface, TDE, one module per law
      3  signals/                reference trajectory, error envelope, disturbance
      2  plant/                  coupled dynamics, integrators, compiled kernels, native

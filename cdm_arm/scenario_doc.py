@@ -428,7 +428,7 @@ def render() -> str:
     if tunable:
         out += [
             "**Automatic gains.** The gains marked *auto* below are derived from the arm, the "
-            "reference, the envelope and the control period (`cdm_arm/control/tuning.py`: the "
+            "reference, the envelope and the control period (`cdm_arm/control/tuning/`: the "
             "stable window of M̄ per joint from the sampled two-mass joint closed with TDE, and "
             "gains inside it) when the file does not give them or gives `\"auto\"`; give a number "
             "to pin one. `cdm-arm check FILE.toml` prints the chosen values and windows, and "

@@ -15,15 +15,12 @@ import pytest
 from cdm_arm.cli import main
 from cdm_arm.control import CONTROLLERS
 from cdm_arm.control.astmftsm_robust import _implicit_step
-from cdm_arm.control.tuning import (
+from cdm_arm.control.tuning import GAIN_SCALES, K1_MARGIN, k1_ceiling, outer_loops
+from cdm_arm.control.tuning.tune import (
     _MFTSM_CANDIDATES,
     _NFTSM_CANDIDATES,
     _NFTSM_SURFACE,
     _TDC_CANDIDATES,
-    GAIN_SCALES,
-    K1_MARGIN,
-    k1_ceiling,
-    outer_loops,
 )
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError

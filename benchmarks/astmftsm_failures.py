@@ -23,7 +23,8 @@ sys.path.insert(0, str(ROOT))
 
 from cdm_arm.control.tuning import RunModel, k1_ceiling  # noqa: E402
 from cdm_arm.engine import simulate_fast  # noqa: E402
-from cdm_arm.runs.batch import load_sweep, variation_inputs  # noqa: E402
+from cdm_arm.runs.sweep import load_sweep  # noqa: E402
+from cdm_arm.runs.variation import variation_inputs  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

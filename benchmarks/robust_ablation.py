@@ -24,7 +24,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdm_arm.runs.batch import load_sweep, simulate_batch, stop_pool, worker_pool  # noqa: E402
+from cdm_arm.runs.batch import simulate_batch, stop_pool, worker_pool  # noqa: E402
+from cdm_arm.runs.sweep import load_sweep  # noqa: E402
 
 #: name -> (controller, gain overrides)
 CASES = {

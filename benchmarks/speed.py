@@ -44,7 +44,9 @@ from cdm_arm.engine import simulate_fast, warmup
 from cdm_arm.experiment.scenario import load_scenario
 from cdm_arm.plant.flexible import FlexiblePlant
 from cdm_arm.plant.reference_solution import sub_stepped_rk4
-from cdm_arm.runs.batch import Variation, load_sweep, simulate_batch
+from cdm_arm.runs.batch import simulate_batch
+from cdm_arm.runs.sweep import load_sweep
+from cdm_arm.runs.variation import Variation
 from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -64,10 +64,14 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     # The numba engine is imported on first use only (importing numba takes a while).
-    if name in ("simulate_batch", "Variation"):
-        from .runs import batch
+    if name == "simulate_batch":
+        from .runs.batch import simulate_batch
 
-        return getattr(batch, name)
+        return simulate_batch
+    if name == "Variation":
+        from .runs.variation import Variation
+
+        return Variation
     if name == "simulate_fast":
         from .engine import simulate_fast
 

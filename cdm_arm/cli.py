@@ -242,7 +242,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .runs.batch import sweep_command
+    from .runs.sweep import sweep_command
 
     try:
         return sweep_command(args.sweep, out=args.out, runs=args.runs, workers=args.workers,
@@ -276,7 +276,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         data = read_toml(target, "TOML", ScenarioError)
         if "arm" not in data and set(data) & {"scenario", "runs", "sample", "gains", "seed",
                                               "chunk_size"}:  # a sweep file
-            from .runs.batch import load_sweep
+            from .runs.sweep import load_sweep
 
             sweep = load_sweep(target)
             say(f"{target}: valid sweep '{sweep.name}': {sweep.runs} runs of "

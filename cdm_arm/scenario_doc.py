@@ -278,9 +278,9 @@ def _tunable() -> dict[str, tuple[str, ...]]:
 
 
 def _sweep_keys() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    from .runs import batch
+    from .runs import sweep
 
-    return tuple(batch._SWEEP_KEYS), tuple(batch._VAR_FIELDS)  # noqa: SLF001
+    return tuple(sweep._SWEEP_KEYS), tuple(sweep._VAR_FIELDS)  # noqa: SLF001
 
 
 def missing_docs() -> list[str]:

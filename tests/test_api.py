@@ -77,7 +77,7 @@ def test_version_and_public_names() -> None:
         installed = None
     if installed is not None:
         assert installed == cdm_arm.__version__
-    from cdm_arm.runs.batch import Variation
+    from cdm_arm.runs.variation import Variation
 
     assert cdm_arm.Variation is Variation
     for name in cdm_arm.__all__:

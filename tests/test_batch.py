@@ -20,7 +20,9 @@ from cdm_arm.cli import main as cli_main
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import SimulationDiverged
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.runs.batch import Variation, load_sweep, run_sweep, simulate_batch, variation_inputs
+from cdm_arm.runs.batch import simulate_batch
+from cdm_arm.runs.sweep import load_sweep, run_sweep
+from cdm_arm.runs.variation import Variation, variation_inputs
 from cdm_arm.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parent.parent

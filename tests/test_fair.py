@@ -25,7 +25,7 @@ from cdm_arm.control.tuning.tune import (
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
 from cdm_arm.experiment.scenario import load_scenario, scenario_from_mapping
-from cdm_arm.runs.batch import comparison_table, summarise
+from cdm_arm.runs.sweep_report import comparison_table, summarise
 from cdm_arm.simulation.result import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -133,7 +133,8 @@ def test_bad_tde_in_a_file_is_one_line_on_stderr(tmp_path: Path, capsys) -> None
 
 
 def test_a_sweep_gives_every_controller_its_estimator(tmp_path: Path) -> None:
-    from cdm_arm.runs.batch import load_sweep, variation_inputs
+    from cdm_arm.runs.sweep import load_sweep
+    from cdm_arm.runs.variation import variation_inputs
 
     sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof.toml")
     assert sweep.unequal_estimators() is None

@@ -143,13 +143,14 @@ def _sweep(scenario: Any, label: str, extra: dict[str, Any]) -> dict[str, Any]:
     disturbance amplitude scaled by log-uniform factors within ``spread`` (e.g. 1.25:
     [0.8, 1.25]), the payload (the scenario's, from t = 0) plus up to ``spread - 1`` kg, the
     scenario's encoder noise and seed kept; the envelope-kept rate. The batch runs the
-    variations of :class:`cdm_arm.runs.batch.Variation` only: the scenario's other faults are
+    variations of :class:`cdm_arm.runs.variation.Variation` only: the scenario's other faults are
     left out (named in ``left_out``)."""
     import numpy as np
 
     from cdm_arm.control import CONTROLLERS
     from cdm_arm.control.tuning import TUNABLE
-    from cdm_arm.runs.batch import Variation, simulate_batch
+    from cdm_arm.runs.batch import simulate_batch
+    from cdm_arm.runs.variation import Variation
     from cdm_arm.signals.disturbance import CosineDisturbance
 
     if label not in CONTROLLERS:

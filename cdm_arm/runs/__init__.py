@@ -1,7 +1,10 @@
 """Many runs and what they produce.
 
 =================  ==========================================================================
-``batch``          batches of variations on the fused engine, sweep files and ``cdm-arm sweep``
+``variation``      one run of a batch: what it changes from the scenario (:class:`Variation`)
+``batch``          batches of variations on the fused engine, in chunks, on a worker pool
+``sweep``          sweep files (drawn variations), :func:`run_sweep` and ``cdm-arm sweep``
+``sweep_report``   a sweep's summary statistics, tables and report
 ``report``         plots and report.md of runs, comparisons and sweeps
 ``palette``        one colour and line style per controller, for reports and the viewer
 =================  ==========================================================================

@@ -1,0 +1,184 @@
+"""The summary of a sweep: per controller the statistics of each metric over its runs
+(:func:`summarise`), the comparison table, breakdowns by a varied field, and the report
+written beside the runs (:func:`write_sweep_report`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..control.tde import describe_estimator, estimator
+from ..outdir import atomic_write
+
+if TYPE_CHECKING:
+    from .sweep import Sweep
+
+__all__ = ["summarise", "comparison_table", "breakdown", "breakdown_table", "write_sweep_report"]
+
+
+# ---------------------------------------------------------------------- robustness report
+def _kept(r: dict[str, Any]) -> bool:
+    return r["envelope_violation"] is None and r["diverged"] is None
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    a = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"mean": None, "median": None, "p95": None, "max": None}
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
+              timing: Mapping[str, float]) -> dict[str, Any]:
+    """Per controller: envelope-kept fraction, divergences, error and torque statistics
+    (over joints: the worst joint of each run), wall time and aggregate real-time factor."""
+    out: dict[str, Any] = {"name": sweep.name, "runs_per_controller": sweep.runs,
+                           "scenario": sweep.scenario.name, "duration": sweep.scenario.duration,
+                           "controllers": {}}
+    for ctrl, rs in rows.items():
+        kept = [_kept(r) for r in rs]
+        wall = timing.get(ctrl, float("nan"))
+        sim = sum(r["simulated_time_s"] for r in rs)
+        rs = [r for r in rs if r["diverged"] is None]  # error / torque statistics
+        out["controllers"][ctrl] = {
+            "runs": len(kept),
+            "envelope_kept_fraction": float(np.mean(kept)) if kept else None,
+            "diverged": len(kept) - len(rs),
+            "rms_error_max_joint": _stats([max(r["rms_error"]) for r in rs]),
+            "post_move_rms_error_max_joint": _stats([
+                max(r["post_move_rms_error"]) for r in rs
+                if r.get("post_move_rms_error") is not None]),
+            "torque_variation_max_joint": _stats([max(r["torque_variation"]) for r in rs]),
+            "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
+            "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
+            "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
+            "wall_time_s": wall,
+            "aggregate_real_time_factor": sim / wall if wall > 0 else None,
+        }
+    return out
+
+
+def comparison_table(summary: Mapping[str, Any]) -> list[str]:
+    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run
+    and post-move) and mean worst-joint torque variation."""
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] | mean worst-joint "
+           "post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
+           "|---|---|---|---|---|"]
+    for ctrl, c in summary["controllers"].items():
+        kept = c["envelope_kept_fraction"]
+        out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
+                   f"{f(c['rms_error_max_joint']['mean'])} | "
+                   f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
+                   f"{f(c['torque_variation_max_joint']['mean'])} |")
+    return out
+
+
+def breakdown(rows: Mapping[str, list[dict[str, Any]]], key: str, bins: int = 3
+              ) -> dict[str, list[tuple[str, int, float, float | None]]]:
+    """Per controller, per group of the variation field ``key`` (each value of a discrete
+    field, else ``bins`` equal-count bins): (group, runs, kept fraction, mean worst-joint
+    RMS error of the runs that did not diverge)."""
+    out: dict[str, list[tuple[str, int, float, float | None]]] = {}
+    for ctrl, rs in rows.items():
+        x = np.array([float(r["variation"][key]) for r in rs])
+        values = np.unique(x)
+        if values.size <= 6:
+            groups = [(f"{v:g}", x == v) for v in values]
+        else:
+            edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+            which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
+            groups = [(f"[{edges[i]:.3g}, {edges[i + 1]:.3g}]", which == i) for i in range(bins)]
+        lines = []
+        for label, mask in groups:
+            sel = [r for r, m in zip(rs, mask, strict=True) if m]
+            rms = [max(r["rms_error"]) for r in sel if r["diverged"] is None]
+            lines.append((label, len(sel), float(np.mean([_kept(r) for r in sel])),
+                          float(np.mean(rms)) if rms else None))
+        out[ctrl] = lines
+    return out
+
+
+def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: str
+                    ) -> list[str]:
+    """Markdown rows of :func:`breakdown`: kept % and mean worst-joint RMS per group."""
+    table = breakdown(rows, key)
+    if not table:
+        return []
+    groups = [g for g, *_ in next(iter(table.values()))]
+    out = ["| controller | " + " | ".join(f"{label} {g}" for g in groups) + " |",
+           "|---|" + "---|" * len(groups)]
+    for ctrl, cells in table.items():
+        out.append(f"| {ctrl} | " + " | ".join(
+            f"{100 * k:.0f} % kept, RMS {'–' if m is None else f'{m:.3g}'} (n = {n})"
+            for _, n, k, m in cells) + " |")
+    return out
+
+
+def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
+                       summary: Mapping[str, Any], out_dir: str | Path) -> Path:
+    """``report.md`` plus the plots of :func:`cdm_arm.runs.report.plot_sweep` (envelope kept
+    against each dimension the sweep varied)."""
+    from .report import plot_sweep
+
+    out = Path(out_dir)
+    dist = sweep.scenario.data.get("disturbance", {})
+    base = {k: float(np.max(dist.get(f, 0.0))) for k, f in (
+        ("disturbance_amplitude", "amplitude"), ("disturbance_omega", "omega"))}
+    plots = [p.name for p in plot_sweep(rows, out, sweep.name, base)]
+
+    def f(x: Any) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    lines = [f"# Robustness sweep: {sweep.name}", "",
+             f"Scenario `{sweep.scenario.name}` ({sweep.scenario.duration:g} s at "
+             f"{1 / sweep.scenario.control_period:g} Hz), {sweep.runs} runs per controller, "
+             f"seed {sweep.seed}. The same variations (common random numbers) for every "
+             "controller; sampled: " + ", ".join(f"`{k}` = {v}" for k, v in sweep.sample.items())
+             + ".", "",
+             "| controller | runs | envelope kept | diverged | RMS error (worst joint) mean / "
+             "p95 [rad] | max abs error p95 [rad] | RMS torque mean [N·m] | peak torque p95 "
+             "[N·m] | wall [s] | aggregate RTF |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for ctrl, c in summary["controllers"].items():
+        lines.append(
+            f"| {ctrl} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
+            f"{c['diverged']} | {f(c['rms_error_max_joint']['mean'])} / "
+            f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
+            f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
+            f"{c['wall_time_s']:.1f} | {f(c['aggregate_real_time_factor'])}x |")
+    unequal = sweep.unequal_estimators()
+    if unequal:
+        lines += ["", f"**{unequal}**"]
+    else:
+        est = describe_estimator(estimator(sweep.scenario.tde_gains()))
+        delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
+            "tde_delay_steps" in sweep.sample) else ""
+        lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
+    lines += ["", "The comparison (mean over the runs of the worst joint's value; post-move: after "
+              "the move ends plus 1 s; torque variation: total variation of τ_m per second):",
+              "", *comparison_table(summary), ""]
+    for key, label in (("tde_delay_steps", "TDE delay L"),
+                       ("damping_scale", "cable damping scale")):
+        if key in sweep.sample:
+            lines += [f"By {label}:", "", *breakdown_table(rows, key, label), ""]
+    lines += ["", "Error and torque statistics over the runs that did not diverge (a violating "
+              "AST-MFTSM run stops at its violation, so they cover the samples up to it); "
+              "'envelope kept' counts a diverged run as not kept.", ""]
+    overview = [p for p in plots if p == "kept_by_dimension.png"]
+    lines += [f"![{p}]({p})" for p in overview]
+    lines += ["", "Per dimension: " + ", ".join(f"[{p}]({p})" for p in plots
+                                                if p not in overview) + "." if plots else
+              "No dimension was varied."]
+    lines += ["", "Per-run metrics: `runs.jsonl`; this summary: `summary.json`."]
+    path = out / "report.md"
+    atomic_write(path, "\n".join(lines) + "\n")
+    return path

@@ -215,7 +215,7 @@ VARIATION_DOC: dict[str, tuple[str, str]] = {
 def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
     """(prefix, schema table) of every table of a scenario file, bounds and disturbances per
     kind."""
-    from .experiment import scenario as sc
+    from .experiment import schema as sc
 
     yield "", sc._TOP  # noqa: SLF001 - the schema lives there
     yield "trajectory.", sc._TRAJ  # noqa: SLF001
@@ -341,7 +341,7 @@ def _key_rows(prefix: str, table: dict[str, tuple[str, bool]]) -> list[str]:
 
 def render() -> str:
     """The text of docs/scenario.md."""
-    from .experiment import scenario as sc
+    from .experiment import schema as sc
     from .model.transmission import FIELDS
 
     out = [

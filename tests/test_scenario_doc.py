@@ -44,9 +44,9 @@ def test_documented_defaults_are_the_parsers() -> None:
 
 
 def test_a_new_key_without_doc_line_is_caught(monkeypatch) -> None:
-    from cdm_arm.experiment import scenario
+    from cdm_arm.experiment import schema
 
-    monkeypatch.setitem(scenario._FAULTS, "backlash", ("number", False))  # noqa: SLF001
+    monkeypatch.setitem(schema._FAULTS, "backlash", ("number", False))  # noqa: SLF001
     assert scenario_doc.missing_docs() == ["faults.backlash"]
     from cdm_arm.control import CONTROLLERS
 

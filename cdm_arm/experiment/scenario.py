@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -44,120 +42,36 @@ from ..control.tuning import (
     is_auto,
     tune,
 )
-from ..errors import CdmArmError, ModelError, ScenarioError, read_toml
-from ..model.arm import Arm, load_arm
-from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
-from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
-from ..signals.trajectory import Quintic
-from ..simulation.closed_loop import Faults, check_feasible, simulate
+from ..errors import CdmArmError, ScenarioError, read_toml
+from ..model.arm import Arm
+from ..signals.disturbance import CosineDisturbance
+from ..simulation.closed_loop import check_feasible, simulate
 from ..simulation.result import DEFAULT_CONVERGENCE_THRESHOLD, TRAJECTORY_ARRAYS, SimulationResult
+from .build import ScenarioBuilders
+from .memory import MEMORY_FRACTION, _bytes, available_memory, engine_records_every
+from .schema import (
+    _BOUND,
+    _DIST,
+    _ENV,
+    _FAULTS,
+    _INTEGRATOR,
+    _LABEL,
+    _REPORT,
+    _TDE,
+    _TOP,
+    _TRAJ,
+    _check_gain_types,
+    _check_table,
+    _check_tde,
+    _kind,
+    _units,
+)
 
 __all__ = ["Scenario", "load_scenario", "run_scenario"]
 
-NUMBER = "number"
-NUMBERS = "number or list of numbers"
-STRING = "string"
-TABLE = "table"
-BOOLEAN = "boolean"
-
-
-def _type_ok(value: object, kind: str) -> bool:
-    is_num = isinstance(value, int | float) and not isinstance(value, bool)
-    if kind == NUMBER:
-        return is_num
-    if kind == NUMBERS:
-        return is_num or (isinstance(value, list) and len(value) > 0 and all(
-            isinstance(v, int | float) and not isinstance(v, bool) for v in value))
-    if kind == STRING:
-        return isinstance(value, str)
-    if kind == TABLE:
-        return isinstance(value, dict)
-    if kind == BOOLEAN:
-        return isinstance(value, bool)
-    raise AssertionError(kind)
-
-
-def _check_table(table: Mapping[str, Any], schema: dict[str, tuple[str, bool]], path: str,
-                 source: object) -> None:
-    """Every key known, every required key present, every value of its type; numbers finite."""
-    for key in table:
-        if key not in schema:
-            raise ScenarioError(f"unknown key; allowed here: {sorted(schema)}", source=source,
-                                key=f"{path}{key}", value=key)
-    for key, (kind, required) in schema.items():
-        if key not in table:
-            if required:
-                raise ScenarioError("missing required field", source=source, key=f"{path}{key}")
-            continue
-        value = table[key]
-        if not _type_ok(value, kind):
-            raise ScenarioError(f"expected a {kind}, got {type(value).__name__} {value!r}",
-                                source=source, key=f"{path}{key}", value=value)
-        if kind in (NUMBER, NUMBERS):
-            vals = value if isinstance(value, list) else [value]
-            if any(isinstance(v, float) and math.isnan(v) for v in vals):
-                raise ScenarioError(f"NaN is not a valid value: {value!r}", source=source,
-                                    key=f"{path}{key}", value=value)
-
-
-_TOP = {
-    "name": (STRING, True), "description": (STRING, False), "arm": (STRING, True),
-    "transmission": (STRING, False), "duration": (NUMBER, True),
-    "control_period": (NUMBER, False), "convergence_threshold": (NUMBER, False),
-    "q0": (NUMBERS, False), "trajectory": (TABLE, True), "envelope": (TABLE, False),
-    "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
-    "record_every": (NUMBER, False),
-    "report": (TABLE, False), "integrator": (TABLE, False), "tde": (TABLE, False),
-}
-#: ``[tde]``: the one estimator every TDE-based controller uses (keys of
-#: :data:`cdm_arm.control.tde.TDE_KEYS`).
-_TDE = {"delay_steps": (NUMBER, False), "averaged": (BOOLEAN, False),
-        "filter_hz": (NUMBER, False), "startup": (NUMBER, False)}
-_INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
-               "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
-_REPORT = {"paper_claims": (BOOLEAN, False)}
-_FAULTS = {
-    "noise_std": (NUMBERS, False), "seed": (NUMBER, False), "torque_limit": (NUMBERS, False),
-    "payload_change": (NUMBERS, False), "stiffness_drop": (NUMBERS, False),
-    "dropped_samples": (NUMBERS, False), "delayed_samples": (NUMBERS, False),
-}
-_TRAJ = {"units": (STRING, False), "t0": (NUMBER, False), "t1": (NUMBER, True),
-         "q0": (NUMBERS, True), "q1": (NUMBERS, True), "v0": (NUMBERS, False),
-         "a0": (NUMBERS, False)}
-_ENV = {"units": (STRING, False), "low": (TABLE, True), "high": (TABLE, True)}
-_BOUND = {
-    "exponential": {"kind": (STRING, True), "a": (NUMBERS, True), "b": (NUMBERS, True),
-                    "c": (NUMBERS, True)},
-    "constant": {"kind": (STRING, True), "value": (NUMBERS, True)},
-    "none": {"kind": (STRING, True)},
-}
-_DIST = {
-    "cosine": {"kind": (STRING, True), "amplitude": (NUMBERS, True), "omega": (NUMBERS, True),
-               "phase": (NUMBERS, False), "offset": (NUMBERS, False)},
-    "none": {"kind": (STRING, True)},
-}
-_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
-
-
-def _units(table: Mapping[str, Any], path: str, source: object) -> float:
-    units = table.get("units", "rad")
-    if units not in _UNITS:
-        raise ScenarioError(f"units must be one of {sorted(_UNITS)}, got {units!r}",
-                            source=source, key=f"{path}units", value=units)
-    return _UNITS[units]
-
-
-def _kind(table: Mapping[str, Any], kinds: Mapping[str, Any], path: str, source: object) -> str:
-    kind = table.get("kind")
-    if kind not in kinds:
-        raise ScenarioError(f"kind must be one of {sorted(kinds)}, got {kind!r}", source=source,
-                            key=f"{path}kind", value=kind)
-    _check_table(table, kinds[kind], path, source)
-    return kind
-
 
 @dataclass(frozen=True)
-class Scenario:
+class Scenario(ScenarioBuilders):
     """A validated scenario. Build its pieces with the ``build_*`` methods.
 
     Attributes:
@@ -193,85 +107,6 @@ class Scenario:
                 f"{1.0 / self.control_period:g} Hz, controllers={self.controller_names()}"
                 f"{where})")
 
-    # ------------------------------------------------------------------ pieces
-    def build_arm(self) -> Arm:
-        """Load the arm (cached: every controller of a compare shares it)."""
-        if not self._arm_cache:
-            try:
-                self._arm_cache.append(load_arm(self.arm, self.transmission))
-            except ModelError as exc:
-                raise ScenarioError(str(exc), source=self.source, key="arm") from exc
-        return self._arm_cache[0]
-
-    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
-        arr = np.asarray(value, dtype=float) * scale
-        if arr.ndim == 0:
-            return np.full(n, float(arr))
-        if arr.shape != (n,):
-            raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
-                                source=self.source, key=key, value=value)
-        return arr
-
-    def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
-        key = exc.key if exc.key and exc.key.startswith(prefix) else (
-            f"{prefix}.{exc.key}" if exc.key else prefix)
-        msg = exc.reason
-        return ScenarioError(msg, source=self.source, key=key, value=exc.value)
-
-    def build_reference(self, n: int) -> Quintic:
-        tr = self.data["trajectory"]
-        s = _units(tr, "trajectory.", self.source)
-        try:
-            return Quintic(
-                self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
-                                                                      "trajectory.q1", s),
-                float(tr.get("t0", 0.0)), float(tr["t1"]),
-                v0=self._vec(tr.get("v0", 0.0), n, "trajectory.v0", s),
-                a0=self._vec(tr.get("a0", 0.0), n, "trajectory.a0", s), n=n,
-            )
-        except ScenarioError as exc:
-            raise self._wrap(exc, "trajectory") from None
-
-    def build_envelope(self, n: int) -> Envelope:
-        env = self.data.get("envelope")
-        if env is None:
-            return Envelope.unconstrained(n)
-        s = _units(env, "envelope.", self.source)
-        bounds: list[Bound] = []
-        for side in ("low", "high"):
-            tab = env[side]
-            key = f"envelope.{side}"
-            kind = tab["kind"]
-            try:
-                if kind == "exponential":
-                    bounds.append(ExponentialBound(
-                        self._vec(tab["a"], n, f"{key}.a", s), self._vec(tab["b"], n, f"{key}.b"),
-                        self._vec(tab["c"], n, f"{key}.c", s), n, key))
-                elif kind == "constant":
-                    bounds.append(ConstantBound(self._vec(tab["value"], n, f"{key}.value", s), n,
-                                                key))
-                else:
-                    bounds.append(ConstantBound(np.inf, n, key))
-            except ScenarioError as exc:
-                raise self._wrap(exc, key) from None
-        try:
-            return Envelope(bounds[0], bounds[1])
-        except ScenarioError as exc:
-            raise self._wrap(exc, "envelope") from None
-
-    def build_disturbance(self, n: int) -> Disturbance:
-        d = self.data.get("disturbance")
-        if d is None or d["kind"] == "none":
-            return NoDisturbance(n)
-        try:
-            return CosineDisturbance(
-                self._vec(d["amplitude"], n, "disturbance.amplitude"),
-                self._vec(d["omega"], n, "disturbance.omega"), n,
-                phase=self._vec(d.get("phase", 0.0), n, "disturbance.phase"),
-                offset=self._vec(d.get("offset", 0.0), n, "disturbance.offset"),
-            )
-        except ScenarioError as exc:
-            raise self._wrap(exc, "disturbance") from None
 
     @property
     def paper_claims(self) -> bool:
@@ -449,100 +284,6 @@ class Scenario:
             problems += disturbance_problems(tuning, run, dist.amplitude, dist.omega)
         return tuning, problems
 
-    def build_faults(self) -> Faults:
-        f = self.data.get("faults")
-        if f is None:
-            return Faults()
-
-        def pair(key: str) -> tuple[float, float] | None:
-            if key not in f:
-                return None
-            v = f[key]
-            if not isinstance(v, list) or len(v) != 2:
-                raise ScenarioError("expected [time [s], value]", source=self.source,
-                                    key=f"faults.{key}", value=v)
-            return (float(v[0]), float(v[1]))
-
-        def indices(key: str) -> tuple[int, ...]:
-            v = f.get(key, [])
-            v = v if isinstance(v, list) else [v]
-            if any(not isinstance(k, int) or k < 0 for k in v):
-                raise ScenarioError(f"expected sample indices (integers >= 0), got {v!r}",
-                                    source=self.source, key=f"faults.{key}", value=v)
-            return tuple(v)
-
-        K = self.steps()
-        for key in ("payload_change", "stiffness_drop"):
-            at = pair(key)
-            if at is not None and at[0] > self.duration:
-                raise ScenarioError(
-                    f"scheduled at t = {at[0]:g} s, after the end of the run "
-                    f"(duration {self.duration:g} s)", source=self.source,
-                    key=f"faults.{key}", value=f[key])
-        for key in ("dropped_samples", "delayed_samples"):
-            late = [k for k in indices(key) if k > K]
-            if late:
-                raise ScenarioError(
-                    f"sample index {late[0]} is after the last sample of the run ({K})",
-                    source=self.source, key=f"faults.{key}", value=late[0])
-        seed = f.get("seed")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
-                                 or seed < 0):
-            raise ScenarioError(f"expected an integer >= 0, got {seed!r}", source=self.source,
-                                key="faults.seed", value=seed)
-        try:
-            return Faults(
-                noise_std=f.get("noise_std", 0.0), seed=seed,
-                torque_limit=f.get("torque_limit"), payload_change=pair("payload_change"),
-                stiffness_drop=pair("stiffness_drop"), dropped_samples=indices("dropped_samples"),
-                delayed_samples=indices("delayed_samples"),
-            )
-        except ScenarioError as exc:
-            raise ScenarioError(exc.reason, source=self.source, key=exc.key,
-                                value=exc.value) from None
-
-    def integrator_settings(self) -> dict[str, Any]:
-        """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
-        integrator ([integrator];
-        FlexiblePlant's defaults for what the table leaves out)."""
-        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS
-        from ..plant.step_control import StepControl
-
-        t = self.data.get("integrator", {})
-        sub = t.get("substeps", DEFAULT_SUBSTEPS)
-        if sub is not None and (isinstance(sub, bool) or not isinstance(sub, int) or sub < 1):
-            raise ScenarioError(f"expected an integer >= 1 (fixed steps per control period), "
-                                f"got {sub!r}", source=self.source, key="integrator.substeps",
-                                value=sub)
-        if sub is not None and ("rtol" in t or "atol" in t):
-            raise ScenarioError("rtol / atol set the error control; with substeps (fixed "
-                                "steps) they would be ignored: give one or the other",
-                                source=self.source, key="integrator.substeps", value=sub)
-        try:
-            control = StepControl(**{k: float(t[k]) for k in ("rtol", "atol") if k in t})
-        except ModelError as exc:
-            raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
-                                key=f"integrator.{exc.field}", value=exc.value) from None
-        return {"method": t.get("method", DEFAULT_METHOD), "substeps": sub, "control": control,
-                "jacobian_reuse": t.get("jacobian_reuse")}
-
-    def build_plant(self, arm: Arm) -> Any:
-        """The :class:`~cdm_arm.plant.flexible.FlexiblePlant` of ``arm`` with this scenario's
-        integrator ([integrator])."""
-        from ..plant.flexible import FlexiblePlant
-
-        settings = self.integrator_settings()
-        try:
-            return FlexiblePlant(arm, **settings)
-        except ModelError as exc:
-            raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
-                                key=f"integrator.{exc.field}", value=exc.value) from None
-
-    def initial_position(self, n: int) -> np.ndarray | None:
-        if "q0" not in self.data:
-            return None
-        s = _units(self.data["trajectory"], "trajectory.", self.source)
-        return self._vec(self.data["q0"], n, "q0", s)
 
     def simulation_inputs(self, controller: str) -> dict[str, Any]:
         """The keyword arguments of :func:`~cdm_arm.simulate` (and of
@@ -592,7 +333,6 @@ class Scenario:
             if value is not None and np.ndim(value) == 1:
                 self._vec(value, n, f"faults.{key}")
 
-
     def run_bytes(self, n: int, record_every: int | None = None) -> tuple[int, int]:
         """Memory [bytes] a recorded run of ``n`` joints needs, as (per-step part, recording):
         the engine's per-sample buffers (time, reference, envelope, sample-fault flags and
@@ -634,85 +374,6 @@ class Scenario:
             way = "shorten the duration or raise control_period"
         raise ScenarioError(head + way, source=self.source, key="duration",
                             value=self.duration)
-
-
-#: Fraction of the available memory a run's recording may take.
-MEMORY_FRACTION = 0.8
-
-
-def available_memory() -> int | None:
-    """MemAvailable of /proc/meminfo [bytes] (physical memory elsewhere; None if unknown)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _bytes(x: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if x < 1024 or unit == "PiB":
-            return f"{x:.3g} {unit}"
-        x /= 1024
-    raise AssertionError
-
-
-def engine_records_every() -> bool:
-    """Whether the engines accept ``record_every`` (recording decimation)."""
-    import inspect
-
-    from ..engine import simulate_fast
-
-    return all("record_every" in inspect.signature(f).parameters
-               for f in (simulate, simulate_fast))
-
-
-def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: object) -> None:
-    """Booleans only for boolean gains (``k3 = true`` is not 1.0)."""
-    from dataclasses import fields
-
-    bool_fields = {f.name for f in fields(CONTROLLERS[kind].gains_class)
-                   if f.type in ("bool", bool) or isinstance(f.default, bool)}
-    for key, value in gains.items():
-        if key == "type" or key in bool_fields:
-            continue
-        if isinstance(value, bool) or (isinstance(value, list)
-                                       and any(isinstance(v, bool) for v in value)):
-            raise ScenarioError(f"expected a number, got boolean {str(value).lower()}",
-                                source=source, key=f"controllers.{name}.{key}", value=value)
-
-
-#: A controller label: it names a folder of a compare.
-_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
-
-
-def _check_tde(table: Mapping[str, Any], duration: float, dt: float, source: object) -> None:
-    """``[tde]``: L an integer >= 1 shorter than the run, the low-pass cut-off in (0, Nyquist),
-    the start-up window in [(L + 1) Δt, duration)."""
-    L = table.get("delay_steps", 1)
-    if isinstance(L, bool) or not isinstance(L, int) or L < 1:
-        raise ScenarioError(f"expected an integer >= 1 (the TDE delay in control periods), "
-                            f"got {L!r}", source=source, key="tde.delay_steps", value=L)
-    if L * dt >= duration:
-        raise ScenarioError(f"TDE delay of {L} control periods is not shorter than the run "
-                            f"({duration:g} s)", source=source, key="tde.delay_steps", value=L)
-    fc = table.get("filter_hz")
-    if fc is not None and not (math.isfinite(fc) and 0 < fc < 0.5 / dt):
-        raise ScenarioError(f"expected a cut-off in (0, {0.5 / dt:g}) Hz (below the Nyquist "
-                            f"frequency of the control period), got {fc!r}", source=source,
-                            key="tde.filter_hz", value=fc)
-    ts = table.get("startup")
-    if ts is not None and not (math.isfinite(ts) and (L + 1) * dt * (1 - 1e-12) <= ts
-                               < duration):
-        raise ScenarioError(f"expected a start-up window in [{(L + 1) * dt:g}, {duration:g}) "
-                            f"s ((L + 1) control periods at least, shorter than the run), got "
-                            f"{ts!r}", source=source, key="tde.startup", value=ts)
 
 
 def _parse(data: dict[str, Any], source: Path | None) -> Scenario:

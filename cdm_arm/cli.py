@@ -32,7 +32,8 @@ from .experiment.scenario import ENGINES, Scenario, load_scenario, run_scenario
 from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
-from .runs.report import plot_compare, plot_run, write_report
+from .runs.figures import plot_compare, plot_run
+from .runs.report import write_report
 from .simulation.result import SimulationResult
 
 __all__ = ["main"]

@@ -12,16 +12,16 @@ from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.runs.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
-from cdm_arm.runs.report import (
+from cdm_arm.runs.figures import (
     Plot,
     plot_compare,
     plot_error_envelope,
     plot_run,
     plot_sweep,
     varied_dimensions,
-    write_report,
 )
+from cdm_arm.runs.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
+from cdm_arm.runs.report import write_report
 from cdm_arm.simulation.result import SimulationResult
 
 from .conftest import ROOT

@@ -5,7 +5,8 @@
 ``batch``          batches of variations on the fused engine, in chunks, on a worker pool
 ``sweep``          sweep files (drawn variations), :func:`run_sweep` and ``cdm-arm sweep``
 ``sweep_report``   a sweep's summary statistics, tables and report
-``report``         plots and report.md of runs, comparisons and sweeps
+``figures``        the plots of runs, comparisons and sweeps (matplotlib, no pyplot)
+``report``         report.md of runs and comparisons: tables, the paper's claims, gains
 ``palette``        one colour and line style per controller, for reports and the viewer
 =================  ==========================================================================
 

@@ -397,7 +397,7 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
         sweep = dataclasses.replace(sweep, runs=runs)
     own_dir = not isinstance(out_dir, OutDir)
     out = OutDir(out_dir, fresh=True, force=force) if own_dir else out_dir
-    from .report import SWEEP_PLOT_NAMES
+    from .figures import SWEEP_PLOT_NAMES
 
     out.check_names(("runs.jsonl", "summary.json", "report.md", *SWEEP_PLOT_NAMES))
     own = None

@@ -127,7 +127,7 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                        summary: Mapping[str, Any], out_dir: str | Path) -> Path:
     """``report.md`` plus the plots of :func:`cdm_arm.runs.report.plot_sweep` (envelope kept
     against each dimension the sweep varied)."""
-    from .report import plot_sweep
+    from .figures import plot_sweep
 
     out = Path(out_dir)
     dist = sweep.scenario.data.get("disturbance", {})

@@ -29,9 +29,10 @@ pytest.importorskip("playwright")
 from cdm_arm import CdmArmError, DefaultTransmissionWarning, load_arm  # noqa: E402
 from cdm_arm.experiment.scenario import load_scenario, run_scenario  # noqa: E402
 from viewer import ViewerError, load_runs  # noqa: E402
-from viewer.app import start_viewer, usage_color, usage_of  # noqa: E402
+from viewer.app import start_viewer  # noqa: E402
 from viewer.data import urdf_configuration  # noqa: E402
 from viewer.plots import MAX_POINTS, TimeGrid, build_plots  # noqa: E402
+from viewer.scene import usage_color, usage_of  # noqa: E402
 from viewer.screenshot import (  # noqa: E402
     canvas_png,
     colourful_pixels,
@@ -597,8 +598,8 @@ def test_usage_table_follows_the_clock(run_dir: Path) -> None:
 def test_ghost_is_a_shell_around_the_arm(arm2) -> None:
     """The ghost's meshes are pushed out along their normals (no z-fighting with the arm
     where they coincide); the arm's own model is not touched."""
-    from viewer.app import inflated
     from viewer.data import load_visual_urdf
+    from viewer.scene import inflated
 
     urdf = load_visual_urdf(arm2)
     before = {k: np.array(g.vertices) for k, g in urdf.scene.geometry.items()}

@@ -10,6 +10,9 @@
   with a cursor at the current time and a marker where a run left its envelope;
 * the metrics of the runs (the numbers of their metrics.json), in the Metrics tab.
 
+This module holds the app (its clock, playback and run selection) and the server; the scene
+is :mod:`viewer.scene`, the GUI, plots and metrics :mod:`viewer.panels`.
+
 :func:`start_viewer` builds the page and returns at once (tests, scripts); :func:`serve`
 blocks until Ctrl-C (``cdm-arm view``). Every input problem is a :class:`ViewerError`
 raised before the server starts.
@@ -17,12 +20,9 @@ raised before the server starts.
 
 from __future__ import annotations
 
-import colorsys
 import contextlib
-import copy
 import errno
 import io
-import math
 import socket
 import sys
 import threading
@@ -32,129 +32,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 import viser
-from viser.extras import ViserUrdf
 
 from viewer.data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
-from viewer.plots import PlotSpec, TimeGrid, build_plots, run_styles
+from viewer.panels import PanelsMixin
+from viewer.plots import TimeGrid, build_plots
+from viewer.scene import SceneMixin, usage_of
 
-__all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free", "usage_of", "usage_color",
-           "inflated"]
+__all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free"]
 
 #: Playback frame rate [1/s] and the shortest period of plot-cursor updates while playing [s].
 FPS = 30.0
 PLOT_PERIOD = 0.25
 #: Delay [s] of the scene's update after the plots' in :meth:`ViewerApp.set_runs`.
 SCENE_DELAY = 0.1
-#: Points of each end-effector path drawn.
-PATH_POINTS = 2000
-
-GHOST_COLOR = (0.30, 0.62, 1.00, 0.35)
-#: The ghost's surfaces sit this fraction of the arm's size outside the arm's (along the
-#: vertex normals), so the two never z-fight where they coincide.
-GHOST_INFLATE = 0.006
-#: uPlot padding [px] (top, right, bottom, left): room for the top and last tick labels.
-PLOT_PADDING = (14, 18, 0, 0)
-PATH_COLOR = (255, 130, 0)
-REF_PATH_COLOR = (40, 110, 255)
-UNCONSTRAINED_COLOR = (160, 160, 160)
-
-
-# ---------------------------------------------------------------------- helpers
-def usage_of(e: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Envelope usage per joint: e/Ω_H if e >= 0 else −e/Ω_L, clamped to [0, 1]; NaN for an
-    unconstrained (infinite) side."""
-    e, low, high = (np.asarray(a, dtype=float) for a in (e, low, high))
-    bound = np.where(e >= 0, high, low)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.abs(e) / bound
-    u = np.where(np.isfinite(bound) & (bound > 0), u, np.where(bound <= 0, 1.0, np.nan))
-    return np.where(np.isnan(u), np.nan, np.clip(u, 0.0, 1.0))
-
-
-def usage_color(u: float) -> tuple[int, int, int]:
-    """Green (0) through yellow to red (1); grey for NaN (unconstrained)."""
-    if not math.isfinite(u):
-        return UNCONSTRAINED_COLOR
-    r, g, b = colorsys.hsv_to_rgb((1.0 - u) * 120.0 / 360.0, 0.85, 0.92)
-    return (int(r * 255), int(g * 255), int(b * 255))
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else f"{v:.4g}"
-    if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{v['joint']}** at t = {_fmt(v.get('t'))} s (e = {_fmt(v.get('error'))}, "
-                f"bound {_fmt(v.get('bound'))})")
-    return str(v).replace("|", "\\|")
-
-
-_SCALARS = (
-    ("controller", ""), ("completed", ""), ("envelope_violation", ""), ("diverged", ""),
-    ("simulated_time_s", "s"), ("samples", ""), ("dt", "s"), ("duration", "s"),
-    ("convergence_threshold", "rad"), ("wall_time_s", "s"), ("real_time_factor", ""),
-)
-_PER_JOINT = (
-    ("rms_error", "rad"), ("max_abs_error", "rad"), ("final_abs_error", "rad"),
-    ("convergence_time", "s"), ("envelope_min_margin", "rad"), ("rms_torque", "N·m"),
-    ("peak_torque", "N·m"), ("torque_variation", "N·m/s"),
-)
-
-
-def metrics_markdown(runs: list[Run]) -> str:
-    """The runs' metrics.json as markdown tables (4 significant digits)."""
-    head = "| metric | " + " | ".join(r.label for r in runs) + " |\n"
-    sep = "|---|" + "---|" * len(runs) + "\n"
-    rows = []
-    for key, unit in _SCALARS:
-        if not any(key in r.metrics for r in runs):
-            continue
-        name = f"{key} [{unit}]" if unit else key
-        rows.append(f"| {name} | " + " | ".join(_fmt(r.metrics.get(key)) for r in runs) + " |")
-    out = [head + sep + "\n".join(rows)]
-    names = runs[0].joint_names
-    for key, unit in _PER_JOINT:
-        if not any(isinstance(r.metrics.get(key), list) for r in runs):
-            continue
-        lines = [f"**{key}** [{unit}]\n", "| joint | " + " | ".join(r.label for r in runs) + " |",
-                 "|---|" + "---|" * len(runs)]
-        for j, joint in enumerate(names):
-            cells = []
-            for r in runs:
-                vals = r.metrics.get(key)
-                cells.append(_fmt(vals[j]) if isinstance(vals, list) and j < len(vals) else "–")
-            lines.append(f"| {joint} | " + " | ".join(cells) + " |")
-        out.append("\n".join(lines))
-    return "\n\n".join(out)
-
-
-def inflated(urdf: Any, distance: float) -> Any:
-    """A copy of the yourdfpy model whose visual meshes are pushed ``distance`` [m] outward
-    along their vertex normals: drawn translucent over the arm, it shows as a shell around
-    it where the two coincide (instead of z-fighting with it)."""
-    import trimesh
-
-    if urdf.scene is None:
-        return urdf
-    # A shallow copy with its own scene (geometry and graph copied by trimesh) and its own
-    # configuration: the ghost is posed independently of the arm.
-    ghost = copy.copy(urdf)
-    scene = urdf.scene.copy()
-    ghost._scene = scene  # noqa: SLF001 - yourdfpy keeps the scene there
-    ghost._cfg = np.array(urdf._cfg, copy=True)  # noqa: SLF001
-    for name, geom in list(scene.geometry.items()):
-        if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
-            scene.geometry[name] = trimesh.Trimesh(
-                vertices=geom.vertices + distance * geom.vertex_normals, faces=geom.faces,
-                process=False)
-    return ghost
 
 
 def check_port_free(host: str, port: int) -> None:
@@ -216,7 +107,7 @@ def _start_server(host: str, port: int) -> viser.ViserServer:
 
 
 # ---------------------------------------------------------------------- the page
-class ViewerApp:
+class ViewerApp(SceneMixin, PanelsMixin):
     """A running viewer page. Build it with :func:`start_viewer`.
 
     Attributes:
@@ -280,183 +171,6 @@ class ViewerApp:
                                         daemon=True)
         self._thread.start()
 
-    # ------------------------------------------------------------------ building
-    @staticmethod
-    def _path_rows(run: Run) -> np.ndarray:
-        n = len(run.t)
-        return np.unique(np.linspace(0, n - 1, min(n, PATH_POINTS)).round().astype(int))
-
-    def _cfg(self, q: np.ndarray) -> np.ndarray:
-        cfg = np.zeros(self._cfg_size)
-        cfg[self._cfg_index] = q
-        return cfg
-
-    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        pts = [np.asarray(self._urdf.scene.bounds, dtype=float)] if (
-            self._urdf.scene is not None and self._urdf.scene.bounds is not None) else []
-        for act, ref in self._ee:
-            pts += [act, ref]
-        data = self._pin_data
-        for r in self.runs:
-            for k in (0, len(r.t) // 2, len(r.t) - 1):
-                pin.forwardKinematics(self.arm.model, data, r.q[k])
-                pts.append(np.array([data.oMi[j].translation for j in
-                                     range(1, self.arm.model.njoints)]))
-        allp = np.vstack([p.reshape(-1, 3) for p in pts])
-        allp = allp[np.all(np.isfinite(allp), axis=1)]
-        return allp.min(axis=0), allp.max(axis=0)
-
-    def _build_scene(self) -> None:
-        server = self.ui
-        lo, hi = self._bounds()
-        size = float(max(np.max(hi - lo), 0.3))
-        self._size = size
-        center = (lo + hi) / 2.0
-        server.scene.set_up_direction("+z")
-        cell = 10.0 ** math.floor(math.log10(size / 4.0))
-        server.scene.add_grid("/grid", width=2.5 * size, height=2.5 * size, cell_size=cell,
-                              section_size=cell * 5, position=(center[0], center[1], 0.0))
-        camera = self.server.initial_camera if self._client is None else self._client.camera
-        # Position first: a client's camera keeps its orientation when moved, so a look_at
-        # set before would move with it.
-        camera.position = tuple(center + size * np.array([0.45, -1.2, 0.45]))
-        camera.look_at = tuple(center)
-        if self._client is None:
-            camera.up = (0.0, 0.0, 1.0)
-        else:
-            self._client.camera.up_direction = (0.0, 0.0, 1.0)
-
-        server.scene.add_frame("/arm", show_axes=False)
-        self._viser_arm = ViserUrdf(server, self._urdf, root_node_name="/arm")
-        server.scene.add_frame("/ghost", show_axes=False)
-        self._viser_ghost = ViserUrdf(server, inflated(self._urdf, GHOST_INFLATE * size),
-                                      root_node_name="/ghost",
-                                      mesh_color_override=GHOST_COLOR)
-
-        self._add_paths()
-
-        self._spheres = [
-            server.scene.add_icosphere(f"/usage/{name}", radius=radius,
-                                       color=UNCONSTRAINED_COLOR, opacity=0.9, subdivisions=2,
-                                       cast_shadow=False)
-            for name, radius in zip(self.arm.joint_names, self._sphere_radii(size), strict=True)
-        ]
-
-    def _add_paths(self) -> None:
-        """The end-effector paths (actual, reference) of every run; the driver's shown."""
-        scene = self.ui.scene
-        self._paths = []
-        for r, (act, ref) in enumerate(self._ee):
-            vis = r == self._driver
-            h_act = scene.add_line_segments(
-                f"/paths/{r}/actual", np.stack([act[:-1], act[1:]], axis=1), PATH_COLOR,
-                thickness=3.0, thickness_units="screen", visible=vis) if len(act) > 1 else None
-            h_ref = scene.add_line_segments(
-                f"/paths/{r}/reference", np.stack([ref[:-1], ref[1:]], axis=1),
-                REF_PATH_COLOR, thickness=2.0, thickness_units="screen",
-                visible=vis) if len(ref) > 1 else None
-            self._paths.append((h_act, h_ref))
-
-    def _sphere_radii(self, size: float) -> list[float]:
-        """Per joint, a sphere a little thicker than the links it joins (the smallest extent of
-        their meshes, so it shows outside them), 1.5 % to 7 % of the arm's size."""
-        scene = self._urdf.scene
-        link_r: dict[str, float] = {}
-        if scene is not None:
-            parents = scene.graph.transforms.parents
-            for gname, geom in scene.geometry.items():
-                link = parents.get(gname)
-                raw = getattr(geom, "extents", None)
-                ext = np.sort(np.asarray(raw if raw is not None else (0, 0, 0), dtype=float))
-                link_r[link] = max(link_r.get(link, 0.0), float(ext[0]) / 2.0)
-        radii = []
-        for name in self.arm.joint_names:
-            joint = self._urdf.joint_map.get(name)
-            r = 0.0
-            if joint is not None:
-                r = max(link_r.get(joint.child, 0.0), link_r.get(joint.parent, 0.0))
-            radii.append(float(np.clip(1.1 * r, 0.015 * size, 0.07 * size)))
-        return radii
-
-    def _build_gui(self) -> None:
-        gui = self.ui.gui
-        arm, runs = self.arm, self.runs
-        gui.main_panel.dock_left()
-        gui.main_panel.set_width(370)
-        gui.add_markdown(
-            f"**{arm.name}** ({arm.n_joints} joints): "
-            + ", ".join(f"<span style='color:{color}'>**{r.label}**</span>"
-                        for r, (color, _) in zip(runs, run_styles(runs), strict=True)))
-        with gui.add_folder("Playback"):
-            self._play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
-            self._time_md = gui.add_markdown(self._time_text(self._t))
-            step = 0.001 if self.duration <= 60 else 0.01
-            self._slider = gui.add_slider("Time [s]", min=self.t0, max=max(self.t1, self.t0
-                                          + step), step=step, initial_value=self.t0)
-            self._speed_slider = gui.add_slider(
-                "Speed", min=0.1, max=10.0, step=0.1, initial_value=1.0,
-                marks=((0.1, "0.1x"), (2.0, "2x"), (5.0, "5x"), (10.0, "10x")))
-            self._loop_cb = gui.add_checkbox("Loop", initial_value=True)
-            self._driver_dd = gui.add_dropdown(
-                "Arm shows run", options=tuple(r.label for r in runs),
-                initial_value=runs[0].label)
-        with gui.add_folder("Display"):
-            self._ghost_cb = gui.add_checkbox("Reference ghost q_ref(t)", initial_value=True)
-            self._paths_cb = gui.add_checkbox("End-effector paths", initial_value=True)
-            self._usage_cb = gui.add_checkbox("Envelope usage spheres", initial_value=True)
-            self._log_cb = gui.add_checkbox("Error axis log-like (asinh)", initial_value=True)
-            gui.add_markdown(
-                "Orange: end-effector path, blue: reference path, translucent blue arm: "
-                "reference q_ref(t). Spheres: share of its envelope each joint uses now "
-                "(green inside, red at the bound, grey unconstrained).")
-        with gui.add_folder("Envelope usage now"):
-            self._usage_md = gui.add_markdown("")
-
-        panel = gui.add_panel()
-        with panel.add_tab("Plots", viser.Icon.CHART_LINE):
-            with gui.add_folder("Tracking error e(t) and envelope −Ω_L…Ω_H"):
-                self._err_handles = [self._add_plot(s, log_like=True) for s in self._err_specs]
-            with gui.add_folder("Motor torque τ_m(t)"):
-                self._tau_handles = [self._add_plot(s) for s in self._tau_specs]
-        with panel.add_tab("Metrics", viser.Icon.TABLE):
-            self._metrics_md = gui.add_markdown(self._metrics_text(runs))
-        panel.dock_right()
-        panel.set_width(480)
-        self._panel = panel
-
-        self._play_btn.on_click(lambda _: self.toggle_play())
-        self._slider.on_update(self._on_slider)
-        self._speed_slider.on_update(lambda _: self.set_speed(self._speed_slider.value))
-        self._loop_cb.on_update(lambda _: self.set_loop(bool(self._loop_cb.value)))
-        self._driver_dd.on_update(
-            lambda _: None if self._replacing else self.select_run(self._driver_dd.value))
-        self._ghost_cb.on_update(lambda _: self._set_ghost(bool(self._ghost_cb.value)))
-        self._paths_cb.on_update(lambda _: self._update_visibility())
-        self._usage_cb.on_update(lambda _: self._update_visibility())
-        self._log_cb.on_update(lambda _: self._set_log_like(bool(self._log_cb.value)))
-
-    @staticmethod
-    def _metrics_text(runs: list[Run]) -> str:
-        # A scroll box: tables of many runs scroll sideways instead of being cut.
-        return ("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
-                f"{metrics_markdown(runs)}\n\n</div>")
-
-    def _add_plot(self, spec: PlotSpec, log_like: bool = False) -> Any:
-        return self.ui.gui.add_uplot(
-            spec.data_at(self._t), tuple(spec.config), title=spec.title,
-            bands=tuple(spec.bands) or None, scales=spec.scales(log_like),
-            axes=spec.axes(log_like),
-            legend={"show": True, "live": False}, cursor={"drag": {"x": True, "y": False}},
-            height=190, padding=PLOT_PADDING)
-
-    # ------------------------------------------------------------------ controls
-    def _time_text(self, t: float) -> str:
-        return f"**t = {t:.3f} s** / {self.t1:.3f} s"
-
-    def _on_slider(self, _: Any) -> None:
-        if self._quiet:
-            return
-        self.set_time(float(self._slider.value))
 
     def set_speed(self, speed: float) -> None:
         """Playback speed: 0.1 to 10 times real time, in steps of 0.1 (the slider's)."""
@@ -543,58 +257,11 @@ class ViewerApp:
         timer = self._scene_timer
         return timer is not None and timer.is_alive()
 
-    def _update_scene(self) -> None:
-        """The end-effector paths and the arm of the runs shown (after :meth:`set_runs`)."""
-        with self._lock:
-            if self._stop.is_set():
-                return
-            runs = self.runs
-            self._ee = [(self._path_of(r.q[self._path_rows(r)]),
-                         self._path_of(r.q_ref[self._path_rows(r)])) for r in runs]
-            with self.ui.atomic():
-                for handles in self._paths:
-                    for h in handles:
-                        if h is not None:
-                            h.remove()
-                self._add_paths()
-                self._update_visibility()
-            self._render(self._t, force_plots=False)
-
-    def _path_of(self, q: np.ndarray) -> np.ndarray:
-        """The end-effector path of the joint positions ``q`` (rows), remembered for the
-        paths of the page's runs (a run shown again, or the same reference, is not
-        recomputed)."""
-        key = (q.shape, q.tobytes())
-        cache = self._path_cache
-        if key not in cache:
-            if len(cache) >= 16:
-                cache.pop(next(iter(cache)))
-            cache[key] = self.arm.end_effector_path(q)
-        return cache[key]
-
     @property
     def driver(self) -> Run:
         """The run that drives the 3D arm."""
         return self.runs[self._driver]
 
-    def _set_ghost(self, on: bool) -> None:
-        self._viser_ghost.show_visual = on
-
-    def _set_log_like(self, on: bool) -> None:
-        with self._lock:
-            self._log_like = on
-            for h, s in zip(self._err_handles, self._err_specs, strict=True):
-                h.scales = s.scales(on)
-                h.axes = s.axes(on)
-
-    def _update_visibility(self) -> None:
-        show_paths = bool(self._paths_cb.value)
-        for r, handles in enumerate(self._paths):
-            for h in handles:
-                if h is not None:
-                    h.visible = show_paths and r == self._driver
-        for s in self._spheres:
-            s.visible = bool(self._usage_cb.value)
 
     def toggle_play(self) -> None:
         """Play if paused, pause if playing."""
@@ -681,22 +348,6 @@ class ViewerApp:
                 for h, s in zip(self._err_handles + self._tau_handles,
                                 self._err_specs + self._tau_specs, strict=True):
                     h.data = s.data_at(t)
-
-    def _update_spheres(self, q: np.ndarray, usage: np.ndarray) -> None:
-        data = self._pin_data
-        pin.forwardKinematics(self.arm.model, data, q)
-        for j, sphere in enumerate(self._spheres):
-            sphere.position = tuple(float(x) for x in data.oMi[j + 1].translation)
-            sphere.color = usage_color(float(usage[j]))
-
-    @staticmethod
-    def _usage_text(run: Run, k: int, usage: np.ndarray) -> str:
-        lines = ["| joint | e [rad] | usage |", "|---|---|---|"]
-        for j, name in enumerate(run.joint_names):
-            u = usage[j]
-            pct = "unconstrained" if not math.isfinite(u) else f"{100 * u:.1f} %"
-            lines.append(f"| {name} | {run.e[k, j]:.3g} | {pct} |")
-        return f"run **{run.label}**, sample t = {run.t[k]:.3f} s\n\n" + "\n".join(lines)
 
     def _run_loop(self) -> None:
         last = time.monotonic()

@@ -5,6 +5,7 @@ each of its imports, at module level or inside a function, is resolved to the mo
 names. The layers are those of the ``cdm_arm`` docstring; a module may import from its own
 layer and the layers below, never from one above; the packages import each other without a
 cycle, and so do the modules. Imports under ``if TYPE_CHECKING:`` are skipped (they never run).
+No module is longer than :data:`MAX_LINES` lines, and each opens with a docstring.
 """
 
 from __future__ import annotations
@@ -189,6 +190,26 @@ def test_the_checks_see_an_upward_import_and_a_cycle() -> None:
         "cdm_arm.control.tuning", "cdm_arm.control")
     lazy = [t for _, t in EDGES["cdm_arm.plant.flexible"]]
     assert "cdm_arm.plant.compiled_step" in lazy  # imported inside a method
-    assert "cdm_arm.control" in [t for _, t in EDGES["cdm_arm.control.tuning"]]  # `from . import`
+    assert "cdm_arm.control" in [t for _, t in EDGES["cdm_arm.control.tuning.tune"]]  # `from ..`
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+#: The most lines a module of cdm_arm/ or viewer/ may have (issue 24: "no module over about
+#: 500 lines"; no exceptions). A module that grows past it is cut along its concepts.
+MAX_LINES = 550
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_module_over_the_line_limit(module: str) -> None:
+    lines = MODULES[module].read_text(encoding="utf-8").count("\n")
+    assert lines <= MAX_LINES, (f"{MODULES[module].relative_to(ROOT)} has {lines} lines, "
+                                f"over {MAX_LINES}: split it")
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_every_module_opens_with_a_docstring(module: str) -> None:
+    """Each file's opening docstring says what it holds."""
+    doc = ast.get_docstring(ast.parse(MODULES[module].read_text(encoding="utf-8")))
+    assert doc and len(doc.split()) >= 3, f"{MODULES[module].relative_to(ROOT)}: no docstring"
+

@@ -31,8 +31,9 @@ The layers, one package each; a module imports only from its own layer and the l
      2  plant/                  coupled dynamics, integrators, compiled kernels, native
                                 calls, the slow reference solution
      1  model/                  URDF reading and checks, the arm, transmissions
-     0  errors.py, notices.py,  our exceptions; messages to the user; output folders
-        outdir.py               written atomically
+     0  errors.py, notices.py,  our exceptions; messages to the user; files written
+        atomic.py, outdir.py,   atomically, JSON with unbounded numbers; output folders
+        names.py                with manifests; name rules, slugs, escaping
 
 The ``viewer/`` package (the web viewer and the tune page) sits above all of them: it imports
 ``cdm_arm``, and only the application layer (``cdm-arm view``, ``cdm-arm tune``) imports it.

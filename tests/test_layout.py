@@ -21,8 +21,10 @@ from .conftest import ROOT
 #: Layer of each package (longest prefix wins); the cdm_arm docstring lists the same.
 LAYERS: dict[str, int] = {
     "cdm_arm.errors": 0,
+    "cdm_arm.names": 0,
     "cdm_arm.notices": 0,
     "cdm_arm.outdir": 0,
+    "cdm_arm.atomic": 0,
     "cdm_arm.model": 1,
     "cdm_arm.plant": 2,
     "cdm_arm.signals": 3,

@@ -93,6 +93,9 @@ def open_tab(b: Any, tune: TuneServer) -> tuple[Any, Any]:
     """A new tab on the tune page, loaded; (playwright page, its TunePage)."""
     before = set(tune.pages)
     tab = b.new_page(viewport={"width": 1280, "height": 800})
+    # Every action (click, fill) waits as long as the explicit waits: playwright's default
+    # 30 s ran out on a machine at load 20 (a failure guard, not a speed bound).
+    tab.set_default_timeout(TIMEOUT_MS)
     tab.add_init_script(MARK_INPUT)
     tab.goto(tune.url, wait_until="domcontentloaded", timeout=TIMEOUT_MS)
     tab.get_by_text("change a field").first.wait_for(timeout=TIMEOUT_MS)
@@ -324,8 +327,10 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
 
         # Save, then `cdm-arm run` of the saved file reproduces the page's run.
         saved = tmp_path / "ur5_tuned.toml"
-        text_field(tab, "Save as").fill(str(saved))
-        wait_until(lambda: page._save_path.value == str(saved), "path not received")
+        text_field(tab, "Save folder").fill(str(tmp_path))
+        text_field(tab, "Save as").fill(saved.name)
+        wait_until(lambda: page._save_path.value == saved.name
+                   and page._save_dir.value == str(tmp_path), "path not received")
         tab.get_by_role("button", name="Save scenario").click()
         tab.get_by_text(f"saved {saved}").first.wait_for(timeout=TIMEOUT_MS)
         content = saved.read_text()

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from viewer import connection_log
 from viewer.data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
 from viewer.panels import PanelsMixin
 from viewer.plots import TimeGrid, build_plots
@@ -91,6 +92,7 @@ def _url(host: str, port: int) -> str:
 
 def _start_server(host: str, port: int) -> viser.ViserServer:
     check_port_free(host, port)
+    connection_log.install()  # a dropped connection: one line, not a 30-line traceback
     banner = io.StringIO()
     try:
         with contextlib.redirect_stdout(banner):  # viser's own banner; we print ours

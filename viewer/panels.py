@@ -10,8 +10,9 @@ from typing import Any
 
 import viser
 
+from cdm_arm.names import md_escape
 from viewer.data import Run
-from viewer.plots import PlotSpec, run_styles
+from viewer.plots import PlotSpec
 
 __all__ = ["PanelsMixin", "metrics_markdown"]
 
@@ -29,9 +30,9 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
     if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{v['joint']}** at t = {_fmt(v.get('t'))} s (e = {_fmt(v.get('error'))}, "
-                f"bound {_fmt(v.get('bound'))})")
-    return str(v).replace("|", "\\|")
+        return (f"**{md_escape(v['joint'])}** at t = {_fmt(v.get('t'))} s (e = "
+                f"{_fmt(v.get('error'))}, bound {_fmt(v.get('bound'))})")
+    return md_escape(v)
 
 
 _SCALARS = (
@@ -49,8 +50,9 @@ _PER_JOINT = (
 
 
 def metrics_markdown(runs: list[Run]) -> str:
-    """The runs' metrics.json as markdown tables (4 significant digits)."""
-    head = "| metric | " + " | ".join(r.label for r in runs) + " |\n"
+    """The runs' metrics.json as markdown tables (4 significant digits); every label, joint
+    name and text value escaped (:func:`cdm_arm.names.md_escape`)."""
+    head = "| metric | " + " | ".join(md_escape(r.label) for r in runs) + " |\n"
     sep = "|---|" + "---|" * len(runs) + "\n"
     rows = []
     for key, unit in _SCALARS:
@@ -63,14 +65,15 @@ def metrics_markdown(runs: list[Run]) -> str:
     for key, unit in _PER_JOINT:
         if not any(isinstance(r.metrics.get(key), list) for r in runs):
             continue
-        lines = [f"**{key}** [{unit}]\n", "| joint | " + " | ".join(r.label for r in runs) + " |",
+        lines = [f"**{key}** [{unit}]\n",
+                 "| joint | " + " | ".join(md_escape(r.label) for r in runs) + " |",
                  "|---|" + "---|" * len(runs)]
         for j, joint in enumerate(names):
             cells = []
             for r in runs:
                 vals = r.metrics.get(key)
                 cells.append(_fmt(vals[j]) if isinstance(vals, list) and j < len(vals) else "–")
-            lines.append(f"| {joint} | " + " | ".join(cells) + " |")
+            lines.append(f"| {md_escape(joint)} | " + " | ".join(cells) + " |")
         out.append("\n".join(lines))
     return "\n\n".join(out)
 
@@ -81,13 +84,10 @@ class PanelsMixin:
 
     def _build_gui(self) -> None:
         gui = self.ui.gui
-        arm, runs = self.arm, self.runs
+        runs = self.runs
         gui.main_panel.dock_left()
         gui.main_panel.set_width(370)
-        gui.add_markdown(
-            f"**{arm.name}** ({arm.n_joints} joints): "
-            + ", ".join(f"<span style='color:{color}'>**{r.label}**</span>"
-                        for r, (color, _) in zip(runs, run_styles(runs), strict=True)))
+        gui.add_markdown(self._header_text(runs))
         with gui.add_folder("Playback"):
             self._play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self._time_md = gui.add_markdown(self._time_text(self._t))

@@ -15,7 +15,9 @@ import numpy as np
 import pinocchio as pin
 from viser.extras import ViserUrdf
 
+from cdm_arm.names import html_escape, md_escape
 from viewer.data import Run
+from viewer.plots import run_styles
 
 __all__ = ["SceneMixin", "usage_of", "usage_color", "inflated"]
 
@@ -214,11 +216,21 @@ class SceneMixin:
             sphere.position = tuple(float(x) for x in data.oMi[j + 1].translation)
             sphere.color = usage_color(float(usage[j]))
 
+    def _header_text(self, runs: list[Run]) -> str:
+        """The arm and the runs, in their colours; a run whose command did not finish
+        (``partial.json``, or a manifest not ``complete``) is marked partial."""
+        text = f"**{md_escape(self.arm.name)}** ({self.arm.n_joints} joints): " + ", ".join(
+            f"<span style='color:{html_escape(color)}'>**{md_escape(r.label)}**</span>"
+            + (" (**partial**: its command did not finish)" if r.partial else "")
+            for r, (color, _) in zip(runs, run_styles(runs), strict=True))
+        return text
+
     @staticmethod
     def _usage_text(run: Run, k: int, usage: np.ndarray) -> str:
         lines = ["| joint | e [rad] | usage |", "|---|---|---|"]
         for j, name in enumerate(run.joint_names):
             u = usage[j]
             pct = "unconstrained" if not math.isfinite(u) else f"{100 * u:.1f} %"
-            lines.append(f"| {name} | {run.e[k, j]:.3g} | {pct} |")
-        return f"run **{run.label}**, sample t = {run.t[k]:.3f} s\n\n" + "\n".join(lines)
+            lines.append(f"| {md_escape(name)} | {run.e[k, j]:.3g} | {pct} |")
+        return (f"run **{md_escape(run.label)}**, sample t = {run.t[k]:.3f} s\n\n"
+                + "\n".join(lines))

@@ -55,12 +55,12 @@ from .schema import (
     _ENV,
     _FAULTS,
     _INTEGRATOR,
-    _LABEL,
     _REPORT,
     _TDE,
     _TOP,
     _TRAJ,
     _check_gain_types,
+    _check_names,
     _check_table,
     _check_tde,
     _kind,
@@ -378,6 +378,7 @@ class Scenario(ScenarioBuilders):
 
 def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
     _check_table(data, _TOP, "", source)
+    _check_names(data, source)
     _check_table(data["trajectory"], _TRAJ, "trajectory.", source)
     _units(data["trajectory"], "trajectory.", source)
     if "envelope" in data:
@@ -391,10 +392,6 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         if not isinstance(gains, dict):
             raise ScenarioError("expected a table of gains", source=source,
                                 key=f"controllers.{name}", value=gains)
-        if not _LABEL.match(name):
-            raise ScenarioError(f"label {name!r} is not a plain name (letters, digits, ._+-, "
-                                "no '/' or leading '.'): compare names a folder after it",
-                                source=source, key=f"controllers.{name}", value=name)
         kind = gains.get("type", name)
         if isinstance(kind, str) and is_path_spec(kind):
             # A controller defined in a file: the path is relative to the scenario file.

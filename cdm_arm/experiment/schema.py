@@ -6,12 +6,13 @@ bad value (:func:`_check_table`, units, kinds, gain types, the ``[tde]`` table, 
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from ..control import CONTROLLERS
 from ..errors import ScenarioError
+from ..names import TEXT_MAX, BadName, check_text, plain_name, shorten
 
 NUMBER = "number"
 
@@ -156,8 +157,24 @@ def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: ob
                                 source=source, key=f"controllers.{name}.{key}", value=value)
 
 
-#: A controller label: it names a folder of a compare.
-_LABEL = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+def _check_names(data: dict[str, Any], source: Path | None) -> None:
+    """The scenario's name and description are text (:func:`cdm_arm.names.check_text`);
+    its controller labels are plain names (they name the folders of a compare)."""
+    for key, kw in (("name", {}), ("description", {"limit": TEXT_MAX, "multiline": True,
+                                                    "empty": True})):
+        if key in data:
+            try:
+                check_text(data[key], key, **kw)
+            except BadName as exc:
+                raise ScenarioError(str(exc), source=source, key=key,
+                                    value=shorten(data[key])) from None
+    for name in data.get("controllers", {}) if isinstance(data.get("controllers"), dict) else ():
+        try:
+            plain_name(name, "label")
+        except BadName as exc:
+            raise ScenarioError(f"{exc}: compare names a folder after it", source=source,
+                                key=f"controllers.{name}", value=shorten(name)
+                                ) from None
 
 
 def _check_tde(table: Mapping[str, Any], duration: float, dt: float, source: object) -> None:

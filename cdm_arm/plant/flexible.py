@@ -13,11 +13,11 @@ terms analytically, the link terms from Pinocchio (∂q̈/∂q, ∂q̈/∂q̇ an
 ``computeABADerivatives``). A Rosenbrock method keeps its order only with the exact Jacobian
 (SPEC section 8); a W-method keeps it with an approximate one.
 
-Methods (:data:`~.tableaus.TABLEAUS`, measured in ``benchmarks/integrator_accuracy.py``): the W-methods
-ROS34PW2 (Rang & Angermann: 4 stages, order 3, L-stable, stiffly accurate; the default) and
-ROS3Pw, RODAS4 (Hairer & Wanner, 6 stages, order 4, L-stable), RODAS3 (4 stages, 3 evaluations,
-order 3) and Shampine's ROS4. Each has an embedded solution of lower order, whose difference is
-the local error estimate.
+Methods (:data:`~.tableaus.TABLEAUS`, measured in ``benchmarks/integrator_accuracy.py``): the
+W-methods ROS34PW2 (Rang & Angermann: 4 stages, order 3, L-stable, stiffly accurate; the default)
+and ROS3Pw, RODAS4 (Hairer & Wanner, 6 stages, order 4, L-stable), RODAS3 (4 stages, 3 evaluations,
+order 3) and Shampine's ROS4. Each has an embedded solution of lower order, whose difference is the
+local error estimate.
 
 Jacobian reuse (W-methods, ``jacobian_reuse`` = N, default 50): the link derivatives ∂q̈/∂q,
 ∂q̈/∂q̇ (the Coriolis and gravity terms: not stiff) serve up to N steps; every step still
@@ -28,16 +28,15 @@ estimate (the benchmark's second table), so it is not reused.
 
 Two modes. Fixed steps (``substeps=k``): k equal steps per control period. Error-controlled
 (``substeps=None``): inside each period (inputs held) sub-steps are accepted or rejected on the
-embedded error estimate against ``rtol``/``atol`` (:class:`~.step_control.StepControl`), with the usual
-step-size rule; the first sub-step of a period is the size the last period's first sub-step
-proposed (the inputs change at a period's start, so that sub-step is the hard one), the whole
-period at the start. What is kept between periods (``step_control._StepMemory``) serves only a step
-that starts where the last one ended; a step from any other state is a function of
-(state, inputs, dt) alone. On the paper's arm with its Coulomb friction and the paper's
-disturbance switched on at t = 0 (the arm at rest, on the steep F_c tanh(q̇/v_s)), one RODAS4
-step per period is 1.25e-5 rad off a DOP853 reference within 1.3 s, almost all of it made in
-the first period; the error control takes several sub-steps there and one in nearly every
-later period.
+embedded error estimate against ``rtol``/``atol`` (:class:`~.step_control.StepControl`), with the
+usual step-size rule; the first sub-step of a period is the size the last period's first sub-step
+proposed (the inputs change at a period's start, so that sub-step is the hard one), the whole period
+at the start. What is kept between periods (``step_control._StepMemory``) serves only a step that
+starts where the last one ended; a step from any other state is a function of (state, inputs, dt)
+alone. On the paper's arm with its Coulomb friction and the paper's disturbance switched on at t = 0
+(the arm at rest, on the steep F_c tanh(q̇/v_s)), one RODAS4 step per period is 1.25e-5 rad off a
+DOP853 reference within 1.3 s, almost all of it made in the first period; the error control takes
+several sub-steps there and one in nearly every later period.
 """
 
 from __future__ import annotations
@@ -52,7 +51,7 @@ from scipy.linalg import lu_factor, lu_solve
 from ..errors import DIVERGENCE_LIMIT, ModelError, SimulationDiverged, StepSizeTooSmall
 from ..model.arm import Arm
 from .step_control import Rollout, StepControl, StepInfo, _StepMemory
-from .tableaus import TABLEAUS, RosenbrockTableau
+from .tableaus import TABLEAUS
 
 __all__ = ["FlexiblePlant", "PlantState", "DIVERGENCE_LIMIT", "DEFAULT_METHOD",
            "DEFAULT_SUBSTEPS", "DEFAULT_JACOBIAN_REUSE"]

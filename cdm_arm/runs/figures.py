@@ -7,7 +7,9 @@ Colours come from :mod:`cdm_arm.runs.palette`: one per controller, the same in t
 
 Compare figures follow the paper's layout, per joint j (1-based), controllers overlaid:
 ``fig{3j-2}_tracking_<joint>.png``, ``fig{3j-1}_error_<joint>.png`` (with the envelope band),
-``fig{3j}_torque_<joint>.png``; plus ``error_envelope.png`` (every joint, a grid that grows with
+``fig{3j}_torque_<joint>.png`` (``<joint>``: the joint name's slug,
+:func:`cdm_arm.names.unique_slugs`: a name is never a path); plus ``error_envelope.png``
+(every joint, a grid that grows with
 the number of joints). Sweep plots: ``kept_vs_<dimension>.png`` for each dimension the sweep
 actually varied, and ``kept_by_dimension.png`` with all of them.
 """
@@ -22,11 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from ..names import mpl_escape, unique_slugs
 from ..simulation.result import SimulationResult
 from .palette import style_of
 
 __all__ = ["Plot", "plot_run", "plot_compare", "plot_error_envelope", "plot_sweep",
-           "varied_dimensions", "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES"]
+           "varied_dimensions", "joint_grid", "new_figure", "save_figure", "SWEEP_PLOT_NAMES",
+           "compare_figure_names", "sweep_plot_names"]
 
 
 @dataclass(frozen=True)
@@ -53,22 +57,27 @@ def new_figure(width: float, height: float) -> Any:
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
-    """Write ``fig`` to ``path`` (atomically, :func:`cdm_arm.outdir.atomic_open`); returns
+    """Write ``fig`` to ``path`` (atomically, :func:`cdm_arm.atomic.atomic_open`); returns
     ``path``."""
-    from ..outdir import atomic_open
+    from ..atomic import atomic_open
 
     with atomic_open(path) as fh:
         fig.savefig(fh, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
     return path
 
 
-def _emit(fig: Any, name: str, out: Path | None, dpi: int = 110) -> Plot:
-    return Plot(name, fig, save_figure(fig, out / name, dpi) if out is not None else None)
+def _emit(fig: Any, name: str, out: Any, dpi: int = 110) -> Plot:
+    if out is None:
+        return Plot(name, fig, None)
+    path = out.claim(name) if hasattr(out, "claim") else out / name
+    return Plot(name, fig, save_figure(fig, path, dpi))
 
 
-def _out(out_dir: str | Path | None) -> Path | None:
-    if out_dir is None:
-        return None
+def _out(out_dir: Any) -> Any:
+    """``None``, a held :class:`cdm_arm.outdir.OutDir` (each figure is listed in its
+    manifest before it is written), or a folder path (created if missing)."""
+    if out_dir is None or hasattr(out_dir, "claim"):
+        return out_dir
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return out
@@ -82,7 +91,17 @@ def joint_grid(n: int, max_cols: int = 2) -> tuple[int, int]:
 
 def _line_kw(label: str, lw: float = 1.0) -> dict[str, Any]:
     st = style_of(label)
-    return {"color": st.color, "lw": lw, "ls": "--" if st.dashed else "-", "label": label}
+    return {"color": st.color, "lw": lw, "ls": "--" if st.dashed else "-",
+            "label": mpl_escape(label)}
+
+
+def compare_figure_names(joint_names: Sequence[str]) -> list[str]:
+    """The PNG names :func:`plot_compare` writes for joints ``joint_names``, in order (each
+    joint's three figures, then ``error_envelope.png``)."""
+    slugs = unique_slugs(joint_names)
+    return [f"fig{3 * j + k + 1}_{kind}_{slugs[joint]}.png"
+            for j, joint in enumerate(joint_names)
+            for k, kind in enumerate(("tracking", "error", "torque"))] + ["error_envelope.png"]
 
 
 def _band(ax, r: SimulationResult, j: int) -> None:
@@ -117,7 +136,7 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
             if j >= n:
                 ax.set_visible(False)
                 continue
-            name = r.joint_names[j]
+            name = mpl_escape(r.joint_names[j])
             if kind == "tracking":
                 ax.plot(r.t, np.degrees(r.q_ref[:, j]), "k--", lw=1, label="q_d")
                 ax.plot(r.t, np.degrees(r.q[:, j]), **_line_kw(r.controller, 1.2) | {
@@ -139,7 +158,7 @@ def plot_run(r: SimulationResult, out_dir: str | Path | None = None) -> list[Plo
                 ax.xaxis.set_tick_params(labelbottom=True)
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside upper right", ncols=len(labels), fontsize=8)
-        fig.suptitle(f"{r.controller}: {kind}")
+        fig.suptitle(mpl_escape(f"{r.controller}: {kind}"))
         plots.append(_emit(fig, f"{kind}.png", out))
     return plots
 
@@ -151,6 +170,7 @@ def plot_compare(results: Mapping[str, SimulationResult],
     first = next(iter(results.values()))
     names = first.joint_names
     runs = list(results.values())
+    files = compare_figure_names(names)
     plots = []
     for j, joint in enumerate(names):
         for offset, kind in enumerate(("tracking", "error", "torque")):
@@ -178,8 +198,8 @@ def plot_compare(results: Mapping[str, SimulationResult],
             ax.grid(alpha=0.3)
             ax.legend(loc="upper right", fontsize=8)
             number = 3 * j + offset + 1
-            ax.set_title(f"Fig. {number}: {kind}, joint '{joint}'")
-            plots.append(_emit(fig, f"fig{number}_{kind}_{joint}.png", out))
+            ax.set_title(mpl_escape(f"Fig. {number}: {kind}, joint '{joint}'"))
+            plots.append(_emit(fig, files[number - 1], out))
     plots.append(plot_error_envelope(results, out))
     return plots
 
@@ -203,7 +223,7 @@ def plot_error_envelope(results: Mapping[str, SimulationResult],
             full.set_visible(False)
             zoom.set_visible(False)
             continue
-        joint = names[j]
+        joint = mpl_escape(names[j])
         for ax, is_zoom in ((full, False), (zoom, True)):
             _band(ax, first, j)
             for ctrl, r in results.items():
@@ -242,6 +262,12 @@ DIMENSIONS: dict[str, tuple[str, bool]] = {
 
 #: The files :func:`plot_sweep` may write (gain dimensions aside).
 SWEEP_PLOT_NAMES = (*(f"kept_vs_{k}.png" for k in DIMENSIONS), "kept_by_dimension.png")
+
+
+def sweep_plot_names(gains: Sequence[str] = ()) -> tuple[str, ...]:
+    """Every file :func:`plot_sweep` may write for a sweep that samples ``gains`` (names of
+    gains dataclass fields: identifiers)."""
+    return (*SWEEP_PLOT_NAMES, *(f"kept_vs_gains_{g}.png" for g in gains))
 
 
 def _variation_value(r: Mapping[str, Any], key: str, base: Mapping[str, float]) -> float:
@@ -343,7 +369,8 @@ def plot_sweep(rows: Mapping[str, list[dict[str, Any]]], out_dir: str | Path | N
         ax = fig.subplots()
         _sweep_axes(ax, rows, key, base)
         ax.legend(fontsize=8)
-        ax.set_title(f"{title}: envelope kept vs {key.replace('_', ' ')}", fontsize=10)
+        ax.set_title(mpl_escape(f"{title}: envelope kept vs {key.replace('_', ' ')}"),
+                     fontsize=10)
         plots.append(_emit(fig, f"kept_vs_{key.replace('.', '_')}.png", out, dpi=120))
     if dims:
         cols = min(len(dims), 3)
@@ -356,7 +383,7 @@ def plot_sweep(rows: Mapping[str, list[dict[str, Any]]], out_dir: str | Path | N
             ax.set_visible(False)
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncols=max(len(labels), 1))
-        fig.suptitle(f"{title}: envelope kept, per varied dimension" if title else
+        fig.suptitle(mpl_escape(f"{title}: envelope kept, per varied dimension") if title else
                      "envelope kept, per varied dimension")
         plots.append(_emit(fig, "kept_by_dimension.png", out, dpi=110))
     return plots

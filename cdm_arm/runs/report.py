@@ -6,14 +6,18 @@ of :mod:`.figures`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..outdir import atomic_write
+from ..atomic import atomic_write
+from ..names import md_escape
 from ..simulation.result import POST_MOVE_MARGIN, SimulationResult
+from .figures import compare_figure_names
 
 __all__ = ["write_report", "paper_claims", "Claim", "metrics_table", "fairness_table"]
 
@@ -47,7 +51,8 @@ def fairness_table(results: Mapping[str, SimulationResult], threshold: float) ->
         pr, pm = m["post_move_rms_error"], m["post_move_max_abs_error"]
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
-                ctrl, joint, _fmt(m["rms_error"][j]), "–" if pr is None else _fmt(pr[j]),
+                md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]),
+                "–" if pr is None else _fmt(pr[j]),
                 "–" if pm is None else _fmt(pm[j]),
                 *(_fmt(times[j]) for times in m["convergence_times"]),
                 _fmt(m["torque_variation"][j])]) + " |")
@@ -74,7 +79,8 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
             kept = f"diverged at t = {r.t[-1]:.3f} s"
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
-                ctrl, joint, _fmt(m["rms_error"][j]), _fmt(m["max_abs_error"][j]),
+                md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]),
+                _fmt(m["max_abs_error"][j]),
                 _fmt(m["final_abs_error"][j]), _fmt(m["convergence_time"][j]),
                 _fmt(m["rms_torque"][j]), _fmt(m["peak_torque"][j]),
                 _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]), kept,
@@ -191,7 +197,7 @@ def gains_section(results: Mapping[str, SimulationResult]) -> list[str]:
 
         cells = [f"{k} = {fmt(v)}" + (" *auto*" if k in auto else "")
                  for k, v in gains.items() if v is not None]
-        lines.append(f"| {name} | {', '.join(cells)} |")
+        lines.append(f"| {md_escape(name)} | {', '.join(cells)} |")
     return [*lines, ""]
 
 
@@ -203,29 +209,35 @@ def estimator_line(results: Mapping[str, SimulationResult]) -> str:
     gains = {c: r.meta.get("gains") or {} for c, r in results.items()}
     unequal = unequal_estimators(gains)
     if unequal is not None:
-        return f"**{unequal}**"
+        return f"**{md_escape(unequal)}**"
     ests = [e for e in (estimator(g) for g in gains.values()) if e is not None]
     if not ests:
         return "No controller uses a time-delay estimator."
     return ("Estimator: every TDE-based controller uses the same TDE "
-            f"({describe_estimator(ests[0])}).")
+            f"({md_escape(describe_estimator(ests[0]))}).")
 
 
-def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, title: str,
+def write_report(results: Mapping[str, SimulationResult], out_dir: Any, title: str,
                  threshold: float, t1: float | None = None, command: str | None = None,
-                 claims: bool = False) -> Path:
+                 claims: bool = False, figures: Sequence[str] | None = None) -> Path:
     """report.md: the metrics table, the figures and, when ``claims`` (the scenario's
     ``[report] paper_claims = true``: the paper's case), the check of the paper's claims
-    (which needs the proposed controller, the NFTSM baseline and ``t1``)."""
-    out = Path(out_dir)
-    lines = [f"# {title}", ""]
+    (which needs the proposed controller, the NFTSM baseline and ``t1``).
+
+    Every name from the input (the title, controller labels, joint names) is escaped
+    (:func:`cdm_arm.names.md_escape`): no markup of a file reaches the report. ``figures``:
+    the per-joint figures to link (default: those :func:`compare_figure_names` names that
+    exist in ``out_dir``). ``out_dir``: a folder, or a held :class:`cdm_arm.outdir.OutDir`
+    (the report is listed in its manifest)."""
+    out = _folder(out_dir)
+    lines = [f"# {md_escape(title)}", ""]
     if command:
-        lines += ["Made by:", "", "```", command, "```", ""]
+        lines += ["Made by:", "", _fence(command), ""]
     lines += ["## Metrics", "", estimator_line(results), "", metrics_table(results, threshold),
               "", "## After the move, and convergence at several thresholds", "",
               fairness_table(results, threshold), ""]
-    wall = ", ".join(f"{c}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x real "
-                     "time)" for c, r in results.items() if r.wall_time_s > 0)
+    wall = ", ".join(f"{md_escape(c)}: {r.wall_time_s:.2f} s wall ({r.t[-1] / r.wall_time_s:.2f}x "
+                     "real time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:
         lines += [f"Wall time: {wall}.", ""]
     lines += gains_section(results)
@@ -234,16 +246,38 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: str | Path, t
         if t1 is not None and {"astmftsm", "nftsm"} <= set(results):
             lines += ["| claim | holds | evidence |", "|---|---|---|"]
             for c in paper_claims(results, threshold, t1):
-                lines.append(f"| {c.text} | {'yes' if c.holds else '**no**'} | {c.evidence} |")
+                lines.append(f"| {md_escape(c.text)} | {'yes' if c.holds else '**no**'} | "
+                             f"{md_escape(c.evidence)} |")
         else:
             lines.append("Not checked: the claims compare `astmftsm` with `nftsm`, and this "
-                         f"comparison has {sorted(results)}.")
+                         f"comparison has {md_escape(sorted(results))}.")
         lines.append("")
     lines += ["## Figures", "", "![error and envelope](error_envelope.png)", ""]
-    for p in sorted(out.glob("fig*.png"), key=lambda p: int(p.name[3:].split("_")[0])):
-        lines.append(f"- [{p.name}]({p.name})")
-    path = out / "report.md"
-    atomic_write(path, "\n".join(lines) + "\n")
-    return path
+    if figures is None:
+        first = next(iter(results.values()))
+        figures = [f for f in compare_figure_names(first.joint_names)[:-1]
+                   if (out / f).is_file()]
+    for name in figures:
+        lines.append(f"- [{md_escape(name)}]({name})")
+    return _write_text(out_dir, "report.md", "\n".join(lines) + "\n")
+
+
+def _fence(text: str) -> str:
+    """``text`` in a fenced code block whose fence is longer than any backtick run in it
+    (a command line quoting a hostile file name cannot close the block)."""
+    longest = max((len(m) for m in re.findall("`+", text)), default=0)
+    fence = "`" * max(3, longest + 1)
+    return f"{fence}\n{' '.join(text.splitlines())}\n{fence}"
+
+
+def _folder(out_dir: Any) -> Path:
+    return Path(out_dir.path if hasattr(out_dir, "claim") else out_dir)
+
+
+def _write_text(out_dir: Any, name: str, text: str) -> Path:
+    """Write ``name`` in ``out_dir`` (a folder, or an OutDir that lists it in its manifest)."""
+    if hasattr(out_dir, "claim"):
+        return out_dir.write(name, text)
+    return atomic_write(Path(out_dir) / name, text)
 
 

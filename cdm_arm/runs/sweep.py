@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
@@ -17,10 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from ..atomic import dumps
 from ..control import CONTROLLERS, make_controller
 from ..errors import ScenarioError, read_toml
 from ..experiment.scenario import Scenario, load_scenario
-from ..outdir import OutDir, dumps
+from ..names import TEXT_MAX, BadName, check_text, plain_name, shorten, slug
+from ..outdir import OutDir
 from .batch import simulate_batch, stop_pool, worker_pool
 from .sweep_report import summarise, write_sweep_report
 from .variation import Variation
@@ -165,7 +166,6 @@ _SWEEP_KEYS = ("name", "description", "scenario", "controllers", "runs", "seed",
                "sample", "gains", "tde")
 
 
-_FOLDER_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
 def _is_number(x: object) -> bool:
@@ -230,15 +230,16 @@ def _check_distribution(spec: Any, key: str, source: Path,
 
 
 def _sweep_name(data: Mapping[str, Any], path: Path) -> str:
+    """The sweep's name (:func:`cdm_arm.names.plain_name`: it names the default output
+    folder); without one, the slug of the file's stem."""
     if "name" not in data:
-        stem = re.sub(r"[^A-Za-z0-9._+-]", "_", path.stem).lstrip("._") or "sweep"
-        return stem
+        return slug(path.stem) if path.stem else "sweep"
     name = data["name"]
-    if not (isinstance(name, str) and _FOLDER_NAME.match(name) and name not in (".", "..")):
-        raise ScenarioError(f"must be a plain folder name (letters, digits, ._+- and no '/' "
-                            f"or leading '.'): it names the output folder, got {name!r}",
-                            source=path, key="name", value=name)
-    return name
+    try:
+        return plain_name(name, "sweep name")
+    except BadName as exc:
+        raise ScenarioError(f"{exc}: it names the output folder", source=path, key="name",
+                            value=shorten(name)) from None
 
 
 def _int_key(data: Mapping[str, Any], key: str, path: Path, default: int | None, low: int,
@@ -282,9 +283,13 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ScenarioError(f"unknown key; allowed: {list(_SWEEP_KEYS)}", source=path,
                             key=unknown[0], value=unknown[0])
     name = _sweep_name(data, path)
-    if "description" in data and not isinstance(data["description"], str):
-        raise ScenarioError("expected a string", source=path, key="description",
-                            value=data["description"])
+    if "description" in data:
+        try:
+            check_text(data["description"], "description", TEXT_MAX, multiline=True,
+                       empty=True)
+        except BadName as exc:
+            raise ScenarioError(str(exc), source=path, key="description",
+                                value=shorten(data["description"])) from None
     if "scenario" not in data:
         raise ScenarioError("missing required field (the scenario file, relative to this "
                             "one)", source=path, key="scenario")
@@ -373,6 +378,15 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
                                     key=f"{key}.{gain}", value=v) from None
 
 
+def sweep_files(sweep: Sweep) -> tuple[str, ...]:
+    """Every file a sweep writes in its output folder (checked before any work)."""
+    from .figures import sweep_plot_names
+
+    gains = sorted({g for table in sweep.gains.values() for g in table})
+    return ("runs.jsonl", "summary.json", "report.md", "partial.json",
+            *sweep_plot_names(gains))
+
+
 def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
               executor: Any = "process", runs: int | None = None,
               progress: bool | None = True, workers: int | None = None,
@@ -396,10 +410,10 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
                                 key="runs", value=runs)
         sweep = dataclasses.replace(sweep, runs=runs)
     own_dir = not isinstance(out_dir, OutDir)
-    out = OutDir(out_dir, fresh=True, force=force) if own_dir else out_dir
-    from .figures import SWEEP_PLOT_NAMES
-
-    out.check_names(("runs.jsonl", "summary.json", "report.md", *SWEEP_PLOT_NAMES))
+    files = sweep_files(sweep)
+    out = OutDir(out_dir, kind="sweep", fresh=True, force=force, names=files
+                 ) if own_dir else out_dir
+    out.expect(files)
     own = None
     try:
         out.mark_partial("running (or killed)", finished=[])
@@ -443,7 +457,7 @@ def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
                                         for rows in all_rows.values() for r in rows))
         summary = summarise(sweep, all_rows, timing)
         out.write_json("summary.json", summary)
-        write_sweep_report(sweep, all_rows, summary, out.path)
+        write_sweep_report(sweep, all_rows, summary, out)
         out.mark_complete()
         return summary
     finally:
@@ -491,7 +505,8 @@ def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = No
             raise ScenarioError(f"cannot reach the dask scheduler: {exc}", key="scheduler",
                                 value=scheduler) from None
     try:
-        with OutDir(out_path, fresh=True, force=force) as folder:
+        with OutDir(out_path, kind="sweep", fresh=True, force=force, names=sweep_files(sweep),
+                    command=f"cdm-arm sweep {sweep_file}") as folder:
             if client is not None:
                 summary = run_sweep(sweep, folder, executor=client)
             else:

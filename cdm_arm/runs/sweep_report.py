@@ -12,8 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..atomic import atomic_write
 from ..control.tde import describe_estimator, estimator
-from ..outdir import atomic_write
+from ..names import md_escape
+from ..outdir import OutDir
 
 if TYPE_CHECKING:
     from .sweep import Sweep
@@ -124,12 +126,14 @@ def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: s
 
 
 def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
-                       summary: Mapping[str, Any], out_dir: str | Path) -> Path:
+                       summary: Mapping[str, Any], out_dir: str | Path | OutDir) -> Path:
     """``report.md`` plus the plots of :func:`cdm_arm.runs.report.plot_sweep` (envelope kept
-    against each dimension the sweep varied)."""
+    against each dimension the sweep varied); names from the input escaped
+    (:func:`cdm_arm.names.md_escape`). ``out_dir``: a folder or a held :class:`OutDir`
+    (each file listed in its manifest)."""
     from .figures import plot_sweep
 
-    out = Path(out_dir)
+    out = out_dir if isinstance(out_dir, OutDir) else Path(out_dir)
     dist = sweep.scenario.data.get("disturbance", {})
     base = {k: float(np.max(dist.get(f, 0.0))) for k, f in (
         ("disturbance_amplitude", "amplitude"), ("disturbance_omega", "omega"))}
@@ -138,8 +142,8 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     def f(x: Any) -> str:
         return "–" if x is None else f"{x:.3g}"
 
-    lines = [f"# Robustness sweep: {sweep.name}", "",
-             f"Scenario `{sweep.scenario.name}` ({sweep.scenario.duration:g} s at "
+    lines = [f"# Robustness sweep: {md_escape(sweep.name)}", "",
+             f"Scenario *{md_escape(sweep.scenario.name)}* ({sweep.scenario.duration:g} s at "
              f"{1 / sweep.scenario.control_period:g} Hz), {sweep.runs} runs per controller, "
              f"seed {sweep.seed}. The same variations (common random numbers) for every "
              "controller; sampled: " + ", ".join(f"`{k}` = {v}" for k, v in sweep.sample.items())
@@ -150,7 +154,7 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
              "|---|---|---|---|---|---|---|---|---|---|"]
     for ctrl, c in summary["controllers"].items():
         lines.append(
-            f"| {ctrl} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
+            f"| {md_escape(ctrl)} | {c['runs']} | {100 * c['envelope_kept_fraction']:.1f} % | "
             f"{c['diverged']} | {f(c['rms_error_max_joint']['mean'])} / "
             f"{f(c['rms_error_max_joint']['p95'])} | {f(c['max_abs_error_max_joint']['p95'])} | "
             f"{f(c['rms_torque_max_joint']['mean'])} | {f(c['peak_torque_max_joint']['p95'])} | "
@@ -179,6 +183,7 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                                                 if p not in overview) + "." if plots else
               "No dimension was varied."]
     lines += ["", "Per-run metrics: `runs.jsonl`; this summary: `summary.json`."]
-    path = out / "report.md"
-    atomic_write(path, "\n".join(lines) + "\n")
-    return path
+    text = "\n".join(lines) + "\n"
+    if isinstance(out, OutDir):
+        return out.write("report.md", text)
+    return atomic_write(out / "report.md", text)

@@ -17,18 +17,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numba as nb
-import numpy as np
 
-from cdm_arm.control import CompiledController, Gains
+from cdm_arm.control import Gains
 from cdm_arm.control.base import per_joint
-from cdm_arm.control.tde import (
-    tde_applied,
-    tde_estimate,
-    tde_param_size,
-    tde_params,
-    tde_record,
-    tde_state,
-)
+from cdm_arm.control.layout import Layout, N, joints
+from cdm_arm.control.tde import TDE_P0, tde_estimate, tde_param_size, tde_record
+from cdm_arm.control.tde_law import TdeController
 
 
 @dataclass(frozen=True)
@@ -42,43 +36,39 @@ class PdTdeGains(Gains):
     _nonnegative = ("Kp", "Kd")
 
 
+PARAMS = Layout(Kp=N, Kd=N)  # P after the TDE block (which ends with M̄); no state of our own
+KP, KD = PARAMS.slots
+
+
 @nb.njit(cache=True)
 def pd_tde_law(t, dt, q, dq, ref, env, P, X, tau, diag):
-    """P = [TDE block, K_P (n), K_D (n)]; X = the TDE state (f̂ at X[n:2n] once estimated)."""
     n = q.shape[0]
-    tde_estimate(t, dt, q, P, X)
-    tp = tde_param_size(n)
+    tde_estimate(t, dt, q, P, X)  # f̂ into X[n:2n]
+    pb = tde_param_size(n)
+    Kp, Kd, M_bar = joints(P, KP, n, pb), joints(P, KD, n, pb), P[TDE_P0:TDE_P0 + n]
     for j in range(n):
         e, de = q[j] - ref[0, j], dq[j] - ref[1, j]
-        Kp, Kd, M_bar = P[tp + j], P[tp + n + j], P[tp - n + j]  # M̄ ends the TDE block
-        tau[j] = M_bar * (ref[2, j] - Kd * de - Kp * e) + X[n + j]
-        diag[0, j] = de + Kd * e  # recorded as S
+        tau[j] = M_bar[j] * (ref[2, j] - Kd[j] * de - Kp[j] * e) + X[n + j]
+        diag[0, j] = de + Kd[j] * e  # recorded as S
         diag[1, j] = 0.0  # no adaptive gain
-    tde_record(P, X, tau)  # the TDE remembers this sample's torque...
+    tde_record(P, X, tau)  # the TDE remembers this torque (corrected to what the plant got)
 
 
-@nb.njit(cache=True)
-def pd_tde_applied(P, X, tau):
-    tde_applied(P, X, tau)  # ...corrected to what the plant received (saturation, drops)
-
-
-class PdTde(CompiledController):
+class PdTde(TdeController):
     """PD + TDE (see the module docstring)."""
 
     name = "pd_tde"
     gains_class = PdTdeGains
     law = pd_tde_law
-    applied_law = pd_tde_applied
+    param_layout, state_layout = PARAMS, Layout()
 
     def __init__(self, n: int, dt: float, gains: PdTdeGains | None = None) -> None:
-        super().__init__(n, dt)
-        self.gains = g = gains or PdTdeGains()
-        self.M_bar = per_joint(g.M_bar, n, "M_bar")
-        self.Kp, self.Kd = per_joint(g.Kp, n, "Kp"), per_joint(g.Kd, n, "Kd")
+        super().__init__(n, dt, gains)  # self.gains, self.M_bar
+        self.Kp, self.Kd = per_joint(self.gains.Kp, n, "Kp"), per_joint(self.gains.Kd, n, "Kd")
         self._setup()
 
-    def params(self) -> np.ndarray:
-        return np.concatenate([tde_params(self.M_bar, self.dt), self.Kp, self.Kd])
+    def law_params(self) -> dict[str, Any]:
+        return {"Kp": self.Kp, "Kd": self.Kd}
 
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        return tde_state(self.n, 1, q0, tau0)
+    def law_state(self, q0, tau0) -> dict[str, Any]:
+        return {}

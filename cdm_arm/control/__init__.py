@@ -2,9 +2,12 @@
 and TDC, sharing one TDE.
 
 Each controller is one module: a gains dataclass (:class:`~cdm_arm.control.base.Gains`), its
-law written once as a compiled function, and a :class:`~cdm_arm.control.law.CompiledController`
-subclass that packs the gains (see :mod:`cdm_arm.control.law` for the interface and a minimal
-example). Both engines run the same law; the fused engine knows no controller by name.
+law written once as a compiled function, the layout of its parameter and state vectors
+declared once (:class:`~cdm_arm.control.layout.Layout`), and a
+:class:`~cdm_arm.control.tde_law.TdeController` subclass (the TDE blocks written once; a
+:class:`~cdm_arm.control.law.CompiledController`) that packs the gains (see
+:mod:`cdm_arm.control.law` for the interface and a minimal example). Both engines run the same
+law; the fused engine knows no controller by name.
 
 Adding one to the package: write ``cdm_arm/control/<name>.py`` and add it to
 :data:`CONTROLLERS`. A controller outside the package needs no registration: a scenario's

@@ -30,16 +30,9 @@ import numpy as np
 
 from ..signals.envelope import barrier_terms
 from .base import Gains, per_joint
-from .law import CompiledController
-from .tde import (
-    tde_applied,
-    tde_estimate,
-    tde_param_size,
-    tde_params,
-    tde_record,
-    tde_state,
-    tde_state_size,
-)
+from .layout import Layout, N, at, joints
+from .tde import tde_estimate, tde_param_size, tde_record, tde_state_size
+from .tde_law import TdeController, TwistingState
 
 __all__ = ["AstMftsmGains", "AstMftsm", "xi1", "xi2", "xi_terms", "astmftsm_law",
            "BARRIER_CLAMP", "sign"]
@@ -136,25 +129,27 @@ def xi2(S: np.ndarray, k3: np.ndarray, decoupled: bool = False) -> np.ndarray:
     return _xi(np.asarray(S, dtype=float), np.asarray(k3, dtype=float), decoupled)[1]
 
 
-# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ (n each), then k̄1, ε, η_q, μ, decoupled,
-# barrier.
-# State after the TDE block: z (n), k1 (n).
+#: Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ per joint, then the scalars.
+PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=1, epsilon=1, eta_q=1, mu=1, decoupled=1,
+                barrier=1)
+K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, DECOUPLED, BARRIER = PARAMS.slots
+#: State after the TDE block: the super-twisting integral and the adaptive gain.
+STATE = Layout(z=N, k1=N)
+Z, K1 = STATE.slots
+
+
 @nb.njit(cache=True)
 def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     """One sample of AST-MFTSM (the module docstring's equations, in their order)."""
     n = q.shape[0]
-    tp = tde_param_size(n)
-    k3 = P[tp:tp + n]
-    varpi = P[tp + n:tp + 2 * n]
-    alpha = P[tp + 2 * n:tp + 3 * n]
-    k1_rate, eps, eta_q, mu = P[tp + 3 * n], P[tp + 3 * n + 1], P[tp + 3 * n + 2], \
-        P[tp + 3 * n + 3]
-    decoupled = P[tp + 3 * n + 4] != 0.0
-    barrier = P[tp + 3 * n + 5] != 0.0
-    ts = tde_state_size(n, int(P[0]))
+    pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
+    k3, varpi, alpha = joints(P, K3, n, pb), joints(P, VARPI, n, pb), joints(P, ALPHA, n, pb)
+    k1_rate, eps = P[at(K1_RATE, n, pb)], P[at(EPSILON, n, pb)]
+    eta_q, mu = P[at(ETA_Q, n, pb)], P[at(MU, n, pb)]
+    decoupled = P[at(DECOUPLED, n, pb)] != 0.0
+    barrier = P[at(BARRIER, n, pb)] != 0.0
     fhat = X[n:2 * n]
-    z = X[ts:ts + n]
-    k1 = X[ts + n:ts + 2 * n]
+    z, k1 = joints(X, Z, n, xb), joints(X, K1, n, xb)
     S = diag[0]
     for j in range(n):
         ew = dq[j] - ref[1, j]
@@ -186,52 +181,26 @@ def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     tde_record(P, X, tau)
 
 
-@nb.njit(cache=True)
-def astmftsm_applied(P, X, tau):
-    """The TDE keeps the torque the plant received, not the command."""
-    tde_applied(P, X, tau)
-
-
-class AstMftsm(CompiledController):
+class AstMftsm(TdeController, TwistingState):
     """AST-MFTSM (the paper's controller). See the module docstring for the law."""
 
     name: ClassVar[str] = "astmftsm"
     gains_class = AstMftsmGains
     uses_envelope: ClassVar[bool] = True
     law = astmftsm_law
-    applied_law = astmftsm_applied
+    param_layout, state_layout = PARAMS, STATE
 
     def __init__(self, n: int, dt: float, gains: AstMftsmGains | None = None) -> None:
-        super().__init__(n, dt)
-        self.gains = g = gains or AstMftsmGains()
-        self.M_bar = per_joint(g.M_bar, n, "M_bar")
-        self.k3 = per_joint(g.k3, n, "k3")
-        self.varpi = per_joint(g.varpi, n, "varpi")
-        self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
-                                    g.tde_delay_steps, g.tde_averaged)
-        self.delay_steps = int(g.tde_delay_steps)
+        super().__init__(n, dt, gains)
+        self.k3 = per_joint(self.gains.k3, n, "k3")
+        self.varpi = per_joint(self.gains.varpi, n, "varpi")
         self._setup()
 
-    def params(self) -> np.ndarray:
+    def law_params(self) -> dict[str, Any]:
         g = self.gains
-        return np.concatenate([
-            self.tde_block, self.k3, self.varpi, self.varpi / self.M_bar,
-            [float(g.k1_rate), float(g.epsilon), float(g.eta_q), float(g.mu),
-             float(bool(g.decoupled)), float(bool(g.barrier))]])
+        return {"k3": self.k3, "varpi": self.varpi, "alpha": self.varpi / self.M_bar,
+                "k1_rate": g.k1_rate, "epsilon": g.epsilon, "eta_q": g.eta_q, "mu": g.mu,
+                "decoupled": bool(g.decoupled), "barrier": bool(g.barrier)}
 
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        z = np.zeros(self.n)
-        k1 = np.full(self.n, float(self.gains.k1_init))
-        return np.concatenate([tde_state(self.n, self.delay_steps, q0, tau0), z, k1])
-
-    @property
-    def z(self) -> np.ndarray:
-        """The super-twisting integral z [N·m-like units of S-dot], ``(n,)``."""
-        ts = tde_state_size(self.n, self.delay_steps)
-        return self.X[ts:ts + self.n].copy()
-
-    @property
-    def k1(self) -> np.ndarray:
-        """The adaptive gain k1 (one per joint; equal when multivariable), ``(n,)``."""
-        ts = tde_state_size(self.n, self.delay_steps)
-        return self.X[ts + self.n:ts + 2 * self.n].copy()
+    def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
+        return {"z": 0.0, "k1": float(self.gains.k1_init)}

@@ -107,15 +107,9 @@ from ..errors import ScenarioError
 from ..signals.envelope import barrier_terms
 from .astmftsm import BARRIER_CLAMP, AstMftsmGains, sign, xi_terms
 from .base import per_joint
-from .law import CompiledController
-from .tde import (
-    tde_applied,
-    tde_estimate,
-    tde_param_size,
-    tde_params,
-    tde_state,
-    tde_state_size,
-)
+from .layout import Layout, N, at, joints
+from .tde import tde_applied, tde_estimate, tde_param_size, tde_state_size
+from .tde_law import TdeController, TwistingState
 
 __all__ = ["AstMftsmRobustGains", "AstMftsmRobust", "astmftsm_robust_law", "st_solve"]
 
@@ -204,31 +198,34 @@ def _explicit_realizable(u, k1, k3, decoupled, S_out):
         S_out[j] = (u[j] / m if m > 0.0 else 0.0) * r * r
 
 
-# Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ (n each), then k̄1, ε, η_q, μ, decoupled,
-# k1_max (inf: none), barrier, implicit, conditioned.
-# State after the TDE block: z (n), k1 (n), then for the conditioning: z_k (n), β1 (n),
-# k1 used (n), and the control period h (1).
+#: Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ per joint, then the scalars (k1_max inf:
+#: none).
+PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=1, epsilon=1, eta_q=1, mu=1, decoupled=1,
+                k1_max=1, barrier=1, implicit=1, conditioned=1)
+(K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, DECOUPLED, K1_MAX, BARRIER, IMPLICIT,
+ CONDITIONED) = PARAMS.slots
+#: State after the TDE block: z, k1, then for the conditioning z_k, β1, the k1 used, and the
+#: control period h (read by ``applied``).
+STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1)
+Z, K1, Z_K, BETA1, K1_USED, H = STATE.slots
+
+
 @nb.njit(cache=True)
 def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     """One sample of the robust AST-MFTSM (the module docstring's equations)."""
     n = q.shape[0]
-    tp = tde_param_size(n)
-    k3 = P[tp:tp + n]
-    varpi = P[tp + n:tp + 2 * n]
-    alpha = P[tp + 2 * n:tp + 3 * n]
-    o = tp + 3 * n
-    k1_rate, eps, eta_q, mu = P[o], P[o + 1], P[o + 2], P[o + 3]
-    decoupled = P[o + 4] != 0.0
-    k1_max = P[o + 5]
-    barrier = P[o + 6] != 0.0
-    implicit = P[o + 7] != 0.0
-    ts = tde_state_size(n, int(P[0]))
+    pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
+    k3, varpi, alpha = joints(P, K3, n, pb), joints(P, VARPI, n, pb), joints(P, ALPHA, n, pb)
+    k1_rate, eps = P[at(K1_RATE, n, pb)], P[at(EPSILON, n, pb)]
+    eta_q, mu = P[at(ETA_Q, n, pb)], P[at(MU, n, pb)]
+    decoupled = P[at(DECOUPLED, n, pb)] != 0.0
+    k1_max = P[at(K1_MAX, n, pb)]
+    barrier = P[at(BARRIER, n, pb)] != 0.0
+    implicit = P[at(IMPLICIT, n, pb)] != 0.0
     fhat = X[n:2 * n]
-    z = X[ts:ts + n]
-    k1 = X[ts + n:ts + 2 * n]
-    z_k = X[ts + 2 * n:ts + 3 * n]
-    beta1 = X[ts + 3 * n:ts + 4 * n]
-    k1_used = X[ts + 4 * n:ts + 5 * n]
+    z, k1 = joints(X, Z, n, xb), joints(X, K1, n, xb)
+    z_k, beta1 = joints(X, Z_K, n, xb), joints(X, BETA1, n, xb)
+    k1_used = joints(X, K1_USED, n, xb)
     S = diag[0]
     for j in range(n):
         e = q[j] - ref[0, j]
@@ -295,9 +292,8 @@ def astmftsm_robust_applied(P, X, tau):
     n = tau.shape[0]
     L = int(P[0])
     th = 2 * n + (L + 1) * n
-    tp = tde_param_size(n)
-    o = tp + 3 * n
-    conditioned = P[o + 8] != 0.0
+    pb, xb = tde_param_size(n), tde_state_size(n, L)
+    conditioned = P[at(CONDITIONED, n, pb)] != 0.0
     differs = False
     for j in range(n):
         if tau[j] != X[th + j]:
@@ -305,17 +301,13 @@ def astmftsm_robust_applied(P, X, tau):
     tde_applied(P, X, tau)
     if not (conditioned and differs):
         return
-    k3 = P[tp:tp + n]
-    alpha = P[tp + 2 * n:tp + 3 * n]
-    eta_q = P[o + 2]
-    decoupled = P[o + 4] != 0.0
-    implicit = P[o + 7] != 0.0
-    ts = tde_state_size(n, L)
-    z = X[ts:ts + n]
-    z_k = X[ts + 2 * n:ts + 3 * n]
-    beta1 = X[ts + 3 * n:ts + 4 * n]
-    k1_used = X[ts + 4 * n:ts + 5 * n]
-    h = X[ts + 5 * n]
+    k3, alpha = joints(P, K3, n, pb), joints(P, ALPHA, n, pb)
+    eta_q = P[at(ETA_Q, n, pb)]
+    decoupled = P[at(DECOUPLED, n, pb)] != 0.0
+    implicit = P[at(IMPLICIT, n, pb)] != 0.0
+    z, z_k = joints(X, Z, n, xb), joints(X, Z_K, n, xb)
+    beta1, k1_used = joints(X, BETA1, n, xb), joints(X, K1_USED, n, xb)
+    h = X[at(H, n, xb)]
     k2 = eta_q * k1_used
     u = np.empty(n)
     for j in range(n):
@@ -333,7 +325,7 @@ def astmftsm_robust_applied(P, X, tau):
         z[j] = z_k[j] - h * k2[j] * xi2[j]
 
 
-class AstMftsmRobust(CompiledController):
+class AstMftsmRobust(TdeController, TwistingState):
     """AST-MFTSM with a bounded gain, averaged TDE, implicit and conditioned super-twisting
     terms (module docstring); every change switchable."""
 
@@ -342,11 +334,11 @@ class AstMftsmRobust(CompiledController):
     uses_envelope: ClassVar[bool] = True
     law = astmftsm_robust_law
     applied_law = astmftsm_robust_applied
+    param_layout, state_layout = PARAMS, STATE
 
     def __init__(self, n: int, dt: float, gains: AstMftsmRobustGains | None = None) -> None:
-        super().__init__(n, dt)
-        self.gains = g = gains or AstMftsmRobustGains()
-        self.M_bar = per_joint(g.M_bar, n, "M_bar")
+        super().__init__(n, dt, gains)
+        g = self.gains
         self.k3 = per_joint(g.k3, n, "k3")
         self.varpi = per_joint(g.varpi, n, "varpi")
         if g.implicit and not g.decoupled and np.ptp(self.k3) != 0:
@@ -357,37 +349,19 @@ class AstMftsmRobust(CompiledController):
             if np.ndim(getattr(g, name)) != 0:
                 raise ScenarioError("takes one value for every joint", key=name,
                                     value=getattr(g, name))
-        self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
-                                    g.tde_delay_steps, g.tde_averaged)
-        self.delay_steps = int(g.tde_delay_steps)
         self._setup()
 
-    def params(self) -> np.ndarray:
+    def law_params(self) -> dict[str, Any]:
         g = self.gains
-        k1_max = math.inf if g.k1_max is None else float(g.k1_max)
-        return np.concatenate([
-            self.tde_block, self.k3, self.varpi, self.varpi / self.M_bar,
-            [float(g.k1_rate), float(g.epsilon), float(g.eta_q), float(g.mu),
-             float(bool(g.decoupled)), k1_max, float(bool(g.barrier)),
-             float(bool(g.implicit)), float(bool(g.conditioned))]])
+        return {"k3": self.k3, "varpi": self.varpi, "alpha": self.varpi / self.M_bar,
+                "k1_rate": g.k1_rate, "epsilon": g.epsilon, "eta_q": g.eta_q, "mu": g.mu,
+                "decoupled": bool(g.decoupled),
+                "k1_max": math.inf if g.k1_max is None else g.k1_max,
+                "barrier": bool(g.barrier), "implicit": bool(g.implicit),
+                "conditioned": bool(g.conditioned)}
 
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        n = self.n
+    def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
         k1_0 = float(self.gains.k1_init)
         if self.gains.k1_max is not None:
             k1_0 = min(k1_0, float(self.gains.k1_max))
-        # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
-        return np.concatenate([tde_state(n, self.delay_steps, q0, tau0), np.zeros(n),
-                               np.full(n, k1_0), np.zeros(3 * n), [self.dt]])
-
-    @property
-    def z(self) -> np.ndarray:
-        """The super-twisting integral z, ``(n,)``."""
-        ts = tde_state_size(self.n, self.delay_steps)
-        return self.X[ts:ts + self.n].copy()
-
-    @property
-    def k1(self) -> np.ndarray:
-        """The adaptive gain k1, ``(n,)``."""
-        ts = tde_state_size(self.n, self.delay_steps)
-        return self.X[ts + self.n:ts + 2 * self.n].copy()
+        return {"z": 0.0, "k1": k1_0, "z_k": 0.0, "beta1": 0.0, "k1_used": 0.0, "h": self.dt}

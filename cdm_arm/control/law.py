@@ -25,27 +25,25 @@ state into ``X`` (:meth:`~CompiledController.initial_state`). The reference engi
 :func:`law_addresses`, so it knows no controller by name.
 
 Adding a controller is one file: a gains dataclass, a ``@numba.njit`` law (and ``applied``),
-and the class::
+the layout of its ``P`` (and ``X``) declared once (:class:`~.layout.Layout`), and the class::
 
+    PARAMS = Layout(kp=N, kd=N)             # P = [Kp (n), Kd (n)]; no state
+    KP, KD = PARAMS.slots
     @nb.njit(cache=True)
     def pd_law(t, dt, q, dq, ref, env, P, X, tau, diag):
-        n = q.shape[0]
-        for j in range(n):
-            e = q[j] - ref[0, j]
-            tau[j] = -P[j] * e - P[n + j] * (dq[j] - ref[1, j])
-            diag[0, j] = e
+        kp, kd = joints(P, KP, q.size), joints(P, KD, q.size)
+        for j in range(q.size):
+            diag[0, j] = e = q[j] - ref[0, j]
+            tau[j] = -kp[j] * e - kd[j] * (dq[j] - ref[1, j])
             diag[1, j] = 0.0
 
     class Pd(CompiledController):
-        name = "pd"
-        law = pd_law                    # `applied_law` defaults to a law without memory
-        def params(self):               # P = [Kp (n), Kd (n)]
-            return np.concatenate([self.kp, self.kd])
-        def initial_state(self, q0, tau0):
-            return np.zeros(0)
+        name, law = "pd", pd_law        # `applied_law` defaults to a law without memory
+        def params(self):
+            return PARAMS.pack(self.n, kp=self.kp, kd=self.kd)
 
-``examples/custom_controller.py`` is a complete one (PD + TDE), run from the CLI with
-``--controller examples/custom_controller.py:PdTde``.
+A law on the time-delay estimate derives from :class:`~.tde_law.TdeController` (TDE written
+once), as ``examples/custom_controller.py:PdTde`` does (PD + TDE; ``--controller`` takes it).
 """
 
 from __future__ import annotations
@@ -80,8 +78,8 @@ class CompiledController(Controller):
     """A controller defined by a compiled law (see the module docstring).
 
     Subclasses set ``law`` (and ``applied`` if the law remembers torques, e.g. for TDE) and
-    implement :meth:`params` and :meth:`initial_state`; the constructor must set whatever
-    those two read, then call ``self._setup()``.
+    implement :meth:`params` (and :meth:`initial_state` if the law has state); the
+    constructor must set whatever those two read, then call ``self._setup()``.
     """
 
     law: ClassVar[Any]
@@ -98,9 +96,10 @@ class CompiledController(Controller):
     def params(self) -> np.ndarray:
         """The law's parameter vector ``P`` (float64)."""
 
-    @abstractmethod
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        """The law's state ``X`` at rest at ``q0`` with the held command ``tau0`` [N·m]."""
+    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:  # noqa: ARG002
+        """The law's state ``X`` at rest at ``q0`` with the held command ``tau0`` [N·m]
+        (default: a law without state)."""
+        return np.zeros(0)
 
     def reset(self, q0: np.ndarray, tau0: np.ndarray) -> None:
         self.X = np.ascontiguousarray(self.initial_state(np.asarray(q0, dtype=float),

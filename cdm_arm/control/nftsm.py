@@ -26,17 +26,9 @@ import numpy as np
 from ..errors import ScenarioError
 from .astmftsm import sign
 from .base import Gains, per_joint
-from .law import CompiledController
-from .tde import (
-    TDE_P0,
-    tde_applied,
-    tde_estimate,
-    tde_param_size,
-    tde_params,
-    tde_record,
-    tde_state,
-    tde_state_size,
-)
+from .layout import Layout, N, at, joints
+from .tde import TDE_P0, tde_estimate, tde_param_size, tde_record, tde_state_size
+from .tde_law import TdeController
 
 __all__ = ["NftsmGains", "Nftsm", "nftsm_law"]
 
@@ -79,26 +71,29 @@ class NftsmGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
-# Parameters after the TDE block: k1, k2, α, Δ, r1, r2 (n each), then θ, ω, μ, η, ρ1min,
-# ρ1max, 4θ². State after the TDE block: v (n), ρ1 (n).
+#: Parameters after the TDE block: k1, k2, α, Δ, r1, r2 per joint, then the scalars (c4 = 4θ²).
+PARAMS = Layout(k1=N, k2=N, alpha=N, Delta=N, r1=N, r2=N, theta=1, omega=1, mu=1, eta=1,
+                rho1_min=1, rho1_max=1, c4=1)
+(C1, C2, AL, DELTA, R1, R2, THETA, OMEGA, MU, ETA, RHO1_MIN, RHO1_MAX,
+ C4) = PARAMS.slots
+#: State after the TDE block: the super-twisting integral v and the adaptive gain ρ1.
+STATE = Layout(v=N, rho1=N)
+V, RHO1 = STATE.slots
+
+
 @nb.njit(cache=True)
 def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envelope
     """One sample of AST-NFTSM (the module docstring's equations, in their order)."""
     n = q.shape[0]
-    tp = tde_param_size(n)
-    c1 = P[tp:tp + n]
-    c2 = P[tp + n:tp + 2 * n]
-    al = P[tp + 2 * n:tp + 3 * n]
-    Delta = P[tp + 3 * n:tp + 4 * n]
-    r1 = P[tp + 4 * n:tp + 5 * n]
-    r2 = P[tp + 5 * n:tp + 6 * n]
-    o = tp + 6 * n
-    theta, omega, mu, eta = P[o], P[o + 1], P[o + 2], P[o + 3]
-    rho1_min, rho1_max, c4 = P[o + 4], P[o + 5], P[o + 6]
-    ts = tde_state_size(n, int(P[0]))
+    pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
+    c1, c2, al = joints(P, C1, n, pb), joints(P, C2, n, pb), joints(P, AL, n, pb)
+    Delta, r1, r2 = joints(P, DELTA, n, pb), joints(P, R1, n, pb), joints(P, R2, n, pb)
+    theta, omega = P[at(THETA, n, pb)], P[at(OMEGA, n, pb)]
+    mu, eta = P[at(MU, n, pb)], P[at(ETA, n, pb)]
+    rho1_min, rho1_max = P[at(RHO1_MIN, n, pb)], P[at(RHO1_MAX, n, pb)]
+    c4 = P[at(C4, n, pb)]
     fhat = X[n:2 * n]
-    v = X[ts:ts + n]
-    rho1 = X[ts + n:ts + 2 * n]
+    v, rho1 = joints(X, V, n, xb), joints(X, RHO1, n, xb)
     s_a = diag[0]
     for j in range(n):
         e = q[j] - ref[0, j]
@@ -129,24 +124,17 @@ def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no env
     tde_record(P, X, tau)
 
 
-@nb.njit(cache=True)
-def nftsm_applied(P, X, tau):
-    """The TDE keeps the torque the plant received, not the command."""
-    tde_applied(P, X, tau)
-
-
-class Nftsm(CompiledController):
+class Nftsm(TdeController):
     """AST-NFTSM baseline. See the module docstring for the law."""
 
     name: ClassVar[str] = "nftsm"
     gains_class = NftsmGains
     law = nftsm_law
-    applied_law = nftsm_applied
+    param_layout, state_layout = PARAMS, STATE
 
     def __init__(self, n: int, dt: float, gains: NftsmGains | None = None) -> None:
-        super().__init__(n, dt)
-        self.gains = g = gains or NftsmGains()
-        self.M_bar = per_joint(g.M_bar, n, "M_bar")
+        super().__init__(n, dt, gains)
+        g = self.gains
         self.k1, self.k2 = per_joint(g.k1, n, "k1"), per_joint(g.k2, n, "k2")
         self.alpha, self.Delta = per_joint(g.alpha, n, "alpha"), per_joint(g.Delta, n, "Delta")
         self.r1 = (2 - self.alpha) * self.Delta ** (self.alpha - 1)
@@ -155,19 +143,14 @@ class Nftsm(CompiledController):
             if np.ndim(getattr(g, name)) != 0:
                 raise ScenarioError("takes one value for every joint", key=name,
                                     value=getattr(g, name))
-        self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
-                                    g.tde_delay_steps, g.tde_averaged)
-        self.delay_steps = int(g.tde_delay_steps)
         self._setup()
 
-    def params(self) -> np.ndarray:
+    def law_params(self) -> dict[str, Any]:
         g = self.gains
-        return np.concatenate([
-            self.tde_block, self.k1, self.k2, self.alpha, self.Delta, self.r1, self.r2,
-            [float(g.theta), float(g.omega), float(g.mu), float(g.eta), float(g.rho1_min),
-             float(g.rho1_max), 4 * float(g.theta) ** 2]])
+        return {"k1": self.k1, "k2": self.k2, "alpha": self.alpha, "Delta": self.Delta,
+                "r1": self.r1, "r2": self.r2, "theta": g.theta, "omega": g.omega, "mu": g.mu,
+                "eta": g.eta, "rho1_min": g.rho1_min, "rho1_max": g.rho1_max,
+                "c4": 4 * float(g.theta) ** 2}
 
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        v = np.zeros(self.n)
-        rho1 = np.full(self.n, float(self.gains.rho1_init))
-        return np.concatenate([tde_state(self.n, self.delay_steps, q0, tau0), v, rho1])
+    def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
+        return {"v": 0.0, "rho1": float(self.gains.rho1_init)}

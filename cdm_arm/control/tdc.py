@@ -15,16 +15,9 @@ import numba as nb
 import numpy as np
 
 from .base import Gains, per_joint
-from .law import CompiledController
-from .tde import (
-    TDE_P0,
-    tde_applied,
-    tde_estimate,
-    tde_param_size,
-    tde_params,
-    tde_record,
-    tde_state,
-)
+from .layout import Layout, N, joints
+from .tde import TDE_P0, tde_estimate, tde_param_size, tde_record
+from .tde_law import TdeController
 
 __all__ = ["TdcGains", "Tdc", "tdc_law"]
 
@@ -54,49 +47,43 @@ class TdcGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
-# Parameters after the TDE block: K_P, K_D (n each). No state after the TDE block.
+#: Parameters after the TDE block; no state after it.
+PARAMS = Layout(Kp=N, Kd=N)
+STATE = Layout()
+KP, KD = PARAMS.slots
+
+
 @nb.njit(cache=True)
 def tdc_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envelope
     """One sample of TDC; diagnostics: S = ė + K_D e, no adaptive gain."""
     n = q.shape[0]
-    tp = tde_param_size(n)
+    pb = tde_param_size(n)
+    Kp, Kd = joints(P, KP, n, pb), joints(P, KD, n, pb)
     tde_estimate(t, dt, q, P, X)
     for j in range(n):
         e = q[j] - ref[0, j]
         de = dq[j] - ref[1, j]
-        Kp, Kd = P[tp + j], P[tp + n + j]
-        tau[j] = P[TDE_P0 + j] * (ref[2, j] - Kd * de - Kp * e) + X[n + j]
-        diag[0, j] = de + Kd * e
+        tau[j] = P[TDE_P0 + j] * (ref[2, j] - Kd[j] * de - Kp[j] * e) + X[n + j]
+        diag[0, j] = de + Kd[j] * e
         diag[1, j] = 0.0
     tde_record(P, X, tau)
 
 
-@nb.njit(cache=True)
-def tdc_applied(P, X, tau):
-    """The TDE keeps the torque the plant received, not the command."""
-    tde_applied(P, X, tau)
-
-
-class Tdc(CompiledController):
+class Tdc(TdeController):
     """Classical TDC. See the module docstring."""
 
     name: ClassVar[str] = "tdc"
     gains_class = TdcGains
     law = tdc_law
-    applied_law = tdc_applied
+    param_layout, state_layout = PARAMS, STATE
 
     def __init__(self, n: int, dt: float, gains: TdcGains | None = None) -> None:
-        super().__init__(n, dt)
-        self.gains = g = gains or TdcGains()
-        self.M_bar = per_joint(g.M_bar, n, "M_bar")
-        self.Kp, self.Kd = per_joint(g.Kp, n, "Kp"), per_joint(g.Kd, n, "Kd")
-        self.tde_block = tde_params(self.M_bar, dt, g.tde_startup, g.tde_filter_hz,
-                                    g.tde_delay_steps, g.tde_averaged)
-        self.delay_steps = int(g.tde_delay_steps)
+        super().__init__(n, dt, gains)
+        self.Kp, self.Kd = per_joint(self.gains.Kp, n, "Kp"), per_joint(self.gains.Kd, n, "Kd")
         self._setup()
 
-    def params(self) -> np.ndarray:
-        return np.concatenate([self.tde_block, self.Kp, self.Kd])
+    def law_params(self) -> dict[str, Any]:
+        return {"Kp": self.Kp, "Kd": self.Kd}
 
-    def initial_state(self, q0: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-        return tde_state(self.n, self.delay_steps, q0, tau0)
+    def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
+        return {}

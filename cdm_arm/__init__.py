@@ -20,7 +20,8 @@ law, the gain tuner :mod:`cdm_arm.control.tuning`); the command line is ``cdm-ar
 The layers, one package each; a module imports only from its own layer and the layers below
 (``tests/test_layout.py`` walks every import, module-level and inside functions)::
 
-    10  cli.py, scenario_doc.py  the application: `cdm-arm`; the generated docs/scenario.md
+    10  cli.py, cli_support.py,  the application: `cdm-arm` (its commands' shared parts in
+        scenario_doc.py         cli_support.py); the generated docs/scenario.md
      9  runs/                   batches and sweeps on the engine, reports, plot palette
      8  experiment/             scenario files: schema, loading, run_scenario
      7  engine/                 the fused, compiled closed loop (simulate_fast, Engine)

@@ -1,162 +1,77 @@
-"""`cdm-arm`: run, compare, view and tune scenarios. Thin: it parses arguments and calls the
-library (``tune``: change gains in the browser, each change re-run in a fraction of a second).
+"""cdm-arm: simulate and control cable-driven arms.
 
-Exit codes: 0 clean run; 2 bad input (one line on stderr); 3 the envelope was violated (files
-still written); 4 the simulation diverged (partial result written); 130 / 143 interrupted by
-SIGINT / SIGTERM (what finished is kept, the folder is marked partial in ``partial.json``).
+Run, compare and sweep controllers on a scenario file, check an arm or a scenario, view the
+results in the browser, or tune gains live in the browser. `cdm-arm COMMAND --help` gives
+each command's options. Output folders (--out) are checked before any work, locked against a
+second writer and written atomically.
 
-Output folders (``--out``) are checked before any work, locked against a second writer and
-written atomically (:mod:`cdm_arm.outdir`).
+Exit codes (run, compare, sweep): 0 every run kept its envelope; 3 a run left its envelope
+(files still written); 4 a run diverged (partial result written); 2 bad input (one line on
+stderr, nothing run); 1 internal error (a bug: a traceback); 130 / 143 interrupted by Ctrl-C /
+SIGTERM (what finished is kept, the folder is marked partial in partial.json). Over several
+runs the highest code wins.
 """
 
 from __future__ import annotations
 
 import argparse
-import shlex
 import signal
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
 
+from . import __version__
+from .cli_support import (
+    _WARNINGS,
+    ERROR_MAX,
+    EXIT_HELP,
+    RUN_FILES,
+    UsageError,
+    _check_controllers,
+    _command,
+    _exit_code,
+    _formatter,
+    _load,
+    _names,
+    _on_signal,
+    _Parser,
+    _record_every_option,
+    _run_one,
+    _save_interrupted,
+    _shown_path,
+    _summary,
+    _warn_if_public,
+    inputs_ok,
+    nonnegative_int,
+    positive_int,
+)
 from .control import CONTROLLERS
 from .errors import (
+    EXIT_INPUT,
+    EXIT_OK,
     CdmArmError,
     ScenarioError,
-    SimulationDiverged,
     describe_file_kind,
     one_line,
     read_toml,
 )
-from .experiment.scenario import ENGINES, Scenario, load_scenario, run_scenario
+from .experiment.scenario import ENGINES
 from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
+from .model.link_inertia import DEFAULT_DENSITY, DEFAULT_REPAIR_BOUND, InertiaOptions
 from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
-from .runs.figures import compare_figure_names, plot_compare, plot_run
+from .runs.figures import compare_figure_names, plot_compare
 from .runs.report import write_report
 from .simulation.result import SimulationResult
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_INPUT, EXIT_VIOLATION, EXIT_DIVERGED = 0, 2, 3, 4
-#: Longest error line printed [characters] (a message quoting a hostile name is cut).
-ERROR_MAX = 2000
-#: A run that fails this early [s] most likely has gains that do not fit the arm.
-EARLY_FAILURE_S = 0.05
-
-
-class UsageError(CdmArmError):
-    """Bad command-line input that is not a scenario or model error."""
-
-
-class _HeldWarnings:
-    """One-line warnings, held back while the input is checked (see :func:`inputs_ok`)."""
-
-    def __init__(self) -> None:
-        self.held: list[str] | None = None
-
-    def hold(self) -> None:
-        self.held = []
-
-    def emit(self, line: str) -> None:
-        if self.held is None:
-            print(line, file=sys.stderr)
-        else:
-            self.held.append(line)
-
-    def release(self, print_held: bool = True) -> None:
-        held, self.held = self.held or [], None
-        if print_held:
-            for line in held:
-                print(line, file=sys.stderr)
-
-
-_WARNINGS = _HeldWarnings()
-
-
-def inputs_ok() -> None:
-    """The input is checked: print the warnings held so far, and later ones at once."""
-    _WARNINGS.release()
-
-
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived (``signum``)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-def _on_signal(signum: int, frame: object) -> None:
-    raise Interrupted(signum)
-
-
-def _exit_code(exc: KeyboardInterrupt) -> int:
-    return 128 + (exc.signum if isinstance(exc, Interrupted) else signal.SIGINT)
-
-
-RUN_FILES = ("metrics.json", "trajectory.npz", "tracking.png", "error.png", "torque.png",
-             "partial.json")
-
-
-def _load(path: str, record_every: int | None = None) -> Scenario:
-    scenario = load_scenario(path)
-    scenario.validate(record_every)
-    return scenario
-
-
-def _run_one(scenario: Scenario, controller: str, out: OutDir, plots: bool,
-             progress: bool | None, engine: str, record_every: int | None
-             ) -> tuple[SimulationResult, int]:
-    try:
-        result = run_scenario(scenario, controller, progress=progress, engine=engine,
-                              record_every=record_every)
-        code = EXIT_OK if result.violation is None else EXIT_VIOLATION
-    except SimulationDiverged as exc:
-        result = exc.partial_result  # type: ignore[assignment]
-        code = EXIT_DIVERGED
-        print(f"cdm-arm: {controller}: {exc}", file=sys.stderr)
-    early = (result.violation.t if result.violation is not None
-             else result.t[-1] if code == EXIT_DIVERGED else None)
-    if early is not None and early < EARLY_FAILURE_S:
-        print(f"cdm-arm: {controller}: failed at t = {early:.3f} s, within "
-              f"{EARLY_FAILURE_S * 1e3:.0f} ms of the start: the gains are the likely cause; "
-              f"`cdm-arm check {scenario.source or 'SCENARIO'}` shows each joint's stable "
-              f"window of M_bar, and removing M_bar (and k1_init, k3, rho1_max, Kp, Kd) from "
-              f"[controllers.{controller}], or setting them to \"auto\", gives automatic "
-              "gains", file=sys.stderr)
-    result.save(out, scenario.convergence_threshold)
-    if plots and len(result.t) > 1:
-        plot_run(result, out)
-    return result, code
-
-
-def _summary(result: SimulationResult, threshold: float) -> str:
-    m = result.metrics(threshold)
-    rms = ", ".join(f"{x:.3g}" for x in m["rms_error"])
-    if m["diverged"] is not None:
-        return (f"{result.controller}: DIVERGED after {m['simulated_time_s']:.6g} s of "
-                f"{result.duration:g} s ({m['diverged']}); partial result written, RMS error "
-                f"[{rms}] rad over the {m['samples']} sample(s) before it")
-    status = "envelope kept" if m["envelope_violation"] is None else (
-        f"ENVELOPE VIOLATED at t = {m['envelope_violation']['t']:.4f} s on joint "
-        f"'{m['envelope_violation']['joint']}'")
-    rtf = m["real_time_factor"]
-    return (f"{result.controller}: {status}; RMS error [{rms}] rad; "
-            f"{m['wall_time_s']:.2f} s wall" + (f" ({rtf:.2f}x real time)" if rtf else ""))
-
-
-def _check_controllers(scenario: Scenario, names: list[str]) -> None:
-    n = scenario.build_arm().n_joints
-    for name in names:
-        scenario.build_controller(name, n)
-
 
 def cmd_run(args: argparse.Namespace) -> int:
     out_path = check_out_arg(args.out)
     scenario = _load(args.scenario, args.record_every)
-    _check_controllers(scenario, [args.controller])
+    _check_controllers(scenario, [args.controller], "--controller")
     inputs_ok()
     with OutDir(out_path, kind="run", names=RUN_FILES, command=_command(args)) as out:
         out.clear()  # a previous run's files (its manifest's): no stale plot survives
@@ -175,38 +90,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         out.mark_complete()
     if not args.quiet:
         say(_summary(result, scenario.convergence_threshold))
-        say(f"wrote {out_path / 'metrics.json'}, {out_path / 'trajectory.npz'}")
+        written = [out_path / f for f in RUN_FILES if (out_path / f).is_file()]
+        say("wrote " + ", ".join(str(f) for f in written))
     return code
-
-
-def _save_interrupted(exc: KeyboardInterrupt, out: OutDir, scenario: Scenario) -> str:
-    """Save the samples an engine attached to the interruption (``exc.partial_result``, a
-    SimulationResult up to the last finished step), if it did; says what was saved."""
-    partial = getattr(exc, "partial_result", None)
-    if not isinstance(partial, SimulationResult) or len(partial.t) == 0:
-        return "no samples saved (the engine returned none)"
-    partial.save(out, scenario.convergence_threshold)
-    return f"the {len(partial.t)} samples up to t = {partial.t[-1]:.6g} s saved"
-
-
-def _command(args: argparse.Namespace) -> str:
-    """The command line that made a folder (for report.md and partial.json)."""
-    argv = getattr(args, "argv", None)
-    return "cdm-arm " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None
-                                                           else argv))
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     out_path = check_out_arg(args.out)
     scenario = _load(args.scenario, args.record_every)
-    names = args.controllers.split(",") if args.controllers else scenario.controller_names()
-    known = set(CONTROLLERS) | set(scenario.data.get("controllers", {}))
-    unknown = [c for c in names if c not in known]
-    if unknown:
-        raise UsageError(f"unknown controller(s) {unknown}; choose from {sorted(known)}")
-    if len(set(names)) != len(names):
-        raise UsageError(f"controller listed twice in --controllers: {names}")
-    _check_controllers(scenario, names)
+    names = _names(args.controllers) if args.controllers else scenario.controller_names()
+    if not names:
+        raise UsageError(f"--controllers: no controller named in {args.controllers!r}")
+    _check_controllers(scenario, names, "--controllers")
     figures = compare_figure_names(scenario.build_arm().joint_names)
     inputs_ok()
     unequal = scenario.unequal_estimators(names)
@@ -231,7 +126,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                  command=_command(args))
                 if not args.quiet:
                     say(_summary(result, scenario.convergence_threshold))
-            written = [p.name for p in plot_compare(results, out)]
+            written = ([] if args.no_plots else
+                       [p.name for p in plot_compare(results, out)])
             t1 = float(scenario.data["trajectory"]["t1"])
             report = write_report(results, out, f"{scenario.name}: {scenario.description}",
                                   scenario.convergence_threshold, t1=t1, command=_command(args),
@@ -245,12 +141,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
             return _exit_code(exc)
         out.mark_complete()
     if not args.quiet:
-        say(f"wrote {out_path / report.name}")
+        figures = "" if args.no_plots else f" and its figures ({out_path}/*.png)"
+        say(f"wrote {out_path / report.name}{figures}, one folder per run")
     return worst
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .runs.sweep import sweep_command
+    from .runs.sweep_run import sweep_command
 
     try:
         return sweep_command(args.sweep, out=args.out, runs=args.runs, workers=args.workers,
@@ -262,8 +159,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return _exit_code(exc)
 
 
-def _names(text: str | None) -> list[str]:
-    return [n.strip() for n in text.split(",") if n.strip()] if text else []
+def cmd_optimize(args: argparse.Namespace) -> int:
+    from .runs.optimize import optimize_command
+
+    try:
+        return optimize_command(args.scenario, args.sweep, args.trials,
+                                controllers=args.controllers, test=args.test,
+                                test_seed=args.test_seed, out=args.out, workers=args.workers,
+                                study=args.study, command=_command(args), say=say,
+                                ready=inputs_ok, progress=not args.quiet)
+    except KeyboardInterrupt as exc:
+        print(f"cdm-arm: interrupted ({str(exc) or 'SIGINT'}); workers stopped, the study keeps "
+              "the finished trials (rerun the same command to resume), folder marked partial",
+              file=sys.stderr)
+        return _exit_code(exc)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -304,8 +213,12 @@ def cmd_check(args: argparse.Namespace) -> int:
         warnings.filterwarnings("ignore", category=ArmNotice)  # printed below, on stdout
         warnings.filterwarnings("default", category=MissingMeshWarning)
         arm = load_arm(target, args.transmission, lock=_names(args.lock),
-                       keep=_names(args.keep), package_dirs=args.package_dir or ())
-    print(f"{target}: valid arm {arm!r}, transmission from {arm.transmission.source}")
+                       keep=_names(args.keep), package_dirs=args.package_dir or (),
+                       inertia=InertiaOptions(repair=args.repair_inertia,
+                                              from_geometry=args.inertia_from_geometry,
+                                              density=args.density))
+    print(f"{target}: valid arm {arm!r}, transmission from "
+          f"{_shown_path(arm.transmission.source)}")
     for line in arm.notices or ["nothing (every joint of the file is simulated as written)"]:
         print(f"  changed: {line}")
     groups: dict[str, list[str]] = {}
@@ -315,12 +228,6 @@ def cmd_check(args: argparse.Namespace) -> int:
         print("  merged (links on fixed joints, into the moving body they hang on; 'world' = "
               "the base): " + "; ".join(f"{j}: {', '.join(links)}" for j, links in groups.items()))
     return EXIT_OK
-
-
-def _warn_if_public(args: argparse.Namespace, what: str) -> None:
-    """One line on stderr when a page is served beyond the loopback interface."""
-    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
-        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: {what}", file=sys.stderr)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -344,47 +251,32 @@ def cmd_tune(args: argparse.Namespace) -> int:
                          f"{exc}") from exc
     _warn_if_public(args, "the tune page has no authentication, anyone who can reach this "
                     "address can run and save scenarios")
+    names = _names([*(args.controller or []), *(args.controllers or [])]) or None
     inputs_ok()
-    serve_tune(args.scenario, args.controller, host=args.host, port=args.port,
-               workers=args.workers)
+    serve_tune(args.scenario, names, host=args.host, port=args.port, workers=args.workers)
     return EXIT_OK
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
-def _record_every_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--record-every", type=positive_int, default=None, metavar="N",
-                   help="record every N-th sample (default: the scenario's record_every, 1)")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``cdm-arm: error: ...``, exit 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        print(f"cdm-arm: error: {self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_INPUT)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="cdm-arm", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="cdm-arm", description=__doc__, formatter_class=_formatter)
+    parser.add_argument("--version", action="version", version=f"cdm-arm {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true",
+                        help="say more (e.g. every missing mesh file, not only their count)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                title="commands")
 
-    p = sub.add_parser("run", help="run one controller on a scenario")
+    def add(name: str, help: str, epilog: str | None = None) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=help, epilog=epilog,
+                              parents=[common], formatter_class=_formatter)
+
+    p = add("run", "run one controller on a scenario", EXIT_HELP)
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--controller", required=True,
                    help=f"one of {sorted(CONTROLLERS)}, a label of the scenario, or "
                         "path/to/file.py:ClassName (your own controller)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-plots", action="store_true", help="write no figure")
     p.add_argument("--quiet", action="store_true", help="no summary, no progress bar")
     p.add_argument("--engine", choices=ENGINES, default="fast",
                    help="fast (numba-fused, default) or reference (plain NumPy); same results "
@@ -392,19 +284,23 @@ def build_parser() -> argparse.ArgumentParser:
     _record_every_option(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("compare", help="run every controller of a scenario and write a report")
-    p.add_argument("scenario")
-    p.add_argument("--out", required=True)
-    p.add_argument("--controllers", help="comma-separated subset (default: the scenario's)")
-    p.add_argument("--no-plots", action="store_true", help="skip the per-run PNG plots")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--engine", choices=ENGINES, default="fast")
+    p = add("compare", "run every controller of a scenario and write a report", EXIT_HELP)
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--controllers", metavar="A,B",
+                   help="comma-separated controllers, e.g. \"astmftsm, tdc\" (default: the "
+                        "scenario's, else every controller)")
+    p.add_argument("--no-plots", action="store_true",
+                   help="write no figure (report.md and the runs' data only)")
+    p.add_argument("--quiet", action="store_true", help="no summary, no progress bar")
+    p.add_argument("--engine", choices=ENGINES, default="fast",
+                   help="fast (numba-fused, default) or reference (plain NumPy)")
     p.add_argument("--force", action="store_true",
                    help="clear an output folder that already holds results (else refused)")
     _record_every_option(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("sweep", help="Monte Carlo sweep of a scenario (batched, parallel)")
+    p = add("sweep", "Monte Carlo sweep of a scenario (batched, parallel)", EXIT_HELP)
     p.add_argument("sweep", help="sweep TOML file (e.g. benchmarks/robustness_2dof.toml)")
     p.add_argument("--out", help="output folder")
     p.add_argument("--runs", type=positive_int, help="override the runs per controller")
@@ -415,7 +311,34 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clear an output folder that already holds results (else refused)")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("check", help="validate a scenario, or an arm and its transmission")
+    from .runs.optimize import DEFAULT_TRIALS
+
+    p = add("optimize", "tune every controller's gains with the same budget and objective "
+                        "(Optuna) on a training sweep, then score them on a held-out test set",
+            EXIT_HELP)
+    p.add_argument("scenario", help="scenario TOML file whose gains are tuned")
+    p.add_argument("--sweep", required=True,
+                   help="training set: a sweep file (its [sample], runs and seed), e.g. "
+                        "benchmarks/optimize_train.toml")
+    p.add_argument("--trials", type=positive_int, default=DEFAULT_TRIALS,
+                   help=f"trials per controller, the same for all ({DEFAULT_TRIALS})")
+    p.add_argument("--controllers", help="comma-separated subset (default: the scenario's)")
+    held = p.add_mutually_exclusive_group()
+    held.add_argument("--test", metavar="TEST.toml",
+                      help="test set: another sweep file (default: the training sweep drawn "
+                           "with --test-seed)")
+    held.add_argument("--test-seed", type=nonnegative_int, metavar="S",
+                      help="seed of the test set (default: the training seed + 1)")
+    p.add_argument("--out", help="output folder (default: out/optimize_<scenario name>); "
+                                 "rerun on it to resume")
+    p.add_argument("--workers", type=positive_int, help="worker processes (default: cores)")
+    p.add_argument("--study", metavar="study.db",
+                   help="the Optuna SQLite file (default: OUT/study.db); the same file "
+                        "resumes its studies")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_optimize)
+
+    p = add("check", "validate a scenario, or an arm and its transmission")
     p.add_argument("target", help="scenario TOML, URDF path or example-robot-data name")
     p.add_argument("--transmission", help="transmission TOML (default: sidecar or rule)")
     p.add_argument("--lock", metavar="J1,J2", help="also lock these joints at 0")
@@ -423,9 +346,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulate these joints although the end-effector rule would lock them")
     p.add_argument("--package-dir", action="append", metavar="DIR",
                    help="folder where package:// meshes are looked up (repeatable)")
+    p.add_argument("--repair-inertia", type=float, default=DEFAULT_REPAIR_BOUND,
+                   metavar="BOUND",
+                   help="repair a link inertia whose triangle inequality fails by at most "
+                        f"BOUND of its largest moment (default {DEFAULT_REPAIR_BOUND:g}; 0: "
+                        "none; a scenario's [inertia] repair)")
+    p.add_argument("--inertia-from-geometry", action="store_true",
+                   help="links with no inertia (or zero moments) get it from their collision "
+                        "(else visual) shapes; a scenario's [inertia] from_geometry = true")
+    p.add_argument("--density", type=float, default=DEFAULT_DENSITY, metavar="KG_M3",
+                   help=f"density of --inertia-from-geometry [kg/m³] ({DEFAULT_DENSITY:g})")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("view", help="serve the web viewer on run or compare folders")
+    p = add("view", "serve the web viewer on run or compare folders")
     p.add_argument("dirs", nargs="+", help="run folders, or compare folders")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (8080); a busy port is an error")
@@ -433,11 +366,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder where package:// meshes are looked up (repeatable)")
     p.set_defaults(func=cmd_view)
 
-    p = sub.add_parser("tune", help="tune gains in the browser: every change re-runs the "
-                                    "scenario (viewer on 127.0.0.1; save, sweep around here)")
+    p = add("tune", "tune gains in the browser: every change re-runs the scenario (viewer on "
+                    "127.0.0.1; save, sweep around here)")
     p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--controllers", action="append", metavar="A,B",
+                   help="comma-separated controllers (labels) of the page, e.g. \"astmftsm, "
+                        "tdc\" (default: the scenario's)")
     p.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
-                   help="controllers (labels) of the page (default: the scenario's)")
+                   help=argparse.SUPPRESS)  # the older spelling: --controller a b
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (8080); a busy port is an error")
     p.add_argument("--workers", type=positive_int, default=2,
@@ -454,8 +390,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: usage error (exit 2, one line) or --help (0)
         return int(exc.code or 0)
 
+    verbose = bool(getattr(args, "verbose", False))
+
     def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
         _WARNINGS.emit(f"cdm-arm: warning: {message}")
+        if verbose and isinstance(message, MissingMeshWarning):
+            for uri in message.meshes:
+                _WARNINGS.emit(f"cdm-arm: warning:   mesh file not found: {uri}")
 
     _WARNINGS.hold()
     code = EXIT_INPUT

@@ -21,7 +21,7 @@ import numba as nb
 from cdm_arm.control import Gains
 from cdm_arm.control.base import per_joint
 from cdm_arm.control.layout import Layout, N, joints
-from cdm_arm.control.tde import TDE_P0, tde_estimate, tde_param_size, tde_record
+from cdm_arm.control.tde import tde_estimate, tde_param_size, tde_record
 from cdm_arm.control.tde_law import TdeController
 
 
@@ -45,7 +45,7 @@ def pd_tde_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     n = q.shape[0]
     tde_estimate(t, dt, q, P, X)  # f̂ into X[n:2n]
     pb = tde_param_size(n)
-    Kp, Kd, M_bar = joints(P, KP, n, pb), joints(P, KD, n, pb), P[TDE_P0:TDE_P0 + n]
+    Kp, Kd, M_bar = joints(P, KP, n, pb), joints(P, KD, n, pb), P[pb - n:pb]  # M̄ ends it
     for j in range(n):
         e, de = q[j] - ref[0, j], dq[j] - ref[1, j]
         tau[j] = M_bar[j] * (ref[2, j] - Kd[j] * de - Kp[j] * e) + X[n + j]

@@ -21,7 +21,8 @@ from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import SimulationDiverged
 from cdm_arm.experiment.scenario import load_scenario
 from cdm_arm.runs.batch import simulate_batch
-from cdm_arm.runs.sweep import load_sweep, run_sweep
+from cdm_arm.runs.sweep import load_sweep
+from cdm_arm.runs.sweep_run import run_sweep
 from cdm_arm.runs.variation import Variation, variation_inputs
 from cdm_arm.simulation.closed_loop import simulate
 

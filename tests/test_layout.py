@@ -36,6 +36,7 @@ LAYERS: dict[str, int] = {
     "cdm_arm.runs": 9,
     "cdm_arm": 9.5,  # the package's own __init__: the public API, gathered from the layers
     "cdm_arm.cli": 10,
+    "cdm_arm.cli_support": 10,
     "cdm_arm.scenario_doc": 10,
     "viewer": 10,
 }

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
+from cdm_arm.model.link_inertia import InertiaOptions
 from cdm_arm.outdir import is_complete
 
 __all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
@@ -69,7 +70,9 @@ class Run:
     arm_source: str
     arm: Arm | None = field(default=None, repr=False)
     ghost: bool = False
-    partial: bool = False
+    #: Why the folder is partial (its ``partial.json``, or an interrupted run's metadata):
+    #: the page says so; ``None`` for a complete run.
+    partial: str | None = None
 
     @property
     def controller(self) -> str:
@@ -193,7 +196,27 @@ def load_run(run_dir: str | Path) -> Run:
     if not isinstance(source, str) or not source:
         raise ViewerError(f"{mpath}: no meta.arm: cannot tell which arm the run is of")
     return Run(label=d.name, path=d, metrics=metrics, joint_names=names,
-               arm_source=source, partial=not is_complete(d), **arrays)
+               arm_source=source, partial=_partial_reason(d, meta), **arrays)
+
+
+def _partial_reason(d: Path, meta: dict[str, Any]) -> str | None:
+    """Why run folder ``d`` is partial: the reason of its ``partial.json`` (the command did
+    not finish), or ``"interrupted"`` from the run's metadata; ``None`` if complete."""
+    from cdm_arm.outdir import PARTIAL_NAME
+
+    marker = d / PARTIAL_NAME
+    if marker.is_file():
+        try:
+            info = json.loads(marker.read_text(encoding="utf-8"))
+            reason = info.get("reason") if isinstance(info, dict) else None
+        except (OSError, ValueError, UnicodeDecodeError):
+            reason = None
+        return str(reason) if reason else "the command that wrote it did not finish"
+    if meta.get("interrupted"):
+        return "interrupted before the end of the run"
+    if not is_complete(d):  # its manifest says the command did not finish
+        return "the command that wrote it did not finish"
+    return None
 
 
 # ---------------------------------------------------------------------- the arm
@@ -213,13 +236,16 @@ def _resolve_arm_source(source: str, run_dir: Path) -> str:
 def load_arm_of(run: Run, cache: dict[str, Arm] | None = None) -> Arm:
     """The arm the run's ``meta.arm`` names; its joints must be the run's."""
     key = _resolve_arm_source(run.arm_source, run.path)
+    meta = run.metrics.get("meta") if isinstance(run.metrics.get("meta"), dict) else {}
+    inertia = meta.get("arm_inertia")  # how the run's loader made inertias physical
+    options = InertiaOptions(**inertia) if isinstance(inertia, dict) else None
     arm = cache.get(key) if cache is not None else None
     if arm is None:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DefaultTransmissionWarning)
                 warnings.simplefilter("ignore", ArmNotice)  # said when the run was made;
-                arm = load_arm(key)  # missing meshes: warned by load_visual_urdf
+                arm = load_arm(key, inertia=options)  # missing meshes: load_visual_urdf
         except CdmArmError as exc:
             raise ViewerError(f"{run.path / 'metrics.json'}: cannot load the run's arm "
                               f"(meta.arm = {run.arm_source!r}): {exc}") from exc

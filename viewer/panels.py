@@ -5,6 +5,7 @@ the methods that build and update them are :class:`PanelsMixin`'s.
 
 from __future__ import annotations
 
+import html
 import math
 from typing import Any
 
@@ -30,8 +31,8 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.4g}"
     if isinstance(v, dict) and {"joint", "t"} <= set(v):
-        return (f"**{md_escape(v['joint'])}** at t = {_fmt(v.get('t'))} s (e = "
-                f"{_fmt(v.get('error'))}, bound {_fmt(v.get('bound'))})")
+        # Short enough for the panel: the error's size is in the max_abs_error rows.
+        return f"**{md_escape(v['joint'])}**, t = {_fmt(v.get('t'))} s"
     return md_escape(v)
 
 
@@ -88,6 +89,10 @@ class PanelsMixin:
         gui.main_panel.dock_left()
         gui.main_panel.set_width(370)
         gui.add_markdown(self._header_text(runs))
+        partial = [r for r in runs if r.partial is not None]
+        if partial:  # the reasons come from files: escaped
+            gui.add_markdown("**PARTIAL** (the command did not finish): " + "; ".join(
+                f"{html.escape(r.label)}: {html.escape(str(r.partial))}" for r in partial))
         with gui.add_folder("Playback"):
             self._play_btn = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self._time_md = gui.add_markdown(self._time_text(self._t))
@@ -138,8 +143,9 @@ class PanelsMixin:
 
     @staticmethod
     def _metrics_text(runs: list[Run]) -> str:
-        # A scroll box: tables of many runs scroll sideways instead of being cut.
-        return ("<div style='overflow-x: auto; font-size: 0.85em'>\n\n"
+        # A scroll box: tables of many runs scroll sideways instead of being cut; a number
+        # is never wrapped mid-token (nowrap), the smaller font fits two runs in the panel.
+        return ("<div style='overflow-x: auto; font-size: 0.78em; white-space: nowrap'>\n\n"
                 f"{metrics_markdown(runs)}\n\n</div>")
 
     def _add_plot(self, spec: PlotSpec, log_like: bool = False) -> Any:

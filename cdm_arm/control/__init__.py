@@ -26,7 +26,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from .astmftsm import AstMftsm, AstMftsmGains
 from .astmftsm_robust import AstMftsmRobust, AstMftsmRobustGains
 from .base import Controller, Gains, Observation
@@ -39,7 +39,8 @@ __all__ = [
     "AstMftsm", "AstMftsmGains", "AstMftsmRobust", "AstMftsmRobustGains", "CONTROLLERS",
     "CompiledController", "Controller", "Gains",
     "Nftsm", "NftsmGains", "Observation", "Tdc", "TdcGains", "TimeDelayEstimator",
-    "controller_class", "law_addresses", "load_controller_class", "make_controller",
+    "controller_class", "is_path_spec", "law_addresses", "load_controller_class",
+    "make_controller",
 ]
 
 #: name -> controller class (its gains dataclass is ``cls.gains_class``).
@@ -79,7 +80,8 @@ def load_controller_class(spec: str, key: str = "controller") -> type[Controller
             mod = importlib.util.module_from_spec(loader_spec)
             sys.modules[mod_name] = mod
             loader_spec.loader.exec_module(mod)
-    except Exception as exc:  # the user's file: any error is theirs, reported in one line
+    except BaseException as exc:  # noqa: BLE001 - the user's file: SystemExit, a raised
+        # KeyboardInterrupt included, is theirs: reported in one line, never an exit 0
         sys.modules.pop(mod_name, None)
         raise ScenarioError(f"cannot load controller file {path_s}: "
                             f"{type(exc).__name__}: {exc}", key=key, value=spec) from None
@@ -111,7 +113,8 @@ def controller_class(name: str, key: str = "controller") -> type[Controller]:
         return load_controller_class(name, key)
     if name not in CONTROLLERS:
         raise ScenarioError(
-            f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)} or give "
+            f"unknown controller {name!r}{did_you_mean(name, CONTROLLERS)}; choose one of "
+            f"{sorted(CONTROLLERS)} or give "
             f"path/to/file.py:ClassName", key=key, value=name,
         )
     return CONTROLLERS[name]

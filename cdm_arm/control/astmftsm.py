@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 import numba as nb
 import numpy as np
 
+from ..errors import ScenarioError
 from ..signals.envelope import barrier_terms
 from .base import Gains, per_joint
 from .layout import Layout, N, at, joints
@@ -35,7 +36,7 @@ from .tde import tde_estimate, tde_param_size, tde_record, tde_state_size
 from .tde_law import TdeController, TwistingState
 
 __all__ = ["AstMftsmGains", "AstMftsm", "xi1", "xi2", "xi_terms", "astmftsm_law",
-           "BARRIER_CLAMP", "sign"]
+           "BARRIER_CLAMP", "sign", "ADAPTATION", "adaptation_gains"]
 
 #: Fraction of the envelope a measured error is clamped to before the barrier transform.
 BARRIER_CLAMP = 0.999
@@ -86,6 +87,24 @@ class AstMftsmGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
+#: The gains of the adaptive law (27), one number or one per joint each.
+ADAPTATION = ("k1_rate", "epsilon", "eta_q", "mu", "k1_init")
+
+
+def adaptation_gains(g: AstMftsmGains, n: int) -> dict[str, np.ndarray]:
+    """The adaptive law's gains (:data:`ADAPTATION`) as arrays of shape ``(n,)``; μ (the floor
+    of k1) must not exceed k1(0) on any joint (SPEC section 5: k1 starts above its floor)."""
+    out = {name: per_joint(getattr(g, name), n, name) for name in ADAPTATION}
+    above = np.flatnonzero(out["mu"] > out["k1_init"])
+    if above.size:
+        j = int(above[0])
+        raise ScenarioError(
+            f"mu = {out['mu'][j]:g} (the floor of k1) is above k1_init = "
+            f"{out['k1_init'][j]:g} (joint {j}): k1 would start below its floor",
+            key="mu", value=g.mu)
+    return out
+
+
 @nb.njit(cache=True, inline="always")
 def sign(x):
     """sign(x) with sign(0) = 0 and sign(nan) = nan (as ``numpy.sign``)."""
@@ -129,8 +148,9 @@ def xi2(S: np.ndarray, k3: np.ndarray, decoupled: bool = False) -> np.ndarray:
     return _xi(np.asarray(S, dtype=float), np.asarray(k3, dtype=float), decoupled)[1]
 
 
-#: Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ per joint, then the scalars.
-PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=1, epsilon=1, eta_q=1, mu=1, decoupled=1,
+#: Parameters after the TDE block: per joint k3, ϖ, α = ϖ/M̃ and the adaptation's gains,
+#: then the switches.
+PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=N, epsilon=N, eta_q=N, mu=N, decoupled=1,
                 barrier=1)
 K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, DECOUPLED, BARRIER = PARAMS.slots
 #: State after the TDE block: the super-twisting integral and the adaptive gain.
@@ -144,8 +164,8 @@ def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     n = q.shape[0]
     pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
     k3, varpi, alpha = joints(P, K3, n, pb), joints(P, VARPI, n, pb), joints(P, ALPHA, n, pb)
-    k1_rate, eps = P[at(K1_RATE, n, pb)], P[at(EPSILON, n, pb)]
-    eta_q, mu = P[at(ETA_Q, n, pb)], P[at(MU, n, pb)]
+    k1_rate, eps = joints(P, K1_RATE, n, pb), joints(P, EPSILON, n, pb)
+    eta_q, mu = joints(P, ETA_Q, n, pb), joints(P, MU, n, pb)
     decoupled = P[at(DECOUPLED, n, pb)] != 0.0
     barrier = P[at(BARRIER, n, pb)] != 0.0
     fhat = X[n:2 * n]
@@ -173,9 +193,9 @@ def astmftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         x1, x2 = xi_terms(S[j], nrm, k3[j])
         k1j = k1[j]
         tau[j] = (-beta1 - k1j * x1 + z[j]) / alpha[j]
-        k2 = eta_q * k1j
+        k2 = eta_q[j] * k1j
         z[j] = z[j] - dt * k2 * x2
-        k1dot = k1_rate * nrm * sign(nrm - eps) if k1j > mu else mu
+        k1dot = k1_rate[j] * nrm * sign(nrm - eps[j]) if k1j > mu[j] else mu[j]
         diag[1, j] = k1j
         k1[j] = k1j + dt * k1dot
     tde_record(P, X, tau)
@@ -194,13 +214,14 @@ class AstMftsm(TdeController, TwistingState):
         super().__init__(n, dt, gains)
         self.k3 = per_joint(self.gains.k3, n, "k3")
         self.varpi = per_joint(self.gains.varpi, n, "varpi")
+        self.adaptation = adaptation_gains(self.gains, n)
         self._setup()
 
     def law_params(self) -> dict[str, Any]:
-        g = self.gains
+        g, a = self.gains, self.adaptation
         return {"k3": self.k3, "varpi": self.varpi, "alpha": self.varpi / self.M_bar,
-                "k1_rate": g.k1_rate, "epsilon": g.epsilon, "eta_q": g.eta_q, "mu": g.mu,
-                "decoupled": bool(g.decoupled), "barrier": bool(g.barrier)}
+                "k1_rate": a["k1_rate"], "epsilon": a["epsilon"], "eta_q": a["eta_q"],
+                "mu": a["mu"], "decoupled": bool(g.decoupled), "barrier": bool(g.barrier)}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
-        return {"z": 0.0, "k1": float(self.gains.k1_init)}
+        return {"z": 0.0, "k1": self.adaptation["k1_init"]}

@@ -78,7 +78,7 @@ Changes (h = Δt, the control period)
    (the same quadratic in ‖S_r‖^½ without the 1 in ``a``). Without saturation v_a = v and
    S_r = S_k (explicit) or S⁺ (implicit): the law is unchanged; the step is only redone
    when some joint received something else than its command.
-   Why off by default (measured, README): once the TDE is fed the applied torque, f̂ is
+   Why off by default (measured, docs/paper_case.md): once the TDE is fed the applied torque, f̂ is
    itself an integrator of what the plant received, so v_a ≈ the realised Ṡ; conditioning
    then drives z towards the realised Ṡ, i.e. against the error while the arm lags behind
    a clipped command, and the recovery after the saturation is slower. On
@@ -105,7 +105,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..signals.envelope import barrier_terms
-from .astmftsm import BARRIER_CLAMP, AstMftsmGains, sign, xi_terms
+from .astmftsm import BARRIER_CLAMP, AstMftsmGains, adaptation_gains, sign, xi_terms
 from .base import per_joint
 from .layout import Layout, N, at, joints
 from .tde import tde_applied, tde_estimate, tde_param_size, tde_state_size
@@ -198,11 +198,11 @@ def _explicit_realizable(u, k1, k3, decoupled, S_out):
         S_out[j] = (u[j] / m if m > 0.0 else 0.0) * r * r
 
 
-#: Parameters after the TDE block: k3, ϖ, α = ϖ/M̃ per joint, then the scalars (k1_max inf:
-#: none).
-PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=1, epsilon=1, eta_q=1, mu=1, decoupled=1,
-                k1_max=1, barrier=1, implicit=1, conditioned=1)
-(K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, DECOUPLED, K1_MAX, BARRIER, IMPLICIT,
+#: Parameters after the TDE block: per joint k3, ϖ, α = ϖ/M̃, the adaptation's gains and
+#: k1_max (inf: none), then the switches.
+PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=N, epsilon=N, eta_q=N, mu=N, k1_max=N,
+                decoupled=1, barrier=1, implicit=1, conditioned=1)
+(K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, K1_MAX, DECOUPLED, BARRIER, IMPLICIT,
  CONDITIONED) = PARAMS.slots
 #: State after the TDE block: z, k1, then for the conditioning z_k, β1, the k1 used, and the
 #: control period h (read by ``applied``).
@@ -216,10 +216,10 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     n = q.shape[0]
     pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
     k3, varpi, alpha = joints(P, K3, n, pb), joints(P, VARPI, n, pb), joints(P, ALPHA, n, pb)
-    k1_rate, eps = P[at(K1_RATE, n, pb)], P[at(EPSILON, n, pb)]
-    eta_q, mu = P[at(ETA_Q, n, pb)], P[at(MU, n, pb)]
+    k1_rate, eps = joints(P, K1_RATE, n, pb), joints(P, EPSILON, n, pb)
+    eta_q, mu = joints(P, ETA_Q, n, pb), joints(P, MU, n, pb)
+    k1_max = joints(P, K1_MAX, n, pb)
     decoupled = P[at(DECOUPLED, n, pb)] != 0.0
-    k1_max = P[at(K1_MAX, n, pb)]
     barrier = P[at(BARRIER, n, pb)] != 0.0
     implicit = P[at(IMPLICIT, n, pb)] != 0.0
     fhat = X[n:2 * n]
@@ -266,9 +266,9 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     for j in range(n):
         nrm = abs(S[j]) if decoupled else total
         k1j = k1_used[j]
-        k1dot = k1_rate * nrm * sign(nrm - eps) if k1j > mu else mu
+        k1dot = k1_rate[j] * nrm * sign(nrm - eps[j]) if k1j > mu[j] else mu[j]
         diag[1, j] = k1j
-        k1[j] = min(k1j + dt * k1dot, k1_max)
+        k1[j] = min(k1j + dt * k1dot, k1_max[j])
     _record(P, X, tau)
 
 
@@ -302,7 +302,7 @@ def astmftsm_robust_applied(P, X, tau):
     if not (conditioned and differs):
         return
     k3, alpha = joints(P, K3, n, pb), joints(P, ALPHA, n, pb)
-    eta_q = P[at(ETA_Q, n, pb)]
+    eta_q = joints(P, ETA_Q, n, pb)
     decoupled = P[at(DECOUPLED, n, pb)] != 0.0
     implicit = P[at(IMPLICIT, n, pb)] != 0.0
     z, z_k = joints(X, Z, n, xb), joints(X, Z_K, n, xb)
@@ -345,23 +345,35 @@ class AstMftsmRobust(TdeController, TwistingState):
             raise ScenarioError("the implicit multivariable form needs one k3 for every "
                                 "joint (or decoupled = true, or implicit = false)", key="k3",
                                 value=self.k3.tolist())
-        for name in ("k1_rate", "epsilon", "eta_q", "mu", "k1_init", "k1_max"):
-            if np.ndim(getattr(g, name)) != 0:
-                raise ScenarioError("takes one value for every joint", key=name,
-                                    value=getattr(g, name))
+        self.adaptation = adaptation_gains(g, n)
+        self.k1_max = (np.full(n, math.inf) if g.k1_max is None
+                       else per_joint(g.k1_max, n, "k1_max"))
+        below = np.flatnonzero(self.k1_max < self.adaptation["k1_init"])
+        if below.size:
+            j = int(below[0])
+            raise ScenarioError(
+                f"k1_max = {self.k1_max[j]:g} is below k1_init = "
+                f"{self.adaptation['k1_init'][j]:g} (joint {j}): the ceiling would override "
+                "the initial gain; raise k1_max or lower k1_init", key="k1_max",
+                value=g.k1_max)
+        if g.implicit and not g.decoupled:
+            for name, v in (*self.adaptation.items(), ("k1_max", self.k1_max)):
+                if np.any(v != v[0]):
+                    raise ScenarioError(
+                        "the implicit multivariable form has one adaptive gain k1 for every "
+                        f"joint: {name} must be the same on every joint (or decoupled = "
+                        "true, or implicit = false)", key=name, value=v.tolist())
         self._setup()
 
     def law_params(self) -> dict[str, Any]:
-        g = self.gains
+        g, a = self.gains, self.adaptation
         return {"k3": self.k3, "varpi": self.varpi, "alpha": self.varpi / self.M_bar,
-                "k1_rate": g.k1_rate, "epsilon": g.epsilon, "eta_q": g.eta_q, "mu": g.mu,
-                "decoupled": bool(g.decoupled),
-                "k1_max": math.inf if g.k1_max is None else g.k1_max,
+                "k1_rate": a["k1_rate"], "epsilon": a["epsilon"], "eta_q": a["eta_q"],
+                "mu": a["mu"], "k1_max": self.k1_max, "decoupled": bool(g.decoupled),
                 "barrier": bool(g.barrier), "implicit": bool(g.implicit),
                 "conditioned": bool(g.conditioned)}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
-        k1_0 = float(self.gains.k1_init)
-        if self.gains.k1_max is not None:
-            k1_0 = min(k1_0, float(self.gains.k1_max))
-        return {"z": 0.0, "k1": k1_0, "z_k": 0.0, "beta1": 0.0, "k1_used": 0.0, "h": self.dt}
+        # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
+        return {"z": 0.0, "k1": self.adaptation["k1_init"], "z_k": 0.0, "beta1": 0.0,
+                "k1_used": 0.0, "h": self.dt}

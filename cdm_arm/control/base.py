@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from ..signals.envelope import EnvelopeSample
 from ..signals.trajectory import ReferenceSample
 
@@ -58,6 +58,9 @@ class Gains:
                     continue
                 raise ScenarioError(f"expected a number, got boolean {str(value).lower()}",
                                     key=f.name, value=value)
+            if isinstance(f.default, bool):
+                raise ScenarioError(f"expected true or false (a switch), got {value!r}",
+                                    key=f.name, value=value)
             if value is None and f.name in self._optional:
                 continue
             arr = np.asarray(value, dtype=float) if _is_number_or_list(value) else None
@@ -79,7 +82,8 @@ class Gains:
         unknown = sorted(set(mapping) - names)
         if unknown:
             raise ScenarioError(
-                f"unknown gain name(s) {unknown}; {cls.__name__} has {sorted(names)}",
+                f"unknown gain name(s) {unknown}{did_you_mean(unknown[0], names)}; "
+                f"{cls.__name__} has {sorted(names)}",
                 key=f"{key}.{unknown[0]}", value=unknown[0],
             )
         try:

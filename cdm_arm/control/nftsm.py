@@ -26,11 +26,14 @@ import numpy as np
 from ..errors import ScenarioError
 from .astmftsm import sign
 from .base import Gains, per_joint
-from .layout import Layout, N, at, joints
-from .tde import TDE_P0, tde_estimate, tde_param_size, tde_record, tde_state_size
+from .layout import Layout, N, joints
+from .tde import tde_estimate, tde_param_size, tde_record, tde_state_size
 from .tde_law import TdeController
 
 __all__ = ["NftsmGains", "Nftsm", "nftsm_law"]
+
+#: The gains of the adaptation of ρ1, one number or one per joint each.
+_PER_JOINT = ("theta", "omega", "mu", "eta", "rho1_min", "rho1_max", "rho1_init")
 
 
 @dataclass(frozen=True)
@@ -71,9 +74,9 @@ class NftsmGains(Gains):
     _optional: ClassVar[tuple[str, ...]] = ("tde_startup", "tde_filter_hz")
 
 
-#: Parameters after the TDE block: k1, k2, α, Δ, r1, r2 per joint, then the scalars (c4 = 4θ²).
-PARAMS = Layout(k1=N, k2=N, alpha=N, Delta=N, r1=N, r2=N, theta=1, omega=1, mu=1, eta=1,
-                rho1_min=1, rho1_max=1, c4=1)
+#: Parameters after the TDE block, each per joint (c4 = 4θ²).
+PARAMS = Layout(k1=N, k2=N, alpha=N, Delta=N, r1=N, r2=N, theta=N, omega=N, mu=N, eta=N,
+                rho1_min=N, rho1_max=N, c4=N)
 (C1, C2, AL, DELTA, R1, R2, THETA, OMEGA, MU, ETA, RHO1_MIN, RHO1_MAX,
  C4) = PARAMS.slots
 #: State after the TDE block: the super-twisting integral v and the adaptive gain ρ1.
@@ -85,13 +88,13 @@ V, RHO1 = STATE.slots
 def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envelope
     """One sample of AST-NFTSM (the module docstring's equations, in their order)."""
     n = q.shape[0]
-    pb, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
-    c1, c2, al = joints(P, C1, n, pb), joints(P, C2, n, pb), joints(P, AL, n, pb)
-    Delta, r1, r2 = joints(P, DELTA, n, pb), joints(P, R1, n, pb), joints(P, R2, n, pb)
-    theta, omega = P[at(THETA, n, pb)], P[at(OMEGA, n, pb)]
-    mu, eta = P[at(MU, n, pb)], P[at(ETA, n, pb)]
-    rho1_min, rho1_max = P[at(RHO1_MIN, n, pb)], P[at(RHO1_MAX, n, pb)]
-    c4 = P[at(C4, n, pb)]
+    tp, xb = tde_param_size(n), tde_state_size(n, int(P[0]))
+    c1, c2, al = joints(P, C1, n, tp), joints(P, C2, n, tp), joints(P, AL, n, tp)
+    Delta, r1, r2 = joints(P, DELTA, n, tp), joints(P, R1, n, tp), joints(P, R2, n, tp)
+    theta, omega = joints(P, THETA, n, tp), joints(P, OMEGA, n, tp)
+    mu, eta = joints(P, MU, n, tp), joints(P, ETA, n, tp)
+    rho1_min, rho1_max = joints(P, RHO1_MIN, n, tp), joints(P, RHO1_MAX, n, tp)
+    c4 = joints(P, C4, n, tp)
     fhat = X[n:2 * n]
     v, rho1 = joints(X, V, n, xb), joints(X, RHO1, n, xb)
     s_a = diag[0]
@@ -111,16 +114,16 @@ def nftsm_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no env
         # The feedforward and surface terms, kept in tau until f̂ is known.
         tau[j] = ref[2, j] - c1[j] * de - c2[j] * dbeta
     tde_estimate(t, dt, q, P, X)
-    M_bar = P[TDE_P0:TDE_P0 + n]
+    M_bar = P[tp - n:tp]  # M̃ ends the TDE block
     for j in range(n):
         s = s_a[j]
         r = rho1[j]
         tau[j] = M_bar[j] * (tau[j] - r * (math.sqrt(abs(s)) * sign(s)) + v[j]) + fhat[j]
-        rho2 = 2 * theta * r + c4
+        rho2 = 2 * theta[j] * r + c4[j]
         v[j] = v[j] - dt * rho2 * sign(s)
-        rdot = omega * sign(abs(s) - mu) if r > rho1_min else eta
+        rdot = omega[j] * sign(abs(s) - mu[j]) if r > rho1_min[j] else eta[j]
         diag[1, j] = r
-        rho1[j] = min(r + dt * rdot, rho1_max)
+        rho1[j] = min(r + dt * rdot, rho1_max[j])
     tde_record(P, X, tau)
 
 
@@ -139,18 +142,26 @@ class Nftsm(TdeController):
         self.alpha, self.Delta = per_joint(g.alpha, n, "alpha"), per_joint(g.Delta, n, "Delta")
         self.r1 = (2 - self.alpha) * self.Delta ** (self.alpha - 1)
         self.r2 = (self.alpha - 1) * self.Delta ** (self.alpha - 2)
-        for name in ("theta", "omega", "mu", "eta", "rho1_min", "rho1_max", "rho1_init"):
-            if np.ndim(getattr(g, name)) != 0:
-                raise ScenarioError("takes one value for every joint", key=name,
-                                    value=getattr(g, name))
+        if np.any(self.alpha >= 1.0):
+            raise ScenarioError(f"alpha (the terminal exponent α) must be in (0, 1), got "
+                                f"{g.alpha!r}", key="alpha", value=g.alpha)
+        self.rho = {name: per_joint(getattr(g, name), n, name) for name in _PER_JOINT}
+        for low, high in (("rho1_min", "rho1_max"), ("rho1_init", "rho1_max")):
+            bad = np.flatnonzero(self.rho[low] > self.rho[high])
+            if bad.size:
+                j = int(bad[0])
+                raise ScenarioError(
+                    f"{low} = {self.rho[low][j]:g} is above {high} = {self.rho[high][j]:g} "
+                    f"(joint {j}): ρ1 must satisfy rho1_min <= rho1_max and start at or "
+                    "below its ceiling", key=low, value=getattr(g, low))
         self._setup()
 
     def law_params(self) -> dict[str, Any]:
-        g = self.gains
+        r = self.rho
         return {"k1": self.k1, "k2": self.k2, "alpha": self.alpha, "Delta": self.Delta,
-                "r1": self.r1, "r2": self.r2, "theta": g.theta, "omega": g.omega, "mu": g.mu,
-                "eta": g.eta, "rho1_min": g.rho1_min, "rho1_max": g.rho1_max,
-                "c4": 4 * float(g.theta) ** 2}
+                "r1": self.r1, "r2": self.r2, **{k: r[k] for k in (
+                    "theta", "omega", "mu", "eta", "rho1_min", "rho1_max")},
+                "c4": 4 * r["theta"] ** 2}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
-        return {"v": 0.0, "rho1": float(self.gains.rho1_init)}
+        return {"v": 0.0, "rho1": self.rho["rho1_init"]}

@@ -16,7 +16,7 @@ import numpy as np
 
 from .base import Gains, per_joint
 from .layout import Layout, N, joints
-from .tde import TDE_P0, tde_estimate, tde_param_size, tde_record
+from .tde import tde_estimate, tde_param_size, tde_record
 from .tde_law import TdeController
 
 __all__ = ["TdcGains", "Tdc", "tdc_law"]
@@ -63,7 +63,7 @@ def tdc_law(t, dt, q, dq, ref, env, P, X, tau, diag):  # noqa: ARG001 - no envel
     for j in range(n):
         e = q[j] - ref[0, j]
         de = dq[j] - ref[1, j]
-        tau[j] = P[TDE_P0 + j] * (ref[2, j] - Kd[j] * de - Kp[j] * e) + X[n + j]
+        tau[j] = P[pb - n + j] * (ref[2, j] - Kd[j] * de - Kp[j] * e) + X[n + j]
         diag[0, j] = de + Kd[j] * e
         diag[1, j] = 0.0
     tde_record(P, X, tau)

@@ -35,6 +35,7 @@ from ..plant.kernels.layout import (
     _H_NX,
     _H_RECORD,
     _H_S,
+    _H_STOP,
     _H_SUB,
     _H_USEDTAB,
     _H_USEENV,
@@ -117,7 +118,7 @@ def _k_stage0(wf, wi, off, stepping):
     hdr = _v1(wf, off, _HDR, 16)
     _stage0(_mask(wf, wi, off, stepping, B), _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m),
             _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m),
-            _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+            _v3(wf, off, _LU, B, 3 * n + 4, n), _v2(wi, off, _PIV, B, n),
             _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
             _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wi, off, _STRD, B, 2),
             _v2(wf, off, _DFR, B, n), _v2(wi, off, _JAGE, B, 2), _v2(wf, off, _TA, s, s),
@@ -135,7 +136,8 @@ def _k_stage(wf, wi, off, i, last, stepping):
     _stage(i, new_eval, next_eval, last, _mask(wf, wi, off, stepping, B),
            _v2(wf, off, _X, B, m),
            _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m), _v3(wf, off, _KS, B, s, m),
-           _v2(wf, off, _F, B, m), _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m),
+           _v2(wf, off, _F, B, m), _v3(wf, off, _LU, B, 3 * n + 4, n),
+           _v2(wi, off, _PIV, B, n),
            _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD, B, n),
            _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4), _v2(wf, off, _ACCA, B, n),
            _v1(wi, off, _ACCSEL, B), _v2(wf, off, _TA, s, s), _v2(wf, off, _TC, s, s),
@@ -241,7 +243,8 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     between the same kernels as :meth:`Engine.run`'s Python loop (the workspace views are
     made once per call, not per kernel). The controller of sample k1 runs when
     ``fuse_last``. Returns the first step not taken (k1, or earlier once no element is
-    active)."""
+    active, or the period a signal interrupted: ``_H_STOP`` set, see
+    :mod:`cdm_arm.plant.kernels.interrupt`)."""
     ih = _v1(wi, off, _IHDR, _NIHDR)
     B, n, N, s, substeps = ih[_H_B], ih[_H_N], ih[_H_NS], ih[_H_S], ih[_H_SUB]
     ec = ih[_H_EC] != 0
@@ -254,7 +257,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     ne = _v1(wi, off, _NEWEVAL, s)
     X, XN, XI = _v2(wf, off, _X, B, m), _v2(wf, off, _XN, B, m), _v2(wf, off, _XI, B, m)
     KS, F = _v3(wf, off, _KS, B, s, m), _v2(wf, off, _F, B, m)
-    LU, PIV = _v3(wf, off, _LU, B, m, m), _v2(wi, off, _PIV, B, m)
+    LU, PIV = _v3(wf, off, _LU, B, 3 * n + 4, n), _v2(wi, off, _PIV, B, n)
     PP, TAUM, TD = _v3(wf, off, _PP, B, _NPP, n), _v2(wf, off, _TAUM, B, n), _v2(wf, off, _TD,
                                                                                   B, n)
     PIN, PTRS = _v3(wf, off, _PIN, 3, B, n), _v2(wi, off, _PTRS, B, 4)
@@ -282,7 +285,9 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
         stopped = _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
                           PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB,
                           DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k,
-                          limit, n)
+                          limit, n, ih)
+        if ih[_H_STOP] != 0:  # a signal: back to Python, period k to be resumed
+            return k
         # The divergence check, then the controller of sample k+1.
         stopped += _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, T[k] + dt, k, limit,
                                n)

@@ -5,6 +5,8 @@ envelope, disturbance, controllers, faults, integrator), run by :func:`~.scenari
 ``scenario``       :class:`Scenario`, :func:`load_scenario`, :func:`run_scenario`
 ``schema``         the tables, their keys and types, the checks that name a bad key
 ``build``          what a scenario builds from its tables (arm, reference, envelope, ...)
+``gains``          its controllers' automatic gains: tuning, checks, warnings
+``gain_gaps``      gains for every joint where the tuner finds gaps (issue 23)
 ``memory``         what a run's recording may take of the memory
 =================  ==========================================================================
 

@@ -6,14 +6,18 @@ disturbance, the faults, the plant and its integrator settings, the initial posi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from ..errors import ModelError, ScenarioError
 from ..model.arm import Arm, load_arm
+from ..model.link_inertia import InertiaOptions
+from ..model.transmission import Transmission
 from ..signals.disturbance import CosineDisturbance, Disturbance, NoDisturbance
 from ..signals.envelope import Bound, ConstantBound, Envelope, ExponentialBound
+from ..signals.run_poses import inertia_over, move_poses
 from ..signals.trajectory import Quintic
 from ..simulation.closed_loop import Faults
 from .schema import _units
@@ -31,19 +35,55 @@ class ScenarioBuilders:
         """Load the arm (cached: every controller of a compare shares it)."""
         if not self._arm_cache:
             try:
-                self._arm_cache.append(load_arm(self.arm, self.transmission))
+                arm = load_arm(self.arm, self.transmission, inertia=self.inertia_options())
             except ModelError as exc:
                 raise ScenarioError(str(exc), source=self.source, key="arm") from exc
+            if arm.transmission.source == "default":
+                # The default rule at the largest link inertia of the run's poses, not at the
+                # neutral pose (an arm upright at q = 0 folds during the move).
+                n = arm.n_joints
+                poses = move_poses(self.build_reference(n), self.initial_position(n))
+                arm = arm.with_transmission(Transmission.default_for(
+                    arm.joint_names, inertia_over(arm, poses)[1],
+                    source="default (rule at the largest M_ii over the scenario's poses)"))
+            self._arm_cache.append(arm)
         return self._arm_cache[0]
 
-    def _vec(self, value: object, n: int, key: str, scale: float = 1.0) -> np.ndarray:
-        arr = np.asarray(value, dtype=float) * scale
+    def inertia_options(self) -> InertiaOptions:
+        """The [inertia] table: how link inertias are made physical
+        (:class:`~cdm_arm.link_inertia.InertiaOptions`)."""
+        table = self.data.get("inertia", {})
+        try:
+            return InertiaOptions(**{k: v for k, v in (
+                ("repair", table.get("repair")), ("from_geometry", table.get("from_geometry")),
+                ("density", table.get("density"))) if v is not None})
+        except ModelError as exc:
+            key = {"repair_inertia": "repair", "inertia_from_geometry": "from_geometry"}.get(
+                exc.field, exc.field)
+            raise ScenarioError(str(exc).rsplit(": ", 1)[-1], source=self.source,
+                                key=f"inertia.{key}", value=exc.value) from None
+
+    def _vec(self, value: object, n: int, key: str, scale: Any = 1.0) -> np.ndarray:
+        """One number or one per joint as shape ``(n,)``, times ``scale`` (a number, or the
+        per-joint factor of :meth:`_scale`)."""
+        arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
-            return np.full(n, float(arr))
+            arr = np.full(n, float(arr))
         if arr.shape != (n,):
             raise ScenarioError(f"has {arr.size} values, the arm has {n} joints",
                                 source=self.source, key=key, value=value)
-        return arr
+        return arr * scale
+
+    def _scale(self, table: Mapping[str, Any], path: str, n: int) -> Any:
+        """The factor of ``table``'s ``units`` to SI, per joint: degrees apply to revolute
+        joints only (a prismatic joint's values are metres whatever the units)."""
+        s = _units(table, path, self.source)
+        if s == 1.0:
+            return 1.0
+        revolute = self.build_arm().revolute
+        if revolute.shape != (n,):
+            return s
+        return np.where(revolute, s, 1.0)
 
     def _wrap(self, exc: ScenarioError, prefix: str) -> ScenarioError:
         key = exc.key if exc.key and exc.key.startswith(prefix) else (
@@ -53,7 +93,7 @@ class ScenarioBuilders:
 
     def build_reference(self, n: int) -> Quintic:
         tr = self.data["trajectory"]
-        s = _units(tr, "trajectory.", self.source)
+        s = self._scale(tr, "trajectory.", n)
         try:
             return Quintic(
                 self._vec(tr["q0"], n, "trajectory.q0", s), self._vec(tr["q1"], n,
@@ -69,7 +109,7 @@ class ScenarioBuilders:
         env = self.data.get("envelope")
         if env is None:
             return Envelope.unconstrained(n)
-        s = _units(env, "envelope.", self.source)
+        s = self._scale(env, "envelope.", n)
         bounds: list[Bound] = []
         for side in ("low", "high"):
             tab = env[side]
@@ -162,7 +202,7 @@ class ScenarioBuilders:
         """``method``, ``substeps``, ``control`` and ``jacobian_reuse`` of the plant's
         integrator ([integrator];
         FlexiblePlant's defaults for what the table leaves out)."""
-        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS
+        from ..plant.flexible import DEFAULT_METHOD, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
         from ..plant.step_control import StepControl
 
         t = self.data.get("integrator", {})
@@ -171,6 +211,13 @@ class ScenarioBuilders:
             raise ScenarioError(f"expected an integer >= 1 (fixed steps per control period), "
                                 f"got {sub!r}", source=self.source, key="integrator.substeps",
                                 value=sub)
+        if sub is not None and sub > MAX_SUBSTEPS:
+            raise ScenarioError(
+                f"{sub} fixed steps per control period is more than the {MAX_SUBSTEPS} "
+                f"allowed (h = control_period / {MAX_SUBSTEPS} is already far finer than any "
+                "tableau needs; more only multiplies the cost): give at most that many, or "
+                "leave substeps out for error control", source=self.source,
+                key="integrator.substeps", value=sub)
         if sub is not None and ("rtol" in t or "atol" in t):
             raise ScenarioError("rtol / atol set the error control; with substeps (fixed "
                                 "steps) they would be ignored: give one or the other",
@@ -198,5 +245,5 @@ class ScenarioBuilders:
     def initial_position(self, n: int) -> np.ndarray | None:
         if "q0" not in self.data:
             return None
-        s = _units(self.data["trajectory"], "trajectory.", self.source)
+        s = self._scale(self.data["trajectory"], "trajectory.", n)
         return self._vec(self.data["q0"], n, "q0", s)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -34,26 +34,23 @@ import numpy as np
 from ..control import CONTROLLERS, Controller, is_path_spec, make_controller
 from ..control.tde import TDE_DEFAULTS, TDE_KEYS, unequal_estimators, uses_tde
 from ..control.tuning import (
-    TUNABLE,
     RunModel,
     Tuning,
-    disturbance_problems,
-    evaluate,
-    is_auto,
-    tune,
 )
-from ..errors import CdmArmError, ScenarioError, read_toml
+from ..errors import CdmArmError, ScenarioError, did_you_mean, read_toml
 from ..model.arm import Arm
-from ..signals.disturbance import CosineDisturbance
 from ..simulation.closed_loop import check_feasible, simulate
 from ..simulation.result import DEFAULT_CONVERGENCE_THRESHOLD, TRAJECTORY_ARRAYS, SimulationResult
 from .build import ScenarioBuilders
+from .gain_gaps import GapReport
+from .gains import ScenarioGains, TuningNotice, UnstableGainsWarning
 from .memory import MEMORY_FRACTION, _bytes, available_memory, engine_records_every
 from .schema import (
     _BOUND,
     _DIST,
     _ENV,
     _FAULTS,
+    _INERTIA,
     _INTEGRATOR,
     _REPORT,
     _TDE,
@@ -67,11 +64,11 @@ from .schema import (
     _units,
 )
 
-__all__ = ["Scenario", "load_scenario", "run_scenario"]
+__all__ = ["Scenario", "TuningNotice", "UnstableGainsWarning", "load_scenario", "run_scenario"]
 
 
 @dataclass(frozen=True)
-class Scenario(ScenarioBuilders):
+class Scenario(ScenarioBuilders, ScenarioGains):
     """A validated scenario. Build its pieces with the ``build_*`` methods.
 
     Attributes:
@@ -98,6 +95,8 @@ class Scenario(ScenarioBuilders):
     _tuning_cache: dict[str, Tuning | None] = field(default_factory=dict, repr=False,
                                                     compare=False)
     _run_cache: list[RunModel] = field(default_factory=list, repr=False, compare=False)
+    _gap_cache: dict[str, GapReport] = field(default_factory=dict, repr=False, compare=False)
+    _warned: set[str] = field(default_factory=set, repr=False, compare=False)
 
     def __repr__(self) -> str:
         """One line: name, arm, timing, controllers, file (``data`` holds the full tables)."""
@@ -106,7 +105,6 @@ class Scenario(ScenarioBuilders):
         return (f"Scenario('{self.name}', arm='{arm}', {self.duration:g} s at "
                 f"{1.0 / self.control_period:g} Hz, controllers={self.controller_names()}"
                 f"{where})")
-
 
     @property
     def paper_claims(self) -> bool:
@@ -182,8 +180,9 @@ class Scenario(ScenarioBuilders):
         table = self.data.get("controllers", {})
         if name not in table and name not in CONTROLLERS and not is_path_spec(name):
             known = sorted(set(CONTROLLERS) | set(table))
-            raise ScenarioError(f"unknown controller {name!r}; choose one of {known}",
-                                source=self.source, key="controller", value=name)
+            raise ScenarioError(f"unknown controller {name!r}{did_you_mean(name, known)}; "
+                                f"choose one of {known}", source=self.source, key="controller",
+                                value=name)
         kind, gains = self.controller_gains(name)
         prefix = f"controllers.{name}" if name in table else "controller"
         self._check_timing_gains(gains, prefix)
@@ -204,89 +203,16 @@ class Scenario(ScenarioBuilders):
 
     def settles_at(self) -> float:
         """When the reference settles [s]: the end t1 of the move (q_d held at q1 after it);
-        the post-move metrics of :meth:`~cdm_arm.simulate.SimulationResult.metrics` start
-        after it."""
+        the post-move metrics of
+        :meth:`~cdm_arm.simulation.closed_loop.SimulationResult.metrics` start after it."""
         return float(self.data["trajectory"]["t1"])
 
     def steps(self) -> int:
         """Control steps of the run: duration / control_period (an integer, checked)."""
         return int(round(self.duration / self.control_period))
 
-    def _check_timing_gains(self, gains: Mapping[str, Any], prefix: str) -> None:
-        """The TDE delay within the run, the TDE filter below the Nyquist frequency, before
-        the controller allocates anything."""
-        delay = gains.get("tde_delay_steps")
-        K = self.steps()
-        if isinstance(delay, int) and not isinstance(delay, bool) and delay >= K:
-            raise ScenarioError(
-                f"TDE delay of {delay} control periods is not shorter than the run "
-                f"({K} periods of {self.control_period:g} s)", source=self.source,
-                key=f"{prefix}.tde_delay_steps", value=delay)
-        startup = gains.get("tde_startup")
-        if (isinstance(startup, int | float) and not isinstance(startup, bool)
-                and startup >= self.duration):
-            raise ScenarioError(
-                f"TDE start-up window {startup:g} s is not shorter than the run "
-                f"({self.duration:g} s): the estimator would never run", source=self.source,
-                key=f"{prefix}.tde_startup", value=startup)
-        fc = gains.get("tde_filter_hz")
-        nyquist = 0.5 / self.control_period
-        if isinstance(fc, int | float) and not isinstance(fc, bool) and fc >= nyquist:
-            raise ScenarioError(
-                f"TDE filter cut-off {fc:g} Hz is not below the Nyquist frequency "
-                f"{nyquist:g} Hz of the control period {self.control_period:g} s",
-                source=self.source, key=f"{prefix}.tde_filter_hz", value=fc)
-
-    def tuning(self, name: str) -> Tuning | None:
-        """The automatic gains of controller label ``name`` (:mod:`cdm_arm.control.tuning`), or
-        ``None`` when the file pins every tunable gain (those of ``tuning.TUNABLE``): a gain
-        given as ``"auto"``, or not given, is derived from the arm, the reference, the
-        envelope and the control period. Cached: compare, run and check share it."""
-        if name not in self._tuning_cache:
-            table = self.data.get("controllers", {})
-            kind, gains = self.controller_gains(name)
-            if kind not in TUNABLE:
-                return None  # build_controller reports the unknown name
-            pinned = all(k in gains and not is_auto(gains[k]) for k in TUNABLE[kind])
-            if pinned:
-                self._tuning_cache[name] = None
-            else:
-                key = f"controllers.{name}" if name in table else "controller"
-                try:
-                    self._tuning_cache[name] = tune(kind, self.run_model(), gains)
-                except ScenarioError as exc:
-                    raise ScenarioError(exc.reason, source=self.source,
-                                        key=f"{key}.{exc.key}", value=exc.value) from None
-        return self._tuning_cache[name]
-
-    def run_model(self) -> RunModel:
-        """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached)."""
-        if not self._run_cache:
-            arm = self.build_arm()
-            n = arm.n_joints
-            self._run_cache.append(RunModel.of(arm, self.build_reference(n),
-                                               self.build_envelope(n), self.duration,
-                                               self.control_period))
-        return self._run_cache[0]
-
-    def check_gains(self, name: str) -> tuple[Tuning, list[str]]:
-        """The gains of controller label ``name`` (automatic ones resolved) evaluated on the
-        stable-window model, and the warnings of ``cdm-arm check``: a joint whose M̄ is outside
-        its window, a disturbance larger than the joint can take inside its envelope."""
-        tuning = self.tuning(name)
-        if tuning is None:
-            kind, gains = self.controller_gains(name)
-            tuning = evaluate(kind, self.run_model(), gains)
-        run = self.run_model()
-        problems = tuning.problems(self.control_period)
-        dist = self.build_disturbance(run.n)
-        if isinstance(dist, CosineDisturbance):
-            problems += disturbance_problems(tuning, run, dist.amplitude, dist.omega)
-        return tuning, problems
-
-
     def simulation_inputs(self, controller: str) -> dict[str, Any]:
-        """The keyword arguments of :func:`~cdm_arm.simulate` (and of
+        """The keyword arguments of :func:`~cdm_arm.simulation.closed_loop` (and of
         ``simulate_fast``) for ``controller`` on this scenario: ``arm``, ``controller``,
         ``reference``, ``envelope``, ``duration``, ``dt``, ``disturbance``, ``q0``, ``faults``,
         ``plant`` (the integrator of [integrator])."""
@@ -426,6 +352,8 @@ def _parse(data: dict[str, Any], source: Path | None) -> Scenario:
         _check_table(data["integrator"], _INTEGRATOR, "integrator.", source)
     if "tde" in data:
         _check_table(data["tde"], _TDE, "tde.", source)
+    if "inertia" in data:
+        _check_table(data["inertia"], _INERTIA, "inertia.", source)
     duration = float(data["duration"])
     dt = float(data.get("control_period", 1e-3))
     if not (math.isfinite(duration) and duration > 0):
@@ -479,18 +407,35 @@ def scenario_from_mapping(data: dict[str, Any]) -> Scenario:
 ENGINES = ("fast", "reference")
 
 
-def run_scenario(scenario: Scenario, controller: str, progress: bool | None = None,
+def run_scenario(scenario: Scenario | str | Path, controller: str,
+                 progress: bool | None = None,
                  engine: str = "fast", record_every: int | None = None
                  ) -> SimulationResult:
     """Run ``controller`` (a label of the scenario, a registered name, or
-    ``path/to/file.py:ClassName``) on the scenario; input errors are raised before the run.
+    ``path/to/file.py:ClassName``) on the scenario (a :class:`Scenario`, or a file path:
+    loaded and validated); input errors are raised before the run, as our
+    :class:`ScenarioError` naming the argument.
 
     ``engine``: ``"fast"`` (the default, as the CLI: :func:`cdm_arm.engine.simulate_fast`, the
     equations fused and compiled with numba; a controller without a compiled law runs in the
-    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulate`,
+    reference engine, with a notice) or ``"reference"`` (:func:`cdm_arm.simulation.closed_loop`,
     the plain NumPy loop, the definition; agrees to round-off, ~50x slower).
     ``record_every``: keep every N-th sample (default: the scenario's ``record_every``, 1).
     """
+    if isinstance(scenario, str | Path):
+        scenario = load_scenario(scenario)
+        scenario.validate(record_every)
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"scenario must be a Scenario (load_scenario) or a scenario file "
+                            f"path, got {type(scenario).__name__} {scenario!r}",
+                            key="scenario", value=scenario)
+    if not isinstance(controller, str):
+        raise ScenarioError(f"controller must be a controller name or label (a string), got "
+                            f"{type(controller).__name__} {controller!r}", key="controller",
+                            value=controller)
+    if progress is not None and not isinstance(progress, bool):
+        raise ScenarioError(f"progress must be true, false or None, got {progress!r}",
+                            key="progress", value=progress)
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
                             key="engine", value=engine)
@@ -507,6 +452,8 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
         extra["record_every"] = every
     inputs = scenario.simulation_inputs(controller)
     scenario.check_memory(inputs["arm"].n_joints, every)
+    scenario.warn_unstable_gains([controller])
+    report = scenario.gain_report(controller)
     if engine == "fast":
         from ..engine import simulate_fast as run
     else:
@@ -518,6 +465,8 @@ def run_scenario(scenario: Scenario, controller: str, progress: bool | None = No
                   "scenario_file": str(scenario.source) if scenario.source else None,
                   "arm_source": scenario.arm, "gains": ctrl_gains(inputs["controller"]),
                   "gains_auto": _tuning_meta(scenario.tuning(controller)),
+                  "gains_stability": None if report is None else report.describe(),
+                  "arm_inertia": dataclasses.asdict(scenario.inertia_options()),
                   "convergence_threshold": scenario.convergence_threshold,
                   "reference_settles_at": scenario.settles_at(),
                   "envelope": inputs["envelope"].describe(),

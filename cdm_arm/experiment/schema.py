@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 from ..control import CONTROLLERS
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from ..names import TEXT_MAX, BadName, check_text, plain_name, shorten
 
 NUMBER = "number"
@@ -50,8 +51,9 @@ def _check_table(table: Mapping[str, Any], schema: dict[str, tuple[str, bool]], 
     """Every key known, every required key present, every value of its type; numbers finite."""
     for key in table:
         if key not in schema:
-            raise ScenarioError(f"unknown key; allowed here: {sorted(schema)}", source=source,
-                                key=f"{path}{key}", value=key)
+            raise ScenarioError(f"unknown key{did_you_mean(key, schema)}; allowed here: "
+                                f"{sorted(schema)}", source=source, key=f"{path}{key}",
+                                value=key)
     for key, (kind, required) in schema.items():
         if key not in table:
             if required:
@@ -76,6 +78,7 @@ _TOP = {
     "disturbance": (TABLE, False), "controllers": (TABLE, False), "faults": (TABLE, False),
     "record_every": (NUMBER, False),
     "report": (TABLE, False), "integrator": (TABLE, False), "tde": (TABLE, False),
+    "inertia": (TABLE, False),
 }
 
 
@@ -85,6 +88,8 @@ _TDE = {"delay_steps": (NUMBER, False), "averaged": (BOOLEAN, False),
         "filter_hz": (NUMBER, False), "startup": (NUMBER, False)}
 
 
+_INERTIA = {"repair": (NUMBER, False), "from_geometry": (BOOLEAN, False),
+            "density": (NUMBER, False)}
 _INTEGRATOR = {"method": (STRING, False), "rtol": (NUMBER, False), "atol": (NUMBER, False),
                "substeps": (NUMBER, False), "jacobian_reuse": (NUMBER, False)}
 
@@ -144,7 +149,6 @@ def _kind(table: Mapping[str, Any], kinds: Mapping[str, Any], path: str, source:
 
 def _check_gain_types(name: str, gains: Mapping[str, Any], kind: str, source: object) -> None:
     """Booleans only for boolean gains (``k3 = true`` is not 1.0)."""
-    from dataclasses import fields
 
     bool_fields = {f.name for f in fields(CONTROLLERS[kind].gains_class)
                    if f.type in ("bool", bool) or isinstance(f.default, bool)}
@@ -198,3 +202,13 @@ def _check_tde(table: Mapping[str, Any], duration: float, dt: float, source: obj
         raise ScenarioError(f"expected a start-up window in [{(L + 1) * dt:g}, {duration:g}) "
                             f"s ((L + 1) control periods at least, shorter than the run), got "
                             f"{ts!r}", source=source, key="tde.startup", value=ts)
+
+
+def _largest(value: object) -> float | None:
+    """The largest of one number or a list of numbers (``None`` for anything else: the
+    gains dataclass reports it)."""
+    values = value if isinstance(value, list) else [value]
+    if not values or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                             for v in values):
+        return None
+    return float(max(values))

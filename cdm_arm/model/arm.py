@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError, read_text_file
+from ..errors import ModelError, did_you_mean, read_text_file
+from .link_inertia import InertiaOptions, physical_text
 from .model_check import check_mass_matrix, check_moving_bodies
 from .transmission import Transmission
 from .urdf_check import check_urdf_text, missing_meshes
@@ -35,7 +36,16 @@ class ArmNotice(UserWarning):
 
 
 class MissingMeshWarning(ArmNotice):
-    """A mesh file of the URDF cannot be found (dynamics are fine; viewers draw a capsule)."""
+    """Mesh files of the URDF cannot be found (dynamics are fine; viewers draw a capsule):
+    one warning per arm, its message a one-line summary.
+
+    Attributes:
+        meshes: Every missing mesh URI, in the file's order.
+    """
+
+    def __init__(self, message: str, meshes: Iterable[str] = ()) -> None:
+        super().__init__(message)
+        self.meshes = tuple(meshes)
 
 
 def _vector(x: object, n: int, name: str, source: object = None) -> np.ndarray:
@@ -160,6 +170,10 @@ class Arm:
     def with_payload(self, payload: float = 0.0, mass_scale: float = 1.0) -> Arm:
         """A new arm whose link masses and inertias are scaled by ``mass_scale`` and with a
         point ``payload`` [kg] at the end-effector frame. The transmission is kept."""
+        for name, value in (("payload", payload), ("mass_scale", mass_scale)):
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ModelError(f"{name} must be a number, got {value!r}",
+                                 source=self.source, field=name, value=value)
         for name, value, ok in (
             ("payload", payload, payload >= 0),
             ("mass_scale", mass_scale, mass_scale > 0),
@@ -180,6 +194,13 @@ class Arm:
             )
         if payload > 0:
             frame = model.frames[self._ee_frame_id]
+            if np.linalg.norm(frame.placement.translation) < 1e-9:
+                warnings.warn(
+                    f"{self.source}: the payload is put at frame '{self.ee_frame}', which lies "
+                    f"on the axis of joint '{model.names[frame.parentJoint]}' (the URDF has no "
+                    "tool frame beyond its last joint): it adds no gravity torque there; add "
+                    "a fixed joint and a link at the tool point to carry it", ArmNotice,
+                    stacklevel=2)
             point = pin.Inertia(payload, frame.placement.translation, np.zeros((3, 3)))
             model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + point
         return Arm(
@@ -192,6 +213,13 @@ class Arm:
             transmission=self.transmission,
             **self._loader_facts(),
         )
+
+    @property
+    def revolute(self) -> np.ndarray:
+        """Per joint, whether it is revolute (bounded or not; angles in rad) rather than
+        prismatic (positions in m), shape ``(n_joints,)``."""
+        kinds = [self.model.joints[i].shortname() for i in range(1, self.model.njoints)]
+        return np.array([("Revolute" in k or k.startswith("JointModelR")) for k in kinds])
 
     # ------------------------------------------------------------------ dynamics (Pinocchio)
     def check_q(self, q: object, name: str = "q") -> np.ndarray:
@@ -287,8 +315,11 @@ def _load_robot_name(name: str) -> tuple[Path, tuple[str, ...], list[str]]:
     found as its loader finds it, without building the loader's own model)."""
     robots = _erd_loaders()
     if name not in robots:
+        arms = sorted(n for n, c in robots.items()
+                      if not c.free_flyer or n in DESK_ARMS_ON_FREE_FLYER)
         raise ModelError(
-            f"unknown robot name (not a file either); example-robot-data knows {sorted(robots)}",
+            f"unknown robot name, and not a file either{did_you_mean(name, arms)}; the arms "
+            f"example-robot-data knows (fixed base): {arms}",
             source=name,
             value=name,
         )
@@ -328,6 +359,9 @@ def _load_robot_name(name: str) -> tuple[Path, tuple[str, ...], list[str]]:
 
 def _joint_names(names: Iterable[str] | str, what: str) -> tuple[str, ...]:
     """``names`` as a tuple of joint names (one name given as a string is one name)."""
+    if not isinstance(names, str | Iterable):
+        raise ModelError(f"{what}: expected a joint name or a list of joint names, got "
+                         f"{names!r}", field=what, value=names)
     names = (names,) if isinstance(names, str) else tuple(names)
     for name in names:
         if not isinstance(name, str):
@@ -339,6 +373,10 @@ def _joint_names(names: Iterable[str] | str, what: str) -> tuple[str, ...]:
 def _package_dirs(dirs: Iterable[str | Path] | str | Path) -> tuple[str, ...]:
     if isinstance(dirs, str | Path):
         dirs = (dirs,)
+    dirs = tuple(dirs) if isinstance(dirs, Iterable) else dirs
+    if not isinstance(dirs, tuple) or not all(isinstance(d, str | Path) for d in dirs):
+        raise ModelError(f"package_dirs must be a folder or a list of folders, got {dirs!r}",
+                         field="package_dirs", value=dirs)
     out = []
     for d in dirs:
         if not Path(d).is_dir():
@@ -355,6 +393,7 @@ def load_arm(
     lock: Iterable[str] | str = (),
     keep: Iterable[str] | str = (),
     package_dirs: Iterable[str | Path] | str | Path = (),
+    inertia: InertiaOptions | None = None,
 ) -> Arm:
     """Load a fixed-base arm.
 
@@ -369,6 +408,10 @@ def load_arm(
         keep: Joint names the end-effector rule would lock, to simulate instead.
         package_dirs: Folders where ``package://`` mesh URIs are looked up first (then the
             URDF's folder and example-robot-data's share folder).
+        inertia: How link inertias are made physical (:class:`~cdm_arm.link_inertia.
+            InertiaOptions`): by default a triangle-inequality deficit up to 2 % of a link's
+            largest moment is repaired to the nearest physical inertia, and no inertia is
+            computed from geometry; every change is a notice.
 
     What the loader changes, by the rules of :mod:`cdm_arm.model.urdf_model` (gripper and finger
     joints locked: the Panda becomes 7 joints; continuous joints as unbounded revolute
@@ -381,6 +424,15 @@ def load_arm(
             a moving body is not physical, M(q) is singular, a mimic joint is left in the
             model, the transmission names unknown joints, misses some, or holds a bad value.
     """
+    if not isinstance(source, str | Path):
+        raise ModelError(f"source must be a URDF path or a robot name, got "
+                         f"{type(source).__name__} {source!r}", field="source", value=source)
+    if transmission is not None and not isinstance(transmission, Transmission | Mapping | str
+                                                   | Path):
+        raise ModelError(f"transmission must be a Transmission, a transmission file path or a "
+                         f"mapping {{joint: {{field: value}}}}, got {type(transmission).__name__}"
+                         f" {transmission!r}", source=source, field="transmission",
+                         value=transmission)
     src = str(source)
     lock, keep = _joint_names(lock, "lock"), _joint_names(keep, "keep")
     extra_dirs = _package_dirs(package_dirs)
@@ -398,15 +450,24 @@ def load_arm(
         text = read_text_file(urdf_path, "URDF", ModelError, limit=MAX_URDF_BYTES)
         summary = check_urdf_text(text, urdf_path)
         name, label, dirs = src, src, (*extra_dirs, *erd_dirs)
+    notices += summary.notices
+    options = InertiaOptions() if inertia is None else inertia
+    text, fixes = physical_text(text, options, urdf_path, dirs, label, summary.inertials)
+    notices += fixes
     built = build_model(text, summary, label, lock=lock, keep=keep)
-    check_moving_bodies(built.model, label)
-    check_mass_matrix(built.model, label)
+    check_moving_bodies(built.model, label, options.repair)
+    check_mass_matrix(built.model, label, inertials=summary.inertials,
+                      from_geometry=options.from_geometry)
     notices += built.notices
     for line in notices:
         warnings.warn(f"{label}: {line}", ArmNotice, stacklevel=2)
-    for uri in missing_meshes(summary, urdf_path, dirs):
-        warnings.warn(f"{urdf_path}: mesh file not found: {uri} (dynamics are fine; a viewer "
-                      "draws a capsule for this link)", MissingMeshWarning, stacklevel=2)
+    missing = list(missing_meshes(summary, urdf_path, dirs))
+    if missing:
+        what = ("mesh file not found: " + missing[0] if len(missing) == 1 else
+                f"{len(missing)} mesh files not found: {missing[0]} and {len(missing) - 1} more")
+        warnings.warn(MissingMeshWarning(
+            f"{urdf_path}: {what} (dynamics are fine; a viewer draws capsules for those links"
+            + ("; --verbose lists them)" if len(missing) > 1 else ")"), missing), stacklevel=2)
     if transmission is None and looks_like_path:
         sidecar = urdf_path.with_name(urdf_path.stem + ".transmission.toml")
         if sidecar.is_file():

@@ -5,7 +5,7 @@ executor (a process pool by default; ``dask.distributed`` for a cluster).
 A :class:`Variation` changes any of: payload and link mass scale, cable stiffness and damping
 scale, disturbance amplitude and frequency, measurement noise on q (with its seed), TDE delay
 and controller gains. Each variation's numbers are those of running it alone with
-:func:`cdm_arm.engine.simulate_fast` (or :func:`cdm_arm.simulate`), to round-off:
+:func:`cdm_arm.engine.simulate_fast` (or :func:`cdm_arm.simulation.closed_loop`), to round-off:
 ``tests/test_batch.py`` checks it.
 
 Each chunk is one :class:`~cdm_arm.engine.Engine`: with the native Pinocchio calls
@@ -39,11 +39,15 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..control import CONTROLLERS
 from ..engine import Element, Engine
-from ..errors import ScenarioError
+from ..errors import (
+    ScenarioError,
+)
 from ..experiment.scenario import Scenario, ctrl_gains, load_scenario
-from .variation import Variation, variation_inputs
+from .variation import Variation, _forget_variant_arms, variation_inputs
 
 __all__ = ["simulate_batch", "worker_pool", "stop_pool"]
 
@@ -102,6 +106,7 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
                 summary["variation"] = v.as_dict()
                 out[i] = summary
         del eng
+    _forget_variant_arms()
     return out, time.perf_counter() - t0
 
 
@@ -153,12 +158,8 @@ def simulate_batch(
         :meth:`SimulationResult.metrics` without the wall time, plus ``variation``) or a
         SimulationResult.
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"unknown controller {controller!r}", key="controller",
-                            value=controller)
-    variations = list(variations)
+    scenario, variations = check_batch_inputs(scenario, controller, variations, chunk_size,
+                                              record, threads)
     B = len(variations)
     if B == 0:
         return []
@@ -167,11 +168,14 @@ def simulate_batch(
         executor = worker_pool()
         own = True
     workers = _workers(executor)
-    if chunk_size is None:
-        # Four chunks per worker at least: runs that stop early (envelope left) make chunks
-        # uneven, and one chunk per worker left a core idle (B = 1000: 229x vs 336x).
-        chunk_size = max(1, min(100, math.ceil(B / (4 * workers))))
-    chunks = [variations[i:i + chunk_size] for i in range(0, B, chunk_size)]
+    try:
+        noisy = any(np.any(np.asarray(v.noise_std) != 0) for v in variations)
+        chunk_size = chunk_plan(scenario, controller, B, chunk_size, workers, record, noisy)
+    except BaseException:
+        if own:
+            executor.shutdown()
+        raise
+    starts = range(0, B, chunk_size)
     bar = None
     if progress is None or progress:
         from tqdm import tqdm
@@ -179,31 +183,44 @@ def simulate_batch(
         bar = tqdm(total=B, desc=f"{controller} x{B}", unit="run", delay=0.5,
                    disable=progress is None and B < 2)
     out: list[Any] = [None] * B
+
+    def finished(i0: int, res: list[Any]) -> None:
+        out[i0:i0 + len(res)] = res
+        if on_chunk is not None:
+            on_chunk(res)
+        if bar is not None:
+            bar.update(len(res))
+
     try:
         if executor is None:
-            port = scenario
-            for ci, chunk in enumerate(chunks):
-                res, _ = _run_chunk(port, controller, chunk, record, threads, parallel)
-                out[ci * chunk_size: ci * chunk_size + len(chunk)] = res
-                if on_chunk is not None:
-                    on_chunk(res)
-                if bar is not None:
-                    bar.update(len(chunk))
+            for i0 in starts:
+                res, _ = _run_chunk(scenario, controller, variations[i0:i0 + chunk_size],
+                                    record, threads, parallel)
+                finished(i0, res)
         else:
+            # Chunks are streamed into the executor, at most IN_FLIGHT_PER_WORKER per worker
+            # queued or running: the parent holds a bounded number of jobs and results.
             port = _portable(scenario)
-            futures = {}
-            for ci, chunk in enumerate(chunks):
-                fut = executor.submit(_run_chunk, port, controller, chunk, record, threads,
-                                      parallel)
-                futures[fut] = ci
-            for fut in _as_completed(executor, futures):
-                ci = futures[fut]
+            todo = iter(starts)
+            pending: dict[Any, int] = {}
+
+            def fill() -> None:
+                while len(pending) < IN_FLIGHT_PER_WORKER * workers:
+                    i0 = next(todo, None)
+                    if i0 is None:
+                        return
+                    fut = executor.submit(_run_chunk, port, controller,
+                                          variations[i0:i0 + chunk_size], record, threads,
+                                          parallel)
+                    pending[fut] = i0
+
+            fill()
+            while pending:
+                fut = next(iter(_as_completed(executor, pending)))
+                i0 = pending.pop(fut)
                 res, _ = fut.result()
-                out[ci * chunk_size: ci * chunk_size + len(res)] = res
-                if on_chunk is not None:
-                    on_chunk(res)
-                if bar is not None:
-                    bar.update(len(res))
+                finished(i0, res)
+                fill()
     except BaseException:
         if own:
             stop_pool(executor)
@@ -215,6 +232,125 @@ def simulate_batch(
         if own:
             executor.shutdown()
     return out
+
+
+#: Chunks queued or running per worker of an executor (the rest wait in the parent).
+IN_FLIGHT_PER_WORKER = 2
+#: Most memory one chunk's engine may take [bytes] (also at most MEMORY_FRACTION of the
+#: available memory shared by the workers): an automatic chunk size is lowered to fit, a
+#: chunk_size that does not fit is refused before any run.
+CHUNK_MEMORY_LIMIT = 1 << 30
+
+
+def check_batch_inputs(scenario: Any, controller: Any, variations: Any, chunk_size: Any,
+                       record: Any, threads: Any) -> tuple[Scenario, list[Variation]]:
+    """The arguments of :func:`simulate_batch`, checked before any run: a
+    :class:`ScenarioError` naming the argument and its value."""
+    if isinstance(scenario, str | Path):
+        scenario = load_scenario(scenario)
+    if not isinstance(scenario, Scenario):
+        raise ScenarioError(f"scenario must be a Scenario or a scenario file path, got "
+                            f"{type(scenario).__name__} {scenario!r}", key="scenario",
+                            value=scenario)
+    if not isinstance(controller, str) or controller not in CONTROLLERS:
+        raise ScenarioError(f"unknown controller {controller!r}; choose one of "
+                            f"{sorted(CONTROLLERS)}", key="controller", value=controller)
+    if isinstance(variations, Variation) or not isinstance(variations, Iterable):
+        raise ScenarioError(f"variations must be a sequence of Variation, got "
+                            f"{type(variations).__name__}", key="variations",
+                            value=variations)
+    variations = list(variations)
+    for i, v in enumerate(variations):
+        if not isinstance(v, Variation):
+            raise ScenarioError(f"variations[{i}] must be a Variation, got "
+                                f"{type(v).__name__} {v!r}", key=f"variations[{i}]", value=v)
+    n = scenario.build_arm().n_joints
+    for i, v in enumerate(variations):
+        for name in ("noise_std", "disturbance_amplitude", "disturbance_omega"):
+            value = getattr(v, name)
+            if type(value) not in (float, int) and value is not None and np.ndim(value) == 1 \
+                    and np.size(value) != n:
+                raise ScenarioError(f"variations[{i}].{name} has {np.size(value)} values, the "
+                                    f"arm has {n} joints", key=f"variations[{i}].{name}",
+                                    value=value)
+    for name, value in (("chunk_size", chunk_size), ("threads", threads)):
+        if value is None and name == "chunk_size":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ScenarioError(f"{name} must be an integer >= 1, got {value!r}", key=name,
+                                value=value)
+    if not isinstance(record, bool):
+        raise ScenarioError(f"record must be true or false, got {record!r}", key="record",
+                            value=record)
+    return scenario, variations
+
+
+def chunk_bytes(scenario: Scenario, controller: str, size: int, record: bool,
+                noisy: bool) -> int:
+    """Memory [bytes] of one chunk of ``size`` variations, as :func:`_run_chunk` runs it: the
+    engine's two workspaces (:mod:`cdm_arm.plant.kernels.layout`, the shapes its constructor
+    allocates: per-element solver buffers, per-sample reference and envelope, noise rows
+    when ``noisy``, the recording of every sample) and the results' copies of the recording.
+    The engine always records (the summaries are the metrics of full results): with
+    ``record`` in one call holding every variation, whose results are all kept; without, in
+    calls of at most :data:`SUMMARY_MEMORY` bytes of recording, one result alive at a time."""
+    from ..plant.kernels.layout import f_shapes, i_shapes
+
+    arm = scenario.build_arm()
+    n = arm.n_joints
+    ctrl = scenario.build_controller(controller, n)
+    P = getattr(ctrl, "P", np.zeros(0))
+    X = getattr(ctrl, "X", np.zeros(0))
+    s = scenario.build_plant(arm).tableau.stages
+    K = scenario.steps()
+    N = K + 1
+    B = size if record else min(size, max(1, int(SUMMARY_MEMORY // sum(scenario.run_bytes(n, 1)))))
+    Br, Nr = B, K + 1  # record_every = 1 in _run_chunk's engine calls
+    Bn, Nn = (B, N) if noisy else (1, 1)
+    fsh = f_shapes(B, n, N, s, max(1, len(P)), max(1, len(X)), 1, Bn, Nn, Br, Nr)
+    ish = i_shapes(B, n, N, s)
+    total = sum(8 * int(np.prod(v)) for v in (*fsh.values(), *ish.values()))
+    rec = 8 * int(np.prod(fsh["REC"]))
+    return total + (rec if record else rec // B)
+
+
+def chunk_plan(scenario: Scenario, controller: str, B: int, chunk_size: int | None,
+               workers: int, record: bool, noisy: bool) -> int:
+    """The chunk size: the one given, or automatic (at least four chunks per worker, at
+    most 100 variations); either within the memory bound of a chunk
+    (:data:`CHUNK_MEMORY_LIMIT`, and the available memory shared by ``workers``), checked
+    before any run: an automatic size is lowered to fit, a given one that does not fit is
+    refused with the estimate and the largest size that fits. ``B``: the runs;
+    ``noisy``: some run has encoder noise (its noise table is in the engine)."""
+    from ..experiment.scenario import MEMORY_FRACTION, _bytes, available_memory
+
+    have = available_memory()
+    limit = CHUNK_MEMORY_LIMIT if have is None else min(
+        CHUNK_MEMORY_LIMIT, MEMORY_FRACTION * have / max(1, workers))
+    one = chunk_bytes(scenario, controller, 1, record, noisy)
+    per = max(1, chunk_bytes(scenario, controller, 2, record, noisy) - one)
+    fit = int((limit - one) // per) + 1 if one <= limit else 0
+    if fit < 1:
+        raise ScenarioError(
+            f"one run needs about {_bytes(one)} of engine memory, more than the "
+            f"{_bytes(limit)} a chunk may take (CHUNK_MEMORY_LIMIT, or {MEMORY_FRACTION:g} of "
+            f"the available memory over {workers} worker(s)); record fewer samples or "
+            "shorten the run", source=scenario.source, key="duration",
+            value=scenario.duration)
+    if chunk_size is None:
+        # Four chunks per worker at least: runs that stop early (envelope left) make chunks
+        # uneven, and one chunk per worker left a core idle (B = 1000: 229x vs 336x).
+        return max(1, min(100, math.ceil(B / (4 * workers)), fit))
+    size = min(int(chunk_size), B)
+    need = one + (size - 1) * per
+    if need > limit:
+        raise ScenarioError(
+            f"a chunk of {size} runs needs about {_bytes(need)} of engine memory "
+            f"({_bytes(per)} per run{', recorded' if record else ''}), more than the "
+            f"{_bytes(limit)} a chunk may take (CHUNK_MEMORY_LIMIT, or {MEMORY_FRACTION:g} of "
+            f"the available memory over {workers} worker(s)); give chunk_size <= {fit}",
+            source=scenario.source, key="chunk_size", value=chunk_size)
+    return size
 
 
 def _worker_init() -> None:

@@ -19,7 +19,8 @@ from ..names import md_escape
 from ..simulation.result import POST_MOVE_MARGIN, SimulationResult
 from .figures import compare_figure_names
 
-__all__ = ["write_report", "paper_claims", "Claim", "metrics_table", "fairness_table"]
+__all__ = ["write_report", "paper_claims", "Claim", "metrics_table", "fairness_table",
+           "joint_verdict"]
 
 
 # ---------------------------------------------------------------------- tables and claims
@@ -73,19 +74,36 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for ctrl, r in results.items():
         m = r.metrics(threshold)
-        kept = "yes" if m["envelope_violation"] is None else (
-            f"no: t = {m['envelope_violation']['t']:.3f} s")
-        if m["diverged"] is not None:
-            kept = f"diverged at t = {r.t[-1]:.3f} s"
         for j, joint in enumerate(r.joint_names):
             rows.append("| " + " | ".join([
                 md_escape(ctrl), md_escape(joint), _fmt(m["rms_error"][j]),
                 _fmt(m["max_abs_error"][j]),
                 _fmt(m["final_abs_error"][j]), _fmt(m["convergence_time"][j]),
                 _fmt(m["rms_torque"][j]), _fmt(m["peak_torque"][j]),
-                _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]), kept,
+                _fmt(m["torque_variation"][j]), _fmt(m["envelope_min_margin"][j]),
+                joint_verdict(r, j),
             ]) + " |")
     return "\n".join(rows)
+
+
+def joint_verdict(r: SimulationResult, j: int) -> str:
+    """The "envelope kept" cell of joint ``j``: from this joint's own samples, not the run's
+    first violation repeated on every joint. "yes" when its margin stayed positive over the
+    whole run; "yes until t = ... s" when the run stopped early (another joint left, or the
+    run diverged); "no: t = ... s" with the first sample where this joint was outside."""
+    outside = np.flatnonzero(~r.inside_envelope()[:, j])
+    v = r.violation
+    if v is not None and v.joint == r.joint_names[j]:  # recorded even between samples
+        return f"no: t = {v.t:.3f} s"
+    if outside.size:
+        return f"no: t = {r.t[outside[0]]:.3f} s"
+    if r.diverged is not None:
+        return f"yes until t = {r.t[-1]:.3f} s (the run diverged)"
+    if v is not None:  # another joint left: the run stopped (or the joint never left)
+        if r.reached_end:
+            return "yes"
+        return f"yes until t = {r.t[-1]:.3f} s (stopped: {v.joint} left)"
+    return "yes"
 
 
 @dataclass(frozen=True)
@@ -252,15 +270,17 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: Any, title: s
             lines.append("Not checked: the claims compare `astmftsm` with `nftsm`, and this "
                          f"comparison has {md_escape(sorted(results))}.")
         lines.append("")
-    lines += ["## Figures", "", "![error and envelope](error_envelope.png)", ""]
-    if figures is None:
-        first = next(iter(results.values()))
-        figures = [f for f in compare_figure_names(first.joint_names)[:-1]
-                   if (out / f).is_file()]
-    for name in figures:
-        lines.append(f"- [{md_escape(name)}]({name})")
+    if (out / "error_envelope.png").is_file():  # not with --no-plots
+        lines += ["## Figures", "", "Each error against its own bound: left, e / bound (the "
+                  "envelope at ±1); right, e in its band; symlog axes.", "",
+                  "![error and envelope](error_envelope.png)", ""]
+        if figures is None:
+            first = next(iter(results.values()))
+            figures = [f for f in compare_figure_names(first.joint_names)[:-1]
+                       if (out / f).is_file()]
+        for name in figures:
+            lines.append(f"- [{md_escape(name)}]({name})")
     return _write_text(out_dir, "report.md", "\n".join(lines) + "\n")
-
 
 def _fence(text: str) -> str:
     """``text`` in a fenced code block whose fence is longer than any backtick run in it

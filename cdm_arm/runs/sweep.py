@@ -1,32 +1,30 @@
 """Sweep files: a scenario run many times with drawn variations. :class:`Sweep` (its runs,
 seed, distributions) from :func:`load_sweep` (keys and distributions checked against the
-scenario), :func:`run_sweep` (the batch, its summary and report) and :func:`sweep_command`
-(``cdm-arm sweep``).
+scenario); running one is :mod:`.sweep_run`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..atomic import dumps
 from ..control import CONTROLLERS, make_controller
-from ..errors import ScenarioError, read_toml
+from ..errors import (
+    ScenarioError,
+    did_you_mean,
+    read_toml,
+)
 from ..experiment.scenario import Scenario, load_scenario
 from ..names import TEXT_MAX, BadName, check_text, plain_name, shorten, slug
-from ..outdir import OutDir
-from .batch import simulate_batch, stop_pool, worker_pool
-from .sweep_report import summarise, write_sweep_report
+from .batch import chunk_plan
 from .variation import Variation
 
-__all__ = ["Sweep", "load_sweep", "run_sweep", "sweep_command", "MAX_RUNS"]
+__all__ = ["Sweep", "load_sweep", "MAX_RUNS"]
 
 #: Seed index per controller (the sorted order of the first three): frozen, see Sweep.
 _SEED_INDEX = {"astmftsm": 0, "nftsm": 1, "tdc": 2}
@@ -91,6 +89,18 @@ class Sweep:
             out.append(Variation(**kw, gains={k: _py(v[i]) for k, v in gdraws.items()},
                                  seed=int(seeds[i]), tag=i))
         return out
+
+    def check_chunks(self, workers: int) -> None:
+        """Each controller's chunk plan (:func:`chunk_plan`: the memory of a chunk) with
+        ``workers`` workers, before any run."""
+        noisy = self.sample.get("noise_std", 0) != 0
+        for ctrl in self.controllers:
+            try:
+                chunk_plan(self.scenario, ctrl, self.runs, self.chunk_size, workers, False,
+                           noisy)
+            except ScenarioError as exc:
+                raise ScenarioError(exc.reason, source=self.source, key=exc.key,
+                                    value=exc.value) from None
 
     def check_draws(self) -> None:
         """Every drawn value valid, before any run: per controller, a controller built with
@@ -164,8 +174,6 @@ _FIELD_RANGE: dict[str, tuple[float, bool, bool]] = {
 
 _SWEEP_KEYS = ("name", "description", "scenario", "controllers", "runs", "seed", "chunk_size",
                "sample", "gains", "tde")
-
-
 
 
 def _is_number(x: object) -> bool:
@@ -280,7 +288,8 @@ def load_sweep(path: str | Path) -> Sweep:
     data = read_toml(path, "sweep", ScenarioError)
     unknown = sorted(set(data) - set(_SWEEP_KEYS))
     if unknown:
-        raise ScenarioError(f"unknown key; allowed: {list(_SWEEP_KEYS)}", source=path,
+        raise ScenarioError(f"unknown key{did_you_mean(unknown[0], _SWEEP_KEYS)}; allowed: "
+                            f"{list(_SWEEP_KEYS)}", source=path,
                             key=unknown[0], value=unknown[0])
     name = _sweep_name(data, path)
     if "description" in data:
@@ -313,7 +322,8 @@ def load_sweep(path: str | Path) -> Sweep:
                             source=path, key="controllers", value=controllers)
     for c in controllers:
         if c not in CONTROLLERS:
-            raise ScenarioError(f"unknown controller {c!r}; choose from {sorted(CONTROLLERS)}",
+            raise ScenarioError(f"unknown controller {c!r}{did_you_mean(c, CONTROLLERS)}; "
+                                f"choose from {sorted(CONTROLLERS)}",
                                 source=path, key="controllers", value=c)
     dup = sorted({c for c in controllers if controllers.count(c) > 1})
     if dup:
@@ -346,6 +356,7 @@ def load_sweep(path: str | Path) -> Sweep:
                   seed=seed, chunk_size=chunk_size, sample=dict(sample), gains=dict(gains),
                   source=path)
     sweep.check_draws()
+    sweep.check_chunks(1)  # the memory of a chunk, with one worker (the least)
     return sweep
 
 
@@ -363,11 +374,19 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
     names = {f.name for f in fields(CONTROLLERS[ctrl].gains_class)}
     base = scenario.controller_gains(ctrl)[1]
     n = scenario.build_arm().n_joints
+    booleans = {f.name for f in fields(CONTROLLERS[ctrl].gains_class)
+                if isinstance(f.default, bool)}
     for gain, spec in table.items():
         if gain not in names:
-            raise ScenarioError(f"unknown gain; {CONTROLLERS[ctrl].gains_class.__name__} has "
+            raise ScenarioError(f"unknown gain{did_you_mean(gain, names)}; "
+                                f"{CONTROLLERS[ctrl].gains_class.__name__} has "
                                 f"{sorted(names)}", source=path, key=f"{key}.{gain}",
                                 value=gain)
+        if gain in booleans:
+            raise ScenarioError(f"{gain} is a switch (true or false), not a number: a sweep "
+                                "cannot draw it; set it in the scenario's controller table, "
+                                "or sweep a variant", source=path, key=f"{key}.{gain}",
+                                value=spec)
         for v in _check_distribution(spec, f"{key}.{gain}", path):
             value: Any = int(v) if gain == "tde_delay_steps" and v == int(v) else v
             try:
@@ -378,147 +397,3 @@ def _check_gain_distributions(scenario: Scenario, ctrl: str, table: Any,
                                     key=f"{key}.{gain}", value=v) from None
 
 
-def sweep_files(sweep: Sweep) -> tuple[str, ...]:
-    """Every file a sweep writes in its output folder (checked before any work)."""
-    from .figures import sweep_plot_names
-
-    gains = sorted({g for table in sweep.gains.values() for g in table})
-    return ("runs.jsonl", "summary.json", "report.md", "partial.json",
-            *sweep_plot_names(gains))
-
-
-def run_sweep(path: str | Path | Sweep, out_dir: str | Path | OutDir,
-              executor: Any = "process", runs: int | None = None,
-              progress: bool | None = True, workers: int | None = None,
-              force: bool = False) -> dict[str, Any]:
-    """Run a sweep for each of its controllers and write ``runs.jsonl``, ``summary.json``,
-    ``report.md`` and the plots to ``out_dir``. Returns the summary.
-
-    ``executor``: ``"process"`` (a pool of ``workers`` processes, default one per core),
-    ``None`` (this process) or any executor (see :func:`simulate_batch`). ``out_dir`` must be
-    new or empty (``force``: cleared); it is locked while the sweep runs (:class:`OutDir`).
-    Each chunk's rows are appended to ``runs.jsonl`` as soon as the chunk finishes; at the
-    end the file is rewritten in order (controller, then variation). Interrupted (Ctrl-C,
-    SIGTERM): the pool's workers are stopped, what finished stays in ``runs.jsonl``,
-    ``summary.json`` covers it with ``"partial": true`` and ``partial.json`` marks the
-    folder; the KeyboardInterrupt is re-raised.
-    """
-    sweep = path if isinstance(path, Sweep) else load_sweep(path)
-    if runs is not None:
-        if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
-            raise ScenarioError(f"runs must be an integer in [1, {MAX_RUNS}], got {runs!r}",
-                                key="runs", value=runs)
-        sweep = dataclasses.replace(sweep, runs=runs)
-    own_dir = not isinstance(out_dir, OutDir)
-    files = sweep_files(sweep)
-    out = OutDir(out_dir, kind="sweep", fresh=True, force=force, names=files
-                 ) if own_dir else out_dir
-    out.expect(files)
-    own = None
-    try:
-        out.mark_partial("running (or killed)", finished=[])
-        if executor == "process":
-            own = executor = worker_pool(workers)
-        all_rows: dict[str, list[dict[str, Any]]] = {}
-        timing: dict[str, float] = {}
-        done: dict[str, list[dict[str, Any]]] = {}
-        stream = out.stream("runs.jsonl")
-        try:
-            def keep(ctrl: str) -> Callable[[list[Any]], None]:
-                def on_chunk(rows: list[Any]) -> None:
-                    done.setdefault(ctrl, []).extend(rows)
-                    stream.write("".join(dumps(r, indent=None) + "\n" for r in rows))
-                    stream.flush()
-                return on_chunk
-
-            for ctrl in sweep.controllers:
-                t0 = time.perf_counter()
-                rows = simulate_batch(sweep.scenario, ctrl, sweep.variations(ctrl),
-                                      executor=executor, chunk_size=sweep.chunk_size,
-                                      progress=progress, on_chunk=keep(ctrl))
-                timing[ctrl] = time.perf_counter() - t0
-                all_rows[ctrl] = rows
-                out.mark_partial("running (or killed)", finished=list(all_rows))
-        except BaseException as exc:
-            if own is not None:
-                stop_pool(own)
-                own = None
-            stream.close()
-            if isinstance(exc, KeyboardInterrupt):
-                partial = summarise(sweep, done, {})
-                partial["partial"] = True
-                out.write_json("summary.json", partial)
-                out.mark_partial(f"interrupted ({exc or 'SIGINT'}); the finished runs are in "
-                                 "runs.jsonl", finished=list(all_rows),
-                                 runs_done={c: len(r) for c, r in done.items()})
-            raise
-        stream.close()
-        out.write("runs.jsonl", "".join(dumps(r, indent=None) + "\n"
-                                        for rows in all_rows.values() for r in rows))
-        summary = summarise(sweep, all_rows, timing)
-        out.write_json("summary.json", summary)
-        write_sweep_report(sweep, all_rows, summary, out)
-        out.mark_complete()
-        return summary
-    finally:
-        if own is not None:
-            own.shutdown()
-        if own_dir:
-            out.close()
-
-
-def sweep_command(sweep_file: str, out: str | None = None, runs: int | None = None,
-                  workers: int | None = None, chunk_size: int | None = None,
-                  scheduler: str | None = None, force: bool = False,
-                  say: Callable[[str], None] = print,
-                  ready: Callable[[], None] | None = None) -> int:
-    """What ``cdm-arm sweep`` runs: validate everything, check the output folder, run."""
-    from ..outdir import check_out_arg
-
-    out_path = check_out_arg(out) if out is not None else None
-    sweep = load_sweep(sweep_file)
-    if runs is not None:
-        if not 1 <= runs <= MAX_RUNS:
-            raise ScenarioError(f"--runs must be in [1, {MAX_RUNS}], got {runs}", key="runs",
-                                value=runs)
-        sweep = dataclasses.replace(sweep, runs=runs)
-        sweep.check_draws()
-    if chunk_size is not None:
-        sweep = dataclasses.replace(sweep, chunk_size=chunk_size)
-    out_path = out_path or Path("out") / sweep.name
-    unequal = sweep.unequal_estimators()
-    if unequal:
-        say(unequal)
-    if ready is not None:
-        ready()  # the sweep is checked (the CLI prints the warnings it held back)
-    t0 = time.perf_counter()
-    client = None
-    if scheduler:  # reached before the output folder is touched
-        try:
-            from distributed import Client
-        except ImportError as exc:
-            raise ScenarioError("--scheduler needs the 'cluster' extra (dask[distributed])",
-                                key="scheduler", value=scheduler) from exc
-        try:
-            client = Client(scheduler, timeout="5s")
-        except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise ScenarioError(f"cannot reach the dask scheduler: {exc}", key="scheduler",
-                                value=scheduler) from None
-    try:
-        with OutDir(out_path, kind="sweep", fresh=True, force=force, names=sweep_files(sweep),
-                    command=f"cdm-arm sweep {sweep_file}") as folder:
-            if client is not None:
-                summary = run_sweep(sweep, folder, executor=client)
-            else:
-                summary = run_sweep(sweep, folder,
-                                    executor=None if workers == 1 else "process",
-                                    workers=workers)
-    finally:
-        if client is not None:
-            client.close()
-    for ctrl, c in summary["controllers"].items():
-        say(f"{ctrl}: envelope kept in {100 * c['envelope_kept_fraction']:.1f} % of "
-            f"{c['runs']} runs, {c['diverged']} diverged; aggregate "
-            f"{c['aggregate_real_time_factor']:.0f}x real time")
-    say(f"wrote {out_path / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
-    return 0

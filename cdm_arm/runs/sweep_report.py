@@ -127,7 +127,7 @@ def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: s
 
 def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                        summary: Mapping[str, Any], out_dir: str | Path | OutDir) -> Path:
-    """``report.md`` plus the plots of :func:`cdm_arm.runs.report.plot_sweep` (envelope kept
+    """``report.md`` plus the plots of :func:`cdm_arm.runs.figures.plot_sweep` (envelope kept
     against each dimension the sweep varied); names from the input escaped
     (:func:`cdm_arm.names.md_escape`). ``out_dir``: a folder or a held :class:`OutDir`
     (each file listed in its manifest)."""

@@ -6,6 +6,7 @@ cable stiffness and damping, disturbance, measurement noise, TDE delay, gains) a
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -13,6 +14,9 @@ from typing import Any
 import numpy as np
 
 from ..control import make_controller
+from ..errors import (
+    ScenarioError,
+)
 from ..experiment.scenario import Scenario
 from ..model.arm import Arm
 from ..signals.disturbance import CosineDisturbance, NoDisturbance
@@ -49,6 +53,43 @@ class Variation:
     seed: int | None = None
     tag: Any = None
 
+    def __post_init__(self) -> None:
+        """Every field checked (our error naming it), before any run."""
+        def numbers(name: str, low: float, strict: bool) -> None:
+            value = getattr(self, name)
+            if type(value) in (float, int) and math.isfinite(value) and (
+                    value > low if strict else value >= low):
+                return  # the common case, without NumPy (a sweep builds a million)
+            ok = _numeric(value)
+            arr = np.asarray(value, dtype=float) if ok else None
+            if arr is None or arr.ndim > 1 or not np.all(np.isfinite(arr)) or np.any(
+                    arr <= low if strict else arr < low):
+                what = "" if low == -math.inf else (" > " if strict else " >= ") + f"{low:g}"
+                raise ScenarioError(f"Variation.{name} must be a finite number (or one per "
+                                    f"joint){what}, got {value!r}", key=name, value=value)
+
+        for name in ("payload", "noise_std"):
+            numbers(name, 0.0, False)
+        for name in ("mass_scale", "stiffness_scale", "damping_scale"):
+            numbers(name, 0.0, True)
+        for name in ("disturbance_amplitude", "disturbance_omega"):
+            if getattr(self, name) is not None:
+                numbers(name, -math.inf, False)
+        for name in ("payload", "mass_scale", "stiffness_scale", "damping_scale"):
+            if np.ndim(getattr(self, name)) != 0:
+                raise ScenarioError(f"Variation.{name} takes one number, got "
+                                    f"{getattr(self, name)!r}", key=name,
+                                    value=getattr(self, name))
+        for name, low in (("tde_delay_steps", 1), ("seed", 0)):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(
+                    value, int | np.integer) or value < low):
+                raise ScenarioError(f"Variation.{name} must be an integer >= {low} (or None), "
+                                    f"got {value!r}", key=name, value=value)
+        if not isinstance(self.gains, Mapping):
+            raise ScenarioError(f"Variation.gains must be a mapping of gain names, got "
+                                f"{self.gains!r}", key="gains", value=self.gains)
+
     def as_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
         for k, v in out.items():
@@ -56,6 +97,17 @@ class Variation:
                 out[k] = v.tolist()
         out["gains"] = dict(self.gains)
         return out
+
+
+def _numeric(value: object) -> bool:
+    """A number or a (nested) list / array of numbers, no booleans or strings."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int | float | np.integer | np.floating):
+        return True
+    if isinstance(value, list | tuple | np.ndarray):
+        return all(_numeric(v) for v in np.asarray(value, dtype=object).ravel())
+    return False
 
 
 # ---------------------------------------------------------------------- building a variation
@@ -67,6 +119,13 @@ def _base_arm(scenario: Scenario) -> Arm:
     if key not in _ARMS:
         _ARMS[key] = scenario.build_arm()
     return _ARMS[key]
+
+
+def _forget_variant_arms() -> None:
+    """Drop the variations' models after a chunk (the base arms stay): a sweep drawing a
+    new payload per run would otherwise keep one Pinocchio model per run in each worker."""
+    for key in [k for k in _ARMS if k[0] != "base"]:
+        del _ARMS[key]
 
 
 def _variant_arm(scenario: Scenario, v: Variation) -> Arm:
@@ -87,7 +146,7 @@ def _variant_arm(scenario: Scenario, v: Variation) -> Arm:
 
 
 def variation_inputs(scenario: Scenario, controller: str, v: Variation) -> dict[str, Any]:
-    """The arguments of :func:`~cdm_arm.simulate` (and ``simulate_fast``) that run
+    """The arguments of :func:`~cdm_arm.simulation.closed_loop` (and ``simulate_fast``) that run
     variation ``v`` alone: ``arm``, ``controller``, ``reference``, ``envelope``, ``duration``,
     ``dt``, ``disturbance``, ``q0``, ``faults``."""
     from ..simulation.closed_loop import Faults

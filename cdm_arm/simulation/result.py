@@ -151,8 +151,8 @@ class SimulationResult:
     def post_move(self) -> np.ndarray | None:
         """Boolean ``(N,)``: the samples after the reference settled plus
         :data:`POST_MOVE_MARGIN` (``meta["reference_settles_at"]``, the end of the move, set
-        by :func:`~cdm_arm.scenario.run_scenario`); ``None`` when the run does not say when
-        its reference settles, or stopped before."""
+        by :func:`~cdm_arm.experiment.scenario.run_scenario`); ``None`` when the run does not
+        say when its reference settles, or stopped before."""
         settles = self.meta.get("reference_settles_at")
         if settles is None:
             return None

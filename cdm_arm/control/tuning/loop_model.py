@@ -127,9 +127,21 @@ class OuterLoop:
     label: str = ""
 
 
-def _filter_gain(dt: float, filter_hz: float | None) -> float:
-    """a of â += a (raw − â), as in :class:`~cdm_arm.control.tde.TimeDelayEstimator`."""
-    return 1.0 if filter_hz is None else dt / (1.0 / (2 * math.pi * filter_hz) + dt)
+def _filter_gain(dt: float, filter_hz: Any) -> Any:
+    """a of â += a (raw − â), as in :class:`~cdm_arm.control.tde.TimeDelayEstimator` (one
+    cut-off [Hz] or one per joint: a number or an array)."""
+    if filter_hz is None:
+        return 1.0
+    return dt / (1.0 / (2 * math.pi * np.asarray(filter_hz, dtype=float)) + dt)
+
+
+def _joint_filter(filter_hz: Any, idx: int | Sequence[int]) -> Any:
+    """The TDE filter cut-off of joint ``idx`` (or of the joints ``idx``): ``None``, one
+    number for every joint, or the entries of a per-joint list."""
+    if filter_hz is None or np.ndim(filter_hz) == 0:
+        return filter_hz
+    arr = np.asarray(filter_hz, dtype=float)
+    return float(arr[idx]) if isinstance(idx, int | np.integer) else arr[list(idx)]
 
 
 def closed_loop_matrix(model: JointModel, M_bar: Any, outer: OuterLoop, dt: float,
@@ -149,7 +161,7 @@ def closed_loop_matrix(model: JointModel, M_bar: Any, outer: OuterLoop, dt: floa
     diag = [np.diag(np.broadcast_to(np.asarray(v, dtype=float), (n,)))
             for v in (outer.kp, outer.kd, outer.ki_e, outer.ki_d)]
     Kp, Kd, Kie, Kid = diag
-    a = _filter_gain(dt, filter_hz)
+    a = np.broadcast_to(_filter_gain(dt, filter_hz), (n,))[:, None]
     ix = slice(0, 4 * n)
     off = 4 * n
     iqh = [slice(off + i * n, off + (i + 1) * n) for i in range(L + 1)]
@@ -268,14 +280,14 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         return [OuterLoop(_arr(gains, "Kp", n), _arr(gains, "Kd", n), label="tdc")]
     if kind in ("astmftsm", "astmftsm_robust"):
         k3, varpi = _arr(gains, "k3", n), _arr(gains, "varpi", n)
-        mu, k1_0, eta_q = (float(gains[k]) for k in ("mu", "k1_init", "eta_q"))
+        mu, k1_0, eta_q = (_arr(gains, k, n) for k in ("mu", "k1_init", "eta_q"))
         if gains.get("k1_max") is not None:  # the robust variant's ceiling
-            k1_0 = min(k1_0, float(gains["k1_max"]))
+            k1_0 = np.minimum(k1_0, _arr(gains, "k1_max", n))
         out = []
         if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
             out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
                                  label="implicit, S+ = 0"))
-        for k1, label in ((mu, "k1 = mu"), (max(k1_0, mu), "k1 = k1_init")):
+        for k1, label in ((mu, "k1 = mu"), (np.maximum(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
             out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, g2 / varpi, g2, label))
@@ -283,11 +295,11 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
     if kind == "nftsm":
         k1, k2 = _arr(gains, "k1", n), _arr(gains, "k2", n)
         alpha, Delta = _arr(gains, "alpha", n), _arr(gains, "Delta", n)
-        theta = float(gains["theta"])
+        theta = _arr(gains, "theta", n)
         lam = k1 + k2 * (2 - alpha) * Delta ** (alpha - 1)
         out = []
         for key in ("rho1_min", "rho1_max"):
-            rho1 = float(gains[key])
+            rho1 = _arr(gains, key, n)
             g1 = rho1 * sq
             g2 = (2 * theta * rho1 + 4 * theta**2) * sg
             out.append(OuterLoop(g1 * lam, lam + g1, g2 * lam, g2, f"rho1 = {key}"))

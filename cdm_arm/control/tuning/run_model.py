@@ -12,10 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from ...signals.run_poses import MOVE_SAMPLES, envelope_horizon, move_poses
 from .loop_model import (
     _STABLE,
     JointModel,
     _delay,
+    _joint_filter,
     _joint_loop,
     _joint_subset,
     closed_loop_matrix,
@@ -65,11 +67,13 @@ class RunModel:
 
     @classmethod
     def of(cls, arm: Any, reference: Any, envelope: Any, duration: float, dt: float,
-           poses: int = 5) -> RunModel:
+           poses: int = MOVE_SAMPLES, q0: np.ndarray | None = None) -> RunModel:
         """From an :class:`~cdm_arm.model.arm.Arm`, a reference q_d(t), an envelope (or ``None``),
-        the run's duration [s] and control period [s]: ``poses`` poses q_d(t) evenly in time."""
-        times = np.linspace(0.0, float(duration), poses)
-        Q = np.array([reference(float(t)).q for t in times])
+        the run's duration [s] and control period [s]: ``poses`` poses of the move and the
+        start pose ``q0`` (:func:`cdm_arm.signals.run_poses.move_poses`: the same whatever the
+        duration); the envelope's tightest width up to :func:`~cdm_arm.signals.run_poses.
+        envelope_horizon` (the duration, or the time the envelope settles)."""
+        Q = move_poses(reference, q0, poses)
         Ms = np.array([arm.mass_matrix(q) for q in Q])
         diag = np.diagonal(Ms, axis1=1, axis2=2)
         free = 1.0 / np.diagonal(np.linalg.inv(Ms), axis1=1, axis2=2)
@@ -78,7 +82,8 @@ class RunModel:
         if envelope is None:
             width = np.full(n, np.inf)
         else:
-            tt = np.linspace(0.0, float(duration), max(2, min(2001, round(duration / dt) + 1)))
+            horizon = envelope_horizon(envelope, duration)
+            tt = np.linspace(0.0, horizon, max(2, min(2001, round(horizon / dt) + 1)))
             env = envelope.sample(tt)  # (N, 2, n): low, high
             width = np.minimum(env[:, 0], env[:, 1]).min(axis=0)
         amplitude = np.where(np.isfinite(width), 0.5 * width, UNCONSTRAINED_AMPLITUDE)
@@ -103,7 +108,8 @@ class RunModel:
                              self.m_range[idx], self.k_s[idx], self.d_s[idx],
                              self.d_m[idx],
                              self.f_v[idx], [_joint_subset(loop, idx) for loop in loops],
-                             self.dt, _delay(gains), gains.get("tde_filter_hz"),
+                             self.dt, _delay(gains),
+                             _joint_filter(gains.get("tde_filter_hz"), idx),
                              bool(gains.get("tde_averaged", False)))
 
     def _pose(self, k: int) -> tuple[JointModel, tuple]:
@@ -145,7 +151,8 @@ class RunModel:
                     model = JointModel.single(self.J[i], m, self.k_s[i], self.d_s[i],
                                               self.d_m[i], self.f_v[i])
                     A, E, C = closed_loop_matrix(model, Mb[i], one, self.dt, _delay(gains),
-                                                 gains.get("tde_filter_hz"), None,
+                                                 _joint_filter(gains.get("tde_filter_hz"), i),
+                                                 None,
                                                  bool(gains.get("tde_averaged", False)))
                     if spectral_radius(A) >= _STABLE:
                         out[i] = np.inf
@@ -175,7 +182,7 @@ def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 
                 model = JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                           run.f_v[i])
                 A, _, _ = closed_loop_matrix(model, Mb[i], _joint_loop(loop, i), run.dt,
-                                             _delay(g), g.get("tde_filter_hz"),
+                                             _delay(g), _joint_filter(g.get("tde_filter_hz"), i),
                                              averaged=bool(g.get("tde_averaged")))
                 if spectral_radius(A) >= 1.0 - 1e-12:
                     return False

@@ -13,11 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from ...errors import ScenarioError
+from ...errors import ScenarioError, did_you_mean
 from .loop_model import (
     JointModel,
     _Affine,
     _delay,
+    _joint_filter,
     _joint_loop,
     outer_loops,
 )
@@ -96,6 +97,9 @@ class Tuning:
                          "with tde_delay_steps > 1 the plain estimator is mostly unstable on "
                          "a flexible joint") + ": set tde_averaged = true ([tde] averaged = "
                         "true, for every controller)" if plain_delay else
+                        "no M_bar fits: a transmission whose motor inertia J is nearer the "
+                        "link inertia, a shorter control_period or lower gains"
+                        if "M_bar" in self.auto else
                         "lower the gains or use M_bar = \"auto\"")
                 out.append(f"joint {w.joint}: no M_bar is stable for {self.controller} with "
                            f"these gains ({inertia} at dt = {dt:g} s); {hint}")
@@ -159,12 +163,18 @@ def _candidates(kind: str, auto: set[str], given: Mapping[str, Any]) -> list[dic
     """Gain overrides to try, most aggressive first (only the gains in ``auto``)."""
     out: list[dict[str, Any]] = []
     if kind in ("astmftsm", "astmftsm_robust") and auto & {"k1_init", "k3"}:
+        # k1(0) never below its floor μ, never above the robust law's ceiling k1_max.
+        floor = float(np.max(given.get("mu", 0.0)))
+        top = given.get("k1_max")
+        top = math.inf if top is None else float(np.min(top))
         for k1, k3 in _MFTSM_CANDIDATES:
+            k1 = min(max(k1, floor), top)
             c = {k: v for k, v in (("k1_init", k1), ("k3", k3)) if k in auto}
             if c not in out:
                 out.append(c)
     elif kind == "nftsm" and auto & {"rho1_max"}:
-        floor = float(given["rho1_min"])  # ρ1max never below ρ1min
+        # ρ1max never below ρ1min nor ρ1(0).
+        floor = float(max(np.max(given["rho1_min"]), np.max(given.get("rho1_init", 0.0))))
         for r in _NFTSM_CANDIDATES:
             c = {"rho1_max": max(r, floor)}
             if c not in out:
@@ -204,7 +214,7 @@ def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) 
     loops = outer_loops(kind, gains, run.n, run.amplitude, run.dt)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
-                       _delay(gains), gains.get("tde_filter_hz"),
+                       _delay(gains), _joint_filter(gains.get("tde_filter_hz"), i),
                        bool(gains.get("tde_averaged", False)))
                for loop in loops for m in run.m_range[i]]
     grid = (run.J[i] + run.m_range[i, 0]) * np.geomspace(*_SCAN, 60)
@@ -243,7 +253,8 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     defaults = gains_cls().as_dict()
     unknown = sorted(set(fixed) - set(defaults))
     if unknown:
-        raise ScenarioError(f"unknown gain name(s) {unknown}; {gains_cls.__name__} has "
+        raise ScenarioError(f"unknown gain name(s) {unknown}"
+                            f"{did_you_mean(unknown[0], defaults)}; {gains_cls.__name__} has "
                             f"{sorted(defaults)}", key=unknown[0], value=unknown[0])
     gains_cls(**fixed)  # types and signs, as the controller will check them
     for k, v in fixed.items():

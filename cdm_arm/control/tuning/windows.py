@@ -17,6 +17,7 @@ from .loop_model import (
     JointModel,
     OuterLoop,
     _Affine,
+    _joint_filter,
     _joint_loop,
 )
 
@@ -138,7 +139,8 @@ def joint_windows(names: Sequence[str], J: np.ndarray, m_range: np.ndarray, k_s:
             one = _joint_loop(loop, i)
             for m in sorted(set(ms)):
                 model = JointModel.single(J[i], m, k_s[i], d_s[i], d_m[i], f_v[i])
-                w = stable_window(model, one, dt, delay, filter_hz, averaged=averaged)
+                w = stable_window(model, one, dt, delay, _joint_filter(filter_hz, i),
+                                  averaged=averaged)
                 label = f"{loop.label}, m = {m:.3g}" if loop.label else f"m = {m:.3g}"
                 cases[label] = w
                 if w is None:

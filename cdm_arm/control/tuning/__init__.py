@@ -42,7 +42,6 @@ from .loop_model import (
 from .run_model import UNCONSTRAINED_AMPLITUDE, RunModel, k1_ceiling
 from .tune import (
     AUTO,
-    GAIN_MARGIN,
     GAIN_SCALES,
     K1_MARGIN,
     TUNABLE,
@@ -52,7 +51,7 @@ from .tune import (
     is_auto,
     tune,
 )
-from .windows import MARGIN, JointWindow, joint_windows, pick_in_window, stable_window
+from .windows import GAIN_MARGIN, MARGIN, JointWindow, joint_windows, pick_in_window, stable_window
 
 __all__ = [
     "JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",

@@ -251,6 +251,11 @@ def _arr(gains: Mapping[str, Any], name: str, n: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(gains[name], dtype=float), (n,)).copy()
 
 
+#: Label of the robust law's deadbeat case (its implicit step at S⁺ = 0), see
+#: :meth:`RunModel.loops`.
+IMPLICIT_CASE = "implicit, S+ = 0"
+
+
 def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
                 dt: float | None = None) -> list[OuterLoop]:
     """The linearised laws of controller ``kind`` with ``gains`` (every gain given), at
@@ -269,7 +274,9 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
       ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S⁺ = 0",
       first). Its window is far narrower than the explicit law's (paper shoulder: upper edge
       ≈ 0.13 against 0.60), which is why it must be modelled: linearising the explicit law
-      there picked an M̄ at which the implicit law chatters (issue 20).
+      there picked an M̄ at which the implicit law chatters (issue 20). :meth:`RunModel.loops`
+      keeps that case only on the joints where it can hold S = 0 at an M̄ the explicit cases
+      also hold (a window overlap of :data:`GAIN_MARGIN`²); this function returns it for all.
     - AST-NFTSM (|e| < Δ: β ≈ r1 e, s = ė + λ e, λ = k1 + k2 r1): u = −λ ė − ρ1 sig(s)^½ + v,
       v̇ = −ρ2 sign(s), ρ2 = 2θρ1 + 4θ²; cases ρ1 = ρ1min and ρ1 = ρ1max.
     """
@@ -286,7 +293,7 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         out = []
         if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
             out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
-                                 label="implicit, S+ = 0"))
+                                 label=IMPLICIT_CASE))
         for k1, label in ((mu, "k1 = mu"), (np.maximum(k1_0, mu), "k1 = k1_init")):
             g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)

@@ -20,13 +20,12 @@ from .loop_model import (
     _delay,
     _joint_filter,
     _joint_loop,
-    outer_loops,
 )
 from .run_model import RunModel, k1_ceiling
-from .windows import _SCAN, JointWindow, joint_windows, pick_in_window
+from .windows import _SCAN, GAIN_MARGIN, JointWindow, joint_windows, pick_in_window
 
 __all__ = ["Tuning", "tune", "evaluate", "disturbance_problems", "is_auto", "TUNABLE", "AUTO",
-           "GAIN_MARGIN", "K1_MARGIN", "GAIN_SCALES"]
+           "K1_MARGIN", "GAIN_SCALES"]
 
 
 # ---------------------------------------------------------------------- the arm and its run
@@ -44,9 +43,6 @@ TUNABLE: dict[str, tuple[str, ...]] = {
 K1_MARGIN = 2.0
 #: The word that asks for an automatic gain in a scenario file.
 AUTO = "auto"
-#: Smallest multiplicative margin (both window ends) the auto gains must leave M̄: 2, i.e.
-#: the classical 6 dB gain margin (the ratio hi / lo of the window is at least 4).
-GAIN_MARGIN = 2.0
 #: One rule for every law (issue 20): its automatic gains are the fastest of the same ladder
 #: of multiples of its own printed / default gains, from GAIN_SCALES[0] = 4x above down to
 #: 1/20, that leaves the margin :data:`GAIN_MARGIN` (else the candidate with the largest
@@ -211,7 +207,7 @@ def _margin(windows: list[JointWindow], M_bar: Any) -> float:
 def _least_unstable(run: RunModel, kind: str, gains: Mapping[str, Any], i: int) -> float:
     """M̄ of joint ``i`` minimising the worst spectral radius (over cases and inertias) on the
     scan grid: the choice when no M̄ is stable."""
-    loops = outer_loops(kind, gains, run.n, run.amplitude, run.dt)
+    loops = run.loops(kind, gains)
     affines = [_Affine(JointModel.single(run.J[i], m, run.k_s[i], run.d_s[i], run.d_m[i],
                                          run.f_v[i]), _joint_loop(loop, i), run.dt,
                        _delay(gains), _joint_filter(gains.get("tde_filter_hz"), i),
@@ -385,7 +381,7 @@ def _raise_on_coupled(run: RunModel, kind: str, gains: dict[str, Any],
     arm). Its window is widened to what the coupled check proved. Updates ``gains``."""
     Mb = np.array(gains["M_bar"], dtype=float)
     held = joint_windows(run.joint_names, run.J, run.m_range[:, 1:], run.k_s, run.d_s,
-                         run.d_m, run.f_v, outer_loops(kind, gains, run.n, run.amplitude, run.dt),
+                         run.d_m, run.f_v, run.loops(kind, gains),
                          run.dt, _delay(gains), gains.get("tde_filter_hz"),
                          bool(gains.get("tde_averaged", False)))
     out = list(windows)

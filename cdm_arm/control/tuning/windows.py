@@ -21,11 +21,15 @@ from .loop_model import (
     _joint_loop,
 )
 
-__all__ = ["stable_window", "pick_in_window", "joint_windows", "JointWindow", "MARGIN"]
+__all__ = ["stable_window", "pick_in_window", "joint_windows", "JointWindow", "MARGIN",
+           "GAIN_MARGIN"]
 
 #: Multiplicative margin the chosen M̄ keeps to both window ends when the window allows it
 #: (:func:`pick_in_window`).
 MARGIN = 2.0
+#: Smallest multiplicative margin (both window ends) the auto gains must leave M̄: 2, i.e.
+#: the classical 6 dB gain margin (the ratio hi / lo of the window is at least 4).
+GAIN_MARGIN = 2.0
 
 
 #: Scan range of M̄ relative to the joint's total inertia J + m.

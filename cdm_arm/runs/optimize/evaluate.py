@@ -19,7 +19,8 @@ def evaluate_plan(plan: Plan, studies: Studies, executor: Any = None) -> dict[st
     trials) and the scenario's own, each scored on the training set (from the study), the
     held-out test set and the scenario itself (one unvaried run, what ``cdm-arm run`` gives).
     """
-    from ..batch import Variation, simulate_batch
+    from ..batch import simulate_batch
+    from ..variation import Variation
 
     entries: dict[str, Any] = {}
     jobs: dict[tuple[str, str, str], tuple[str, list[Variation]]] = {}

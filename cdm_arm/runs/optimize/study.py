@@ -21,7 +21,7 @@ from .plan import N_STARTUP_TRIALS, Plan, StudyError
 from .space import plain
 
 if TYPE_CHECKING:
-    from ..batch import Variation
+    from ..variation import Variation
 
 __all__ = ["Studies", "check_study", "study_trials", "run_batches", "run_trials",
            "with_gains"]

@@ -319,11 +319,12 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
             windows = _faster_where_raised(run, gains, windows, base)
     if kind == "astmftsm_robust" and "k1_max" in auto:
         # No stable k1 at all (the linearised loop is unstable for every k1: e.g. an envelope
-        # far tighter than the law can hold): no ceiling can be derived; k1 is held at its
-        # start and only adapts down (k1_max = k1(0)).
+        # far tighter than the law can hold), or a derived ceiling below the k1(0) the file
+        # pins: no ceiling above k1(0) can be derived; k1 is held at its start and only adapts
+        # down (k1_max = k1(0), the bound k1_init <= k1_max kept).
         crit = k1_ceiling(run, gains, rtol=0.02)
-        gains["k1_max"] = (crit / K1_MARGIN if crit > 0 else
-                           max(float(gains["k1_init"]), float(gains["mu"])))
+        start = max(float(np.max(gains["k1_init"])), float(np.max(gains["mu"])))
+        gains["k1_max"] = crit / K1_MARGIN if crit / K1_MARGIN >= start else start
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)

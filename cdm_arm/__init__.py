@@ -20,20 +20,21 @@ law, the gain tuner :mod:`cdm_arm.control.tuning`); the command line is ``cdm-ar
 The layers, one package each; a module imports only from its own layer and the layers below
 (``tests/test_layout.py`` walks every import, module-level and inside functions)::
 
-    10  cli.py, scenario_doc.py  the application: `cdm-arm`; the generated docs/scenario.md
+    10  cli.py, cli_support.py,  the application: `cdm-arm` (its commands' shared parts in
+        scenario_doc.py         cli_support.py); the generated docs/scenario.md
      9  runs/                   batches and sweeps on the engine, reports, plot palette
      8  experiment/             scenario files: schema, loading, run_scenario
      7  engine/                 the fused, compiled closed loop (simulate_fast, Engine)
      6  simulation/             the closed loop in Python, its result and faults
-     5  control/tuning.py       the automatic gain tuner (linearised loops, stable windows)
+     5  control/tuning/         the automatic gain tuner (linearised loops, stable windows)
      4  control/                the controller interface, TDE, one module per law
      3  signals/                reference trajectory, error envelope, disturbance
      2  plant/                  coupled dynamics, integrators, compiled kernels, native
                                 calls, the slow reference solution
      1  model/                  URDF reading and checks, the arm, transmissions
-     0  errors.py, notices.py,  our exceptions; messages to the user; output folders
-        outdir.py, names.py     written atomically, with manifests; name rules, slugs,
-                                escaping
+     0  errors.py, notices.py,  our exceptions; messages to the user; files written
+        atomic.py, outdir.py,   atomically, JSON with unbounded numbers; output folders
+        names.py                with manifests; name rules, slugs, escaping
 
 The ``viewer/`` package (the web viewer and the tune page) sits above all of them: it imports
 ``cdm_arm``, and only the application layer (``cdm-arm view``, ``cdm-arm tune``) imports it.
@@ -51,7 +52,8 @@ from .experiment.scenario import Scenario, load_scenario, run_scenario
 from .model.arm import Arm, ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .model.transmission import Transmission
 from .plant.flexible import FlexiblePlant, PlantState
-from .simulation.closed_loop import Faults, SimulationResult, simulate
+from .simulation.closed_loop import Faults, simulate
+from .simulation.result import SimulationResult
 
 __all__ = [
     "Arm", "ArmNotice", "CdmArmError", "DefaultTransmissionWarning", "EnvelopeViolation",
@@ -64,10 +66,14 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     # The numba engine is imported on first use only (importing numba takes a while).
-    if name in ("simulate_batch", "Variation"):
-        from .runs import batch
+    if name == "simulate_batch":
+        from .runs.batch import simulate_batch
 
-        return getattr(batch, name)
+        return simulate_batch
+    if name == "Variation":
+        from .runs.variation import Variation
+
+        return Variation
     if name == "simulate_fast":
         from .engine import simulate_fast
 

@@ -15,170 +15,57 @@ runs the highest code wins.
 from __future__ import annotations
 
 import argparse
-import re
-import shlex
 import signal
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
 
 from . import __version__
-from .control import CONTROLLERS, is_path_spec
+from .cli_support import (
+    _WARNINGS,
+    ERROR_MAX,
+    EXIT_HELP,
+    RUN_FILES,
+    UsageError,
+    _check_controllers,
+    _command,
+    _exit_code,
+    _formatter,
+    _load,
+    _names,
+    _on_signal,
+    _Parser,
+    _record_every_option,
+    _run_one,
+    _save_interrupted,
+    _shown_path,
+    _summary,
+    _warn_if_public,
+    inputs_ok,
+    nonnegative_int,
+    positive_int,
+)
+from .control import CONTROLLERS
 from .errors import (
-    EXIT_DIVERGED,
     EXIT_INPUT,
     EXIT_OK,
-    EXIT_VIOLATION,
     CdmArmError,
     ScenarioError,
-    SimulationDiverged,
     describe_file_kind,
-    did_you_mean,
     one_line,
     read_toml,
 )
-from .experiment.scenario import ENGINES, Scenario, load_scenario, run_scenario
+from .experiment.scenario import ENGINES
 from .model.arm import ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
 from .model.link_inertia import DEFAULT_DENSITY, DEFAULT_REPAIR_BOUND, InertiaOptions
 from .notices import say, silence_stdout
 from .outdir import OutDir, check_out_arg
-from .runs.report import compare_figure_names, plot_compare, plot_run, write_report
-from .simulation.closed_loop import SimulationResult
+from .runs.figures import compare_figure_names, plot_compare
+from .runs.report import write_report
+from .simulation.result import SimulationResult
 
 __all__ = ["main"]
-
-#: Longest error line printed [characters] (a message quoting a hostile name is cut).
-ERROR_MAX = 2000
-#: A run that fails this early [s] most likely has gains that do not fit the arm.
-EARLY_FAILURE_S = 0.05
-
-
-class UsageError(CdmArmError):
-    """Bad command-line input that is not a scenario or model error."""
-
-
-class _HeldWarnings:
-    """One-line warnings, held back while the input is checked (see :func:`inputs_ok`)."""
-
-    def __init__(self) -> None:
-        self.held: list[str] | None = None
-
-    def hold(self) -> None:
-        self.held = []
-
-    def emit(self, line: str) -> None:
-        if self.held is None:
-            print(line, file=sys.stderr)
-        else:
-            self.held.append(line)
-
-    def release(self, print_held: bool = True) -> None:
-        held, self.held = self.held or [], None
-        if print_held:
-            for line in held:
-                print(line, file=sys.stderr)
-
-
-_WARNINGS = _HeldWarnings()
-
-
-def inputs_ok() -> None:
-    """The input is checked: print the warnings held so far, and later ones at once."""
-    _WARNINGS.release()
-
-
-class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived (``signum``)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-def _on_signal(signum: int, frame: object) -> None:
-    raise Interrupted(signum)
-
-
-def _exit_code(exc: KeyboardInterrupt) -> int:
-    return 128 + (exc.signum if isinstance(exc, Interrupted) else signal.SIGINT)
-
-
-RUN_FILES = ("metrics.json", "trajectory.npz", "tracking.png", "error.png", "torque.png",
-             "partial.json")
-
-
-def _load(path: str, record_every: int | None = None) -> Scenario:
-    scenario = load_scenario(path)
-    scenario.validate(record_every)
-    return scenario
-
-
-def _run_one(scenario: Scenario, controller: str, out: OutDir, plots: bool,
-             progress: bool | None, engine: str, record_every: int | None
-             ) -> tuple[SimulationResult, int]:
-    try:
-        result = run_scenario(scenario, controller, progress=progress, engine=engine,
-                              record_every=record_every)
-        code = EXIT_OK if result.violation is None else EXIT_VIOLATION
-    except SimulationDiverged as exc:
-        result = exc.partial_result  # type: ignore[assignment]
-        code = EXIT_DIVERGED
-        print(f"cdm-arm: {controller}: {exc}", file=sys.stderr)
-    early = (result.violation.t if result.violation is not None
-             else result.t[-1] if code == EXIT_DIVERGED else None)
-    if early is not None and early < EARLY_FAILURE_S:
-        print(f"cdm-arm: {controller}: failed at t = {early:.3f} s, within "
-              f"{EARLY_FAILURE_S * 1e3:.0f} ms of the start: the gains are the likely cause; "
-              f"`cdm-arm check {scenario.source or 'SCENARIO'}` shows each joint's stable "
-              f"window of M_bar, and removing M_bar (and k1_init, k3, rho1_max, Kp, Kd) from "
-              f"[controllers.{controller}], or setting them to \"auto\", gives automatic "
-              "gains", file=sys.stderr)
-    result.save(out, scenario.convergence_threshold)
-    if plots and len(result.t) > 1:
-        plot_run(result, out)
-    return result, code
-
-
-def _summary(result: SimulationResult, threshold: float) -> str:
-    m = result.metrics(threshold)
-    rms = ", ".join(f"{x:.3g}" for x in m["rms_error"])
-    if m["diverged"] is not None:
-        return (f"{result.controller}: DIVERGED after {m['simulated_time_s']:.6g} s of "
-                f"{result.duration:g} s ({m['diverged']}); partial result written, RMS error "
-                f"[{rms}] rad over the {m['samples']} sample(s) before it")
-    status = "envelope kept" if m["envelope_violation"] is None else (
-        f"ENVELOPE VIOLATED at t = {m['envelope_violation']['t']:.4f} s on joint "
-        f"'{m['envelope_violation']['joint']}'")
-    rtf = m["real_time_factor"]
-    return (f"{result.controller}: {status}; RMS error [{rms}] rad; "
-            f"{m['wall_time_s']:.2f} s wall" + (f" ({rtf:.2f}x real time)" if rtf else ""))
-
-
-def _check_controllers(scenario: Scenario, names: list[str], option: str) -> None:
-    """Every name given with ``option`` (``--controller``) is a controller of the package, a
-    label of the scenario or a path spec, each once; then each is built (its gains checked).
-    Then a note for each one the scenario's [controllers] table does not configure: it runs
-    on automatic gains."""
-    table = scenario.data.get("controllers", {})
-    known = sorted(set(CONTROLLERS) | set(table))
-    for name in names:
-        if name not in known and not is_path_spec(name):
-            raise UsageError(f"{option}: unknown controller {name!r}"
-                             f"{did_you_mean(name, known)}; choose one of {known}, or give "
-                             "path/to/file.py:ClassName (your own controller)")
-    if len(set(names)) != len(names):
-        raise UsageError(f"{option}: a controller listed twice: {names}")
-    n = scenario.build_arm().n_joints
-    for name in names:
-        scenario.build_controller(name, n)
-    unset = [n for n in names if n not in table and not is_path_spec(n)]
-    if table and unset:
-        _WARNINGS.emit(f"cdm-arm: note: {scenario.source}: no [controllers.<name>] table for "
-                       f"{', '.join(unset)}: {'it runs' if len(unset) == 1 else 'they run'} on "
-                       f"automatic gains (`cdm-arm check {scenario.source}` prints them)")
-    scenario.warn_unstable_gains(names)  # before any run: no gains left silently in a gap
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -206,23 +93,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         written = [out_path / f for f in RUN_FILES if (out_path / f).is_file()]
         say("wrote " + ", ".join(str(f) for f in written))
     return code
-
-
-def _save_interrupted(exc: KeyboardInterrupt, out: OutDir, scenario: Scenario) -> str:
-    """Save the samples an engine attached to the interruption (``exc.partial_result``, a
-    SimulationResult up to the last finished step), if it did; says what was saved."""
-    partial = getattr(exc, "partial_result", None)
-    if not isinstance(partial, SimulationResult) or len(partial.t) == 0:
-        return "no samples saved (the engine returned none)"
-    partial.save(out, scenario.convergence_threshold)
-    return f"the {len(partial.t)} samples up to t = {partial.t[-1]:.6g} s saved"
-
-
-def _command(args: argparse.Namespace) -> str:
-    """The command line that made a folder (for report.md and partial.json)."""
-    argv = getattr(args, "argv", None)
-    return "cdm-arm " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None
-                                                           else argv))
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -277,7 +147,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .runs.batch import sweep_command
+    from .runs.sweep_run import sweep_command
 
     try:
         return sweep_command(args.sweep, out=args.out, runs=args.runs, workers=args.workers,
@@ -305,15 +175,6 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         return _exit_code(exc)
 
 
-def _names(text: str | Sequence[str] | None) -> list[str]:
-    """Names from a comma list (``"astmftsm, tdc"``: spaces tolerated), or from several
-    such arguments."""
-    if not text:
-        return []
-    parts = [text] if isinstance(text, str) else list(text)
-    return [n.strip() for part in parts for n in part.split(",") if n.strip()]
-
-
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate a scenario, or an arm (URDF path or robot name) with its transmission; for an
     arm, say what the loader changed (one line each)."""
@@ -332,7 +193,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         data = read_toml(target, "TOML", ScenarioError)
         if "arm" not in data and set(data) & {"scenario", "runs", "sample", "gains", "seed",
                                               "chunk_size"}:  # a sweep file
-            from .runs.batch import load_sweep
+            from .runs.sweep import load_sweep
 
             sweep = load_sweep(target)
             say(f"{target}: valid sweep '{sweep.name}': {sweep.runs} runs of "
@@ -369,25 +230,6 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _shown_path(source: object) -> str:
-    """A file path as the user would type it: relative to the current folder when it is
-    below it, else as given (``default`` and robot names unchanged)."""
-    text = str(source)
-    try:
-        path = Path(text)
-        if path.is_absolute() and path.is_file():
-            return str(path.relative_to(Path.cwd()))
-    except (ValueError, OSError):
-        pass
-    return text
-
-
-def _warn_if_public(args: argparse.Namespace, what: str) -> None:
-    """One line on stderr when a page is served beyond the loopback interface."""
-    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.host.startswith("127."):
-        print(f"cdm-arm: warning: serving on {args.host}:{args.port}: {what}", file=sys.stderr)
-
-
 def cmd_view(args: argparse.Namespace) -> int:
     try:
         from viewer.app import serve
@@ -413,60 +255,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
     inputs_ok()
     serve_tune(args.scenario, names, host=args.host, port=args.port, workers=args.workers)
     return EXIT_OK
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
-
-
-def nonnegative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _record_every_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--record-every", type=positive_int, default=None, metavar="N",
-                   help="record every N-th sample (default: the scenario's record_every, 1)")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``cdm-arm: error: run: ...``, exit 2); ``cdm-arm``
-    alone prints its usage and the list of commands (to stderr, exit 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        if self.prog == "cdm-arm" and "required: COMMAND" in message:
-            self.print_help(sys.stderr)
-            raise SystemExit(EXIT_INPUT)
-        choice = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
-        if choice:
-            options = re.findall(r"'?([\w-]+)'?", choice.group(2))
-            message += did_you_mean(choice.group(1), options)
-        where = self.prog.removeprefix("cdm-arm").strip()
-        print(f"cdm-arm: error: {where + ': ' if where else ''}{message}", file=sys.stderr)
-        raise SystemExit(EXIT_INPUT)
-
-
-def _formatter(prog: str) -> argparse.HelpFormatter:
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
-
-
-#: The exit-code rule, for the help of run, compare and sweep.
-EXIT_HELP = ("exit codes: 0 every run kept its envelope; 3 a run left its envelope; 4 a run\n"
-             "diverged; 2 bad input; 1 internal error; 130 / 143 interrupted (the highest\n"
-             "code over the runs wins)")
 
 
 def build_parser() -> argparse.ArgumentParser:

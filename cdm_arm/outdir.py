@@ -1,8 +1,7 @@
 """Output folders that cannot be corrupted: atomic writes, one writer, no planted symlinks.
 
-* Every file is written to a temporary file in its folder and renamed into place
-  (:func:`atomic_write`): a reader sees the old file or the new one, never half of one; a
-  symlink planted under the file's name is replaced, never written through.
+* Every file is written atomically (:mod:`cdm_arm.atomic`): a reader sees the old file or
+  the new one, never half of one; a symlink planted under its name is replaced.
 * :class:`OutDir` holds a lock file (``.cdm-arm.lock``, ``flock``) for the whole command, so a
   second writer on the same folder is refused instead of interleaving its files; subfolders it
   creates are checked not to be symlinks (``O_NOFOLLOW``), so nothing is written outside.
@@ -15,9 +14,7 @@
   (``partial.json``) from the start until the command finishes: a folder whose command was
   interrupted or killed says so.
 
-JSON files hold unbounded values as strings (:func:`json_safe`): ``inf`` -> ``"inf"``,
-``-inf`` -> ``"-inf"``, NaN -> ``"nan"`` (strict JSON has no such numbers);
-:func:`json_restore` turns them back into floats.
+JSON files hold unbounded values as strings (:func:`cdm_arm.atomic.json_safe`).
 """
 
 from __future__ import annotations
@@ -25,115 +22,22 @@ from __future__ import annotations
 import errno
 import fcntl
 import json
-import math
 import os
 import re
-import secrets
-from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, BinaryIO, TextIO
+from typing import Any, TextIO
 
-import numpy as np
-
+from .atomic import _write_all, atomic_write, dumps
 from .errors import OutputError
 from .names import shorten
 
-__all__ = ["OutDir", "atomic_open", "atomic_write", "json_safe", "json_restore", "dumps",
-           "LOCK_NAME", "PARTIAL_NAME", "MANIFEST_NAME", "check_out_arg", "safe_name",
+__all__ = ["OutDir", "LOCK_NAME", "PARTIAL_NAME", "MANIFEST_NAME", "check_out_arg", "safe_name",
            "read_manifest", "is_complete", "target"]
 
 LOCK_NAME = ".cdm-arm.lock"
 PARTIAL_NAME = "partial.json"
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
-_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-# ---------------------------------------------------------------------- JSON
-def json_safe(x: Any) -> Any:
-    """``x`` with numpy scalars and arrays as Python values and non-finite floats as the
-    strings ``"inf"``, ``"-inf"``, ``"nan"`` (valid strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [json_safe(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return json_safe(x.tolist())
-    if isinstance(x, np.generic):
-        return json_safe(x.item())
-    if isinstance(x, float) and not math.isfinite(x):
-        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    return x
-
-
-def json_restore(x: Any, text_keys: Iterable[str] = ()) -> Any:
-    """Inverse of :func:`json_safe` on the strings it writes, except under ``text_keys``
-    (keys whose values are text, such as a scenario name that happens to be ``"inf"``)."""
-    skip = frozenset(text_keys)
-    if isinstance(x, dict):
-        return {k: v if k in skip else json_restore(v, skip) for k, v in x.items()}
-    if isinstance(x, list):
-        return [json_restore(v, skip) for v in x]
-    if isinstance(x, str) and x in _NONFINITE:
-        return _NONFINITE[x]
-    return x
-
-
-def dumps(obj: Any, indent: int | None = 2) -> str:
-    """Strict JSON of ``obj`` through :func:`json_safe` (never fails on inf or NaN)."""
-    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
-
-
-# ---------------------------------------------------------------------- files
-def _write_all(fd: int, data: bytes) -> None:
-    view = memoryview(data)
-    while view:
-        view = view[os.write(fd, view):]
-
-
-@contextmanager
-def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
-    """A binary file to write ``path`` with: a temporary file in the same folder, renamed to
-    ``path`` when the block ends without error (removed otherwise).
-
-    The temporary file is created exclusively (``O_EXCL | O_NOFOLLOW``); the rename replaces
-    whatever has the name (a planted symlink included) without following it. A full disk or
-    any other failure raises :class:`OutputError` naming ``path`` and leaves the old file."""
-    path = Path(path)
-    folder = path.parent
-    tmp_name = f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    try:
-        dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write: folder {folder}: {exc.strerror}") from None
-    try:
-        try:
-            fd = os.open(tmp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644,
-                         dir_fd=dfd)
-        except OSError as exc:
-            raise OutputError(f"{path}: cannot write: {exc.strerror}") from None
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                yield fh
-            os.replace(tmp_name, path.name, src_dir_fd=dfd, dst_dir_fd=dfd)
-        except BaseException as exc:
-            try:
-                os.unlink(tmp_name, dir_fd=dfd)
-            except OSError:
-                pass
-            if isinstance(exc, OSError) and not isinstance(exc, OutputError):
-                raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
-            raise
-    finally:
-        os.close(dfd)
-
-
-def atomic_write(path: str | Path, data: bytes | str) -> Path:
-    """Write ``data`` (text as UTF-8) to ``path`` atomically (see :func:`atomic_open`)."""
-    raw = data.encode("utf-8") if isinstance(data, str) else data
-    with atomic_open(path) as fh:
-        fh.write(raw)
-    return Path(path)
 
 
 def safe_name(name: str, what: str = "name") -> str:

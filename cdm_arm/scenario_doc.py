@@ -243,7 +243,7 @@ VARIATION_DOC: dict[str, tuple[str, str]] = {
 def _tables() -> Iterator[tuple[str, dict[str, tuple[str, bool]]]]:
     """(prefix, schema table) of every table of a scenario file, bounds and disturbances per
     kind."""
-    from .experiment import scenario as sc
+    from .experiment import schema as sc
 
     yield "", sc._TOP  # noqa: SLF001 - the schema lives there
     yield "trajectory.", sc._TRAJ  # noqa: SLF001
@@ -307,9 +307,9 @@ def _tunable() -> dict[str, tuple[str, ...]]:
 
 
 def _sweep_keys() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    from .runs import batch
+    from .runs import sweep
 
-    return tuple(batch._SWEEP_KEYS), tuple(batch._VAR_FIELDS)  # noqa: SLF001
+    return tuple(sweep._SWEEP_KEYS), tuple(sweep._VAR_FIELDS)  # noqa: SLF001
 
 
 def missing_docs() -> list[str]:
@@ -370,7 +370,7 @@ def _key_rows(prefix: str, table: dict[str, tuple[str, bool]]) -> list[str]:
 
 def render() -> str:
     """The text of docs/scenario.md."""
-    from .experiment import scenario as sc
+    from .experiment import schema as sc
     from .model.transmission import FIELDS
 
     out = [
@@ -460,7 +460,7 @@ def render() -> str:
     if tunable:
         out += [
             "**Automatic gains.** The gains marked *auto* below are derived from the arm, the "
-            "reference, the envelope and the control period (`cdm_arm/control/tuning.py`: the "
+            "reference, the envelope and the control period (`cdm_arm/control/tuning/`: the "
             "stable window of M̄ per joint from the sampled two-mass joint closed with TDE, and "
             "gains inside it) when the file does not give them or gives `\"auto\"`; give a number "
             "to pin one. `cdm-arm check FILE.toml` prints the chosen values and windows, and "

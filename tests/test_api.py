@@ -61,7 +61,7 @@ def test_metrics_in_python_equal_metrics_json(tmp_path: Path, threshold: str) ->
 
 
 def test_default_threshold_is_the_scenarios() -> None:
-    from cdm_arm.simulation.closed_loop import DEFAULT_CONVERGENCE_THRESHOLD
+    from cdm_arm.simulation.result import DEFAULT_CONVERGENCE_THRESHOLD
 
     data = tomllib.loads((ROOT / "benchmarks" / "paper_2dof.toml").read_text())
     assert DEFAULT_CONVERGENCE_THRESHOLD == data["convergence_threshold"]
@@ -77,7 +77,7 @@ def test_version_and_public_names() -> None:
         installed = None
     if installed is not None:
         assert installed == cdm_arm.__version__
-    from cdm_arm.runs.batch import Variation
+    from cdm_arm.runs.variation import Variation
 
     assert cdm_arm.Variation is Variation
     for name in cdm_arm.__all__:

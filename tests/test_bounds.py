@@ -34,12 +34,8 @@ from cdm_arm.control.base import Observation
 from cdm_arm.engine import simulate_fast
 from cdm_arm.experiment.scenario import load_scenario, run_scenario
 from cdm_arm.plant.kernels.layout import _H_RESUME
-from cdm_arm.runs.batch import (
-    Variation,
-    chunk_bytes,
-    chunk_plan,
-    simulate_batch,
-)
+from cdm_arm.runs.batch import chunk_bytes, chunk_plan, simulate_batch
+from cdm_arm.runs.variation import Variation
 from cdm_arm.signals.disturbance import CosineDisturbance
 from cdm_arm.signals.envelope import Envelope, EnvelopeSample
 from cdm_arm.signals.trajectory import Quintic, ReferenceSample

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from cdm_arm import __version__
-from cdm_arm.cli import RUN_FILES, _names, build_parser, main
+from cdm_arm.cli import build_parser, main
+from cdm_arm.cli_support import RUN_FILES, _names
 from cdm_arm.errors import EXIT_DIVERGED, EXIT_OK, EXIT_VIOLATION, did_you_mean
 from cdm_arm.outdir import MANIFEST_NAME
 
@@ -127,7 +128,7 @@ def test_auto_gains_note_and_every_file_listed(tmp_path: Path,
 
 
 def test_sweep_exits_like_compare() -> None:
-    from cdm_arm.runs.batch import sweep_exit_code
+    from cdm_arm.runs.sweep_run import sweep_exit_code
 
     def summary(kept: float, diverged: int = 0) -> dict:
         return {"controllers": {"tdc": {"envelope_kept_fraction": 1.0, "diverged": 0},

@@ -350,7 +350,7 @@ def test_tune_save_rules(tmp_path: Path) -> None:
     import shutil
 
     from cdm_arm.experiment.scenario import load_scenario
-    from viewer.tune import default_save_name, save_target
+    from viewer.tune_page import default_save_name, save_target
     from viewer.tune_settings import TuneError, TuneSettings
 
     assert default_save_name("../../x") == f"{slug('../../x')}_tuned.toml"
@@ -464,7 +464,8 @@ def test_hostile_names_run_no_script_in_view_and_tune(tmp_path: Path) -> None:
 
     from viewer.app import start_viewer
     from viewer.screenshot import browser_page
-    from viewer.tune import default_save_name, start_tune
+    from viewer.tune import start_tune
+    from viewer.tune_page import default_save_name
 
     scenario = HOSTILE / "markup_scenario.toml"
     out = tmp_path / "cmp"

@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from cdm_arm.cli import main as cli_main
 from cdm_arm.control.tuning import TUNABLE
 from cdm_arm.experiment.scenario import load_scenario, run_scenario
-from cdm_arm.runs.batch import Variation, simulate_batch
+from cdm_arm.runs.batch import simulate_batch
 from cdm_arm.runs.optimize import (
     LOG_CLIP,
     PENALTY,
@@ -36,6 +36,7 @@ from cdm_arm.runs.optimize import (
     run_cost,
     search_space,
 )
+from cdm_arm.runs.variation import Variation
 
 from .conftest import ROOT
 

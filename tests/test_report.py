@@ -12,17 +12,17 @@ from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.runs.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
-from cdm_arm.runs.report import (
+from cdm_arm.runs.figures import (
     Plot,
     plot_compare,
     plot_error_envelope,
     plot_run,
     plot_sweep,
     varied_dimensions,
-    write_report,
 )
-from cdm_arm.simulation.closed_loop import SimulationResult
+from cdm_arm.runs.palette import CONTROLLER_COLORS, EXTRA_COLORS, color_of, style_of
+from cdm_arm.runs.report import write_report
+from cdm_arm.simulation.result import SimulationResult
 
 from .conftest import ROOT
 
@@ -163,7 +163,7 @@ def test_sweep_plots_follow_the_varied_dimensions(tmp_path: Path) -> None:
 def test_normalised_error_puts_every_bound_at_one() -> None:
     """ê = e/Ω_H above 0, e/Ω_L below: the envelope is −1 < ê < 1 whatever its shape; no
     envelope gives 0 (nothing to compare with)."""
-    from cdm_arm.runs.report import normalised_error
+    from cdm_arm.runs.figures import normalised_error
 
     e = np.array([0.02, -0.01, 0.005, -0.0025, 0.0, 0.3])
     low, high = np.full(6, 0.01), np.full(6, 0.02)
@@ -195,7 +195,7 @@ def test_error_figures_show_the_bound_and_draw_the_largest_first() -> None:
 
 
 def test_violation_marker_has_a_legend_entry() -> None:
-    from cdm_arm.runs.report import VIOLATION_LABEL
+    from cdm_arm.runs.figures import VIOLATION_LABEL
     from cdm_arm.simulation.closed_loop import EnvelopeViolation
 
     r = synthetic("astmftsm", 2, scale=0.05)

@@ -379,7 +379,7 @@ def test_sweep_warns_before_any_run(tmp_path: Path) -> None:
     sweep.write_text('name = "fold_sweep"\nscenario = "gen3_fold_neutral.toml"\n'
                      'controllers = ["nftsm"]\nruns = 2\nseed = 1\n'
                      '[sample]\npayload = {uniform = [0.0, 0.1]}\n')
-    from cdm_arm.runs.batch import sweep_command
+    from cdm_arm.runs.sweep_run import sweep_command
 
     def ready() -> None:
         raise _Ready

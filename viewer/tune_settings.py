@@ -364,7 +364,7 @@ class TuneSettings:
         Never the scenario this page was opened on (its comments would be lost), never a
         symlink, and an existing file only with ``overwrite`` (the page's explicit
         confirmation)."""
-        from cdm_arm.outdir import atomic_write
+        from cdm_arm.atomic import atomic_write
 
         p = Path(str(path).strip()).expanduser()
         if p.suffix != ".toml":

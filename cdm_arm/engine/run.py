@@ -20,12 +20,12 @@ from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
 from ..simulation.closed_loop import (
     Faults,
-    SimulationResult,
     check_faults,
     check_feasible,
     check_run_inputs,
     simulate,
 )
+from ..simulation.result import SimulationResult
 from .core import Element, Engine
 from .sampling import disturbance_params
 

@@ -19,7 +19,7 @@ from .objective import LOG_CLIP, PENALTY, TV_WEIGHT
 from .space import DIGITS, SPAN, SearchSpace, search_space
 
 if TYPE_CHECKING:  # the batch engine (numba) is imported when a plan is made, not by the CLI
-    from ..batch import Sweep
+    from ..sweep import Sweep
 
 __all__ = ["DEFAULT_TRIALS", "N_STARTUP_TRIALS", "StudyError", "Plan", "plan_optimization"]
 
@@ -117,7 +117,7 @@ def plan_optimization(scenario: str | Path | Scenario, sweep: str | Path | Sweep
         study: The SQLite file of the studies (default: ``out / "study.db"``).
         out: The output folder (for the default study path).
     """
-    from ..batch import Sweep, load_sweep
+    from ..sweep import Sweep, load_sweep
 
     trials = _int_arg(trials, "trials", 1)
     if not isinstance(scenario, Scenario):

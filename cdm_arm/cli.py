@@ -75,8 +75,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     inputs_ok()
     with OutDir(out_path, kind="run", names=RUN_FILES, command=_command(args)) as out:
         out.clear()  # a previous run's files (its manifest's): no stale plot survives
-        out.mark_partial("running (or killed)", command=_command(args))
         try:
+            out.mark_partial("running (or killed)", command=_command(args))
             result, code = _run_one(scenario, args.controller, out, not args.no_plots,
                                     None if not args.quiet else False, args.engine,
                                     args.record_every)
@@ -112,8 +112,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     with OutDir(out_path, kind="compare", fresh=True, force=args.force,
                 names=("report.md", "partial.json", *figures), command=_command(args)
                 ) as out:
-        out.mark_partial("running (or killed)", finished=[], command=_command(args))
         try:
+            out.mark_partial("running (or killed)", finished=[], command=_command(args))
             for name in names:
                 sub = out.sub(name, names=RUN_FILES)
                 result, code = _run_one(scenario, name, sub, not args.no_plots,

@@ -24,7 +24,10 @@ import fcntl
 import json
 import os
 import re
-from collections.abc import Iterable
+import signal
+import threading
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -38,6 +41,40 @@ __all__ = ["OutDir", "LOCK_NAME", "PARTIAL_NAME", "MANIFEST_NAME", "check_out_ar
 LOCK_NAME = ".cdm-arm.lock"
 PARTIAL_NAME = "partial.json"
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM until the block ends (main thread only; elsewhere a no-op).
+
+    ``partial.json`` and the manifest change together: a signal that arrived between the two
+    writes would leave a folder whose files disagree, and the KeyboardInterrupt would be raised
+    outside the command's handler. While the block runs, a holding handler records the signal;
+    afterwards the previous handlers are back and the first signal held is handed to its own
+    (the CLI's raises KeyboardInterrupt; the default one ends the process as it would have).
+    A handler, not a signal mask: the mask is per thread, and a process-directed signal goes
+    to any thread that does not block it (numba's and BLAS's included)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[tuple[int, Any]] = []
+    # A handler installed outside Python (getsignal gives None) cannot be put back: left alone.
+    previous = {s: h for s in _DEFERRED if (h := signal.getsignal(s)) is not None}
+    for s in previous:
+        signal.signal(s, lambda signum, frame: held.append((signum, frame)))
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if held:
+            signum, frame = held[0]
+            handler = previous[signum]
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 def safe_name(name: str, what: str = "name") -> str:
@@ -462,25 +499,28 @@ class OutDir:
 
     def mark_partial(self, reason: str, **info: Any) -> None:
         """Write ``partial.json``: this folder's command did not finish (``reason``); the
-        manifest's state says ``partial``."""
-        self.write_json(PARTIAL_NAME, {"partial": True, "reason": reason, "pid": os.getpid(),
-                                       **info})
-        if self._manifest.get("state") != "partial":
-            self._manifest["state"] = "partial"
-            self._save_manifest()
+        manifest's state says ``partial``. Signals wait until both are written."""
+        with signals_deferred():
+            self.write_json(PARTIAL_NAME, {"partial": True, "reason": reason,
+                                           "pid": os.getpid(), **info})
+            if self._manifest.get("state") != "partial":
+                self._manifest["state"] = "partial"
+                self._save_manifest()
 
     def mark_complete(self) -> None:
         """Remove ``partial.json`` and mark the manifest ``complete``: the command finished
-        (its subfolders too)."""
-        try:
-            os.unlink(self.path / PARTIAL_NAME)
-        except FileNotFoundError:
-            pass
-        self._manifest["files"] = [n for n in self._manifest["files"] if n != PARTIAL_NAME]
-        self._manifest["state"] = "complete"
-        self._save_manifest()
-        for child in self._children:
-            child.mark_complete()
+        (its subfolders too). Signals wait until the folder is consistent."""
+        with signals_deferred():
+            try:
+                os.unlink(self.path / PARTIAL_NAME)
+            except FileNotFoundError:
+                pass
+            self._manifest["files"] = [n for n in self._manifest["files"]
+                                       if n != PARTIAL_NAME]
+            self._manifest["state"] = "complete"
+            self._save_manifest()
+            for child in self._children:
+                child.mark_complete()
 
     def close(self) -> None:
         """Release the lock (and those of the subfolders)."""

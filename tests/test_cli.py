@@ -19,7 +19,7 @@ import pytest
 from cdm_arm.cli import main
 from cdm_arm.errors import ScenarioError
 from cdm_arm.experiment.scenario import load_scenario
-from cdm_arm.outdir import LOCK_NAME, MANIFEST_NAME, OutDir
+from cdm_arm.outdir import LOCK_NAME, MANIFEST_NAME, OutDir, signals_deferred
 
 from .conftest import ROOT
 
@@ -341,6 +341,31 @@ def test_concurrent_writers_one_refused(tmp_path: Path) -> None:
     assert m["controller"] == "tdc" and not (out / "partial.json").exists()
     with np.load(out / "trajectory.npz") as z:
         np.testing.assert_allclose(m["rms_error"], np.sqrt((z["e"] ** 2).mean(axis=0)))
+
+
+def test_signal_during_mark_partial_waits_for_the_manifest(tmp_path: Path) -> None:
+    """A SIGTERM that arrives while partial.json is written is delivered only once the
+    manifest says partial too (CI once caught one between the two writes, outside the
+    command's handler): the handler runs after the block, and the folder is consistent."""
+    seen: list[str] = []
+
+    def handler(signum: int, frame: object) -> None:
+        seen.append(json.loads((out / MANIFEST_NAME).read_text())["state"])
+        raise KeyboardInterrupt("SIGTERM")
+
+    out = tmp_path / "o"
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        with OutDir(out, kind="run") as d:
+            with pytest.raises(KeyboardInterrupt):
+                with signals_deferred():
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    assert seen == []  # held, not delivered inside the block
+                    d.mark_partial("running")
+            assert seen == ["partial"]
+            assert json.loads((out / "partial.json").read_text())["reason"] == "running"
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @pytest.mark.parametrize("command", ["run", "compare"])

@@ -282,11 +282,12 @@ def optimize_command(scenario: str, sweep: str, trials: int, controllers: str | 
         with Studies(plan) as studies:  # the study file checked before any work
             if ready is not None:
                 ready()
-            folder.mark_partial("running (or killed); the study keeps the finished trials: "
-                                "rerun the same command to resume", command=command,
-                                study=str(plan.study_path))
-            pool = None if workers == 1 else worker_pool(workers)
+            pool = None
             try:
+                folder.mark_partial("running (or killed); the study keeps the finished "
+                                    "trials: rerun the same command to resume",
+                                    command=command, study=str(plan.study_path))
+                pool = None if workers == 1 else worker_pool(workers)
                 state = run_trials(plan, studies, executor=pool, progress=progress)
                 results = evaluate_plan(plan, studies, executor=pool)
             except BaseException as exc:

@@ -11,7 +11,9 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -306,11 +308,22 @@ def _popen(*args: str) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_for(path: Path, proc: subprocess.Popen[str], timeout: float = 60.0) -> None:
+def _wait_for(path: Path, proc: subprocess.Popen[str], timeout: float = 180.0,
+              until: Callable[[Any], bool] | None = None) -> None:
+    """Wait until ``path`` exists (and, with ``until``, its JSON satisfies it) while ``proc``
+    runs. The timeout is a hang guard, not a speed bound."""
     deadline = time.monotonic() + timeout
-    while not path.exists():
+    while True:
+        if path.exists():
+            if until is None:
+                return
+            try:
+                if until(json.loads(path.read_text())):
+                    return
+            except (ValueError, OSError):
+                pass  # replaced while read: try again
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, f"{path} not written within {timeout} s"
+        assert time.monotonic() < deadline, f"{path} not ready within {timeout} s"
         time.sleep(0.02)
 
 
@@ -381,7 +394,9 @@ def test_sigterm_marks_partial(tmp_path: Path, command: str) -> None:
     else:
         proc = _popen("compare", str(sc), "--out", str(out), "--quiet", "--engine",
                       "reference", "--no-plots", "--controllers", "tdc,nftsm")
-        _wait_for(out / "tdc" / "metrics.json", proc)
+        # Ready once the compare has recorded tdc as finished (its metrics.json is written a
+        # moment before that, inside the run).
+        _wait_for(out / "partial.json", proc, until=lambda m: m.get("finished") == ["tdc"])
     proc.send_signal(signal.SIGTERM)
     # The timeout catches a process that ignores SIGTERM (a hang), not a slow exit: on a
     # loaded machine the interpreter's shutdown alone took more than 5 s.

@@ -25,7 +25,7 @@ from cdm_arm.control.tuning.tune import (
 )
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
-from cdm_arm.experiment.scenario import load_scenario, scenario_from_mapping
+from cdm_arm.experiment.scenario import load_scenario, run_scenario, scenario_from_mapping
 from cdm_arm.names import md_escape
 from cdm_arm.runs.sweep_report import comparison_table, summarise
 from cdm_arm.simulation.result import CONVERGENCE_LEVELS, POST_MOVE_MARGIN, SimulationResult
@@ -164,7 +164,11 @@ def paper_run_model():
 
 
 def test_k1_max_is_the_critical_k1_over_the_margin_and_k1_0_is_below() -> None:
-    sc = load_scenario(PAPER)
+    """With the averaged estimator (k1_crit 66 on the paper's arm) the ceiling is above k1(0);
+    with the paper's plain one (37 / K1_MARGIN = 9.3 < 10) it is held at k1(0)."""
+    plain = load_scenario(PAPER).tuning("astmftsm_robust")
+    assert plain.gains["k1_max"] == 10.0 == plain.gains["k1_init"]
+    sc = scenario_from_mapping(_paper(tde={"averaged": True}))
     t = sc.tuning("astmftsm_robust")
     assert t is not None and t.auto == ("k1_max",)
     crit = k1_ceiling(sc.run_model(), t.gains, rtol=0.02)
@@ -186,8 +190,9 @@ class _Steps:
 def test_k1_rises_when_the_disturbance_steps_up_and_falls_after() -> None:
     """A 20 N·m step on both joints at 1 s, off at 2 s: each step pushes ‖S‖ above ε for a
     few samples (the TDE sees it one period late), so k1 rises above k1(0); once ‖S‖ is back
-    under ε it falls (k̇1 = −k̄1 ‖S‖), and it never passes its derived ceiling."""
-    sc = scenario_from_mapping(_paper(duration=3.0))
+    under ε it falls (k̇1 = −k̄1 ‖S‖), and it never passes its derived ceiling (the averaged
+    estimator: with the plain one the ceiling is k1(0))."""
+    sc = scenario_from_mapping(_paper(duration=3.0, tde={"averaged": True}))
     inp = sc.simulation_inputs("astmftsm_robust")
     k1_max = inp["controller"].gains.k1_max
     r = simulate_fast(**{**inp, "disturbance": _Steps(2, 20.0, 1.0, 2.0)}, progress=False)
@@ -209,7 +214,7 @@ def test_k1_rises_to_its_ceiling_when_the_disturbance_keeps_growing() -> None:
     the ceiling."""
     from cdm_arm.simulation.closed_loop import Faults
 
-    data = _paper(duration=1.0)
+    data = _paper(duration=2.0, tde={"averaged": True})
     data["controllers"]["astmftsm_robust"]["k1_rate"] = 200.0
     sc = scenario_from_mapping(data)
     inp = sc.simulation_inputs("astmftsm_robust")
@@ -233,12 +238,12 @@ def test_the_implicit_step_is_a_one_step_deadbeat_near_zero() -> None:
 
 
 def test_the_tuner_models_the_implicit_step_that_runs(paper_run_model) -> None:
-    """The robust law's window (implicit step on) is the explicit law's cut by the deadbeat
-    loop: a far lower upper edge. The law run at M̄ twice that edge chatters (torque
-    variation several times that at the M̄ the tuner picks), inside it it does not."""
+    """The fully implicit form's window is the explicit law's cut by the deadbeat loop: a far
+    lower upper edge. That form run at M̄ twice that edge chatters (torque variation several
+    times that at the M̄ the tuner picks), inside it it does not."""
     run = paper_run_model
     sc = load_scenario(PAPER)
-    gains = sc.tuning("astmftsm_robust").gains
+    gains = {**sc.tuning("astmftsm_robust").gains, "implicit_integral": True}
     explicit = run.windows("astmftsm_robust", {**gains, "implicit": False})
     implicit = run.windows("astmftsm_robust", gains)
     assert implicit[0].window[1] < 0.5 * explicit[0].window[1]
@@ -251,6 +256,7 @@ def test_the_tuner_models_the_implicit_step_that_runs(paper_run_model) -> None:
     def variation(m: float) -> float:
         data = _paper(duration=8.0)
         data["controllers"]["astmftsm_robust"]["M_bar"] = [m, 0.06]
+        data["controllers"]["astmftsm_robust"]["implicit_integral"] = True
         s = scenario_from_mapping(data)
         r = simulate_fast(**s.simulation_inputs("astmftsm_robust"), progress=False)
         assert r.completed
@@ -259,12 +265,59 @@ def test_the_tuner_models_the_implicit_step_that_runs(paper_run_model) -> None:
     assert variation(2.0 * top) > 2.0 * variation(0.5 * top)
 
 
+def test_the_semi_implicit_step_keeps_the_paper_laws_accuracy() -> None:
+    """The default discretisation (implicit proportional term, explicit integral) keeps the
+    integral action the fully implicit form loses (its deadbeat resets z): on the paper case at
+    the printed gains its post-move RMS error is within 1.2x of the paper law's on each joint
+    (measured 1.15e-6 / 2.53e-6 against 1.36e-6 / 2.21e-6 rad), under half the fully implicit
+    form's (2.95e-6 / 5.11e-6), with less torque variation than the paper law's."""
+    def post_move(name: str, **gains: object) -> tuple[np.ndarray, np.ndarray]:
+        data = _paper()
+        data["controllers"][name].update(gains)
+        m = run_scenario(scenario_from_mapping(data), name, progress=False).metrics()
+        return np.asarray(m["post_move_rms_error"]), np.asarray(m["torque_variation"])
+
+    paper, paper_tv = post_move("astmftsm")
+    semi, semi_tv = post_move("astmftsm_robust")
+    whole, _ = post_move("astmftsm_robust", implicit_integral=True)
+    assert np.all(semi <= 1.2 * paper), (semi, paper)
+    assert np.all(semi < 0.5 * whole), (semi, whole)
+    assert np.all(semi_tv < paper_tv), (semi_tv, paper_tv)
+
+
+def test_semi_implicit_gain_is_the_describing_function_of_the_step() -> None:
+    """The tuner's gain N of the semi-implicit proportional map is its describing function:
+    the first Fourier coefficient of the map (the compiled step's own solve) over a sine of
+    amplitude A, computed here by brute force; below 1/h, the deadbeat 1/h at small A and
+    the explicit law's DF gain at large A."""
+    from cdm_arm.control.astmftsm_robust import st_solve
+    from cdm_arm.control.tuning.loop_model import DF_SQRT, semi_implicit_gain
+
+    h, k1, k3 = 1e-3, 10.0, 8.0
+
+    def v_p(w: float) -> float:  # k1 ξ1(S⁺) with S⁺ + h k1 ξ1(S⁺) = w
+        r, _ = st_solve(abs(w), 1.0 + h * k1 * k3, h * k1, 0.0)
+        return math.copysign((abs(w) - r * r) / h, w)
+
+    th = np.linspace(0.0, 2 * math.pi, 20001)[:-1]
+    for A in (1e-8, 1e-6, 5e-5, 1e-3, 0.0225, 1.0):
+        brute = np.mean([v_p(A * math.sin(t)) * math.sin(t) for t in th]) * 2.0 / A
+        N = float(semi_implicit_gain(k1, k3, h, A))
+        assert N == pytest.approx(brute, rel=1e-6)
+        assert 0.0 < N < 1.0 / h
+    assert float(semi_implicit_gain(k1, k3, h, 1e-10)) == pytest.approx(1.0 / h, rel=1e-3)
+    big = 1e4
+    assert float(semi_implicit_gain(k1, k3, h, big)) == pytest.approx(
+        k1 * (k3 + DF_SQRT / math.sqrt(big)) / (1.0 + h * k1 * k3), rel=0.05)
+
+
 def test_the_robust_law_gets_stable_automatic_gains_on_ur5() -> None:
     """Regression (fbf2682): UR5's elbow's deadbeat window lies below the explicit law's
     (0.0008 .. 0.011 against 0.017 .. 0.14 at k1(0) = 5, k3 = 4) and does not move with the
     gains, so required on every joint it failed every candidate (gains at the ladder's bottom,
     "no M_bar is stable" on four joints). There the deadbeat case gives way to the explicit
-    ones (:meth:`RunModel.loops`): no problems, a stable coupled loop, a ceiling above k1(0)."""
+    ones (:meth:`RunModel.loops`): no problems, a stable coupled loop (the ceiling is held at
+    k1(0): k1_crit / K1_MARGIN is below it)."""
     with warnings.catch_warnings():  # UR5 has no transmission sidecar: the default rule
         warnings.simplefilter("ignore")
         sc = load_scenario(ROOT / "benchmarks" / "ur5_envelope.toml")
@@ -272,7 +325,8 @@ def test_the_robust_law_gets_stable_automatic_gains_on_ur5() -> None:
     run = sc.run_model()
     assert robust.problems(run.dt) == []
     assert robust.coupled_radius < 1.0
-    assert robust.gains["k1_init"] < robust.gains["k1_max"]
+    # k1_crit 12.1 / K1_MARGIN (4) is below k1(0) = 5: the ceiling is held at k1(0)
+    assert robust.gains["k1_init"] == robust.gains["k1_max"]
     raw = outer_loops("astmftsm_robust", robust.gains, run.n, run.amplitude, run.dt)
     used = run.loops("astmftsm_robust", robust.gains)
     assert raw[0].label == used[0].label == "implicit, S+ = 0"

@@ -167,7 +167,7 @@ def test_gains_checked() -> None:
     with pytest.raises(ScenarioError, match="k1_max"):
         make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": -1.0})
     unbounded = make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": math.inf})
-    assert np.all(unbounded.k1_max == math.inf) and np.all(unbounded.P[-6:-4] == math.inf)
+    assert np.all(unbounded.k1_max == math.inf) and np.all(unbounded.P[-7:-5] == math.inf)
     with pytest.raises(ScenarioError, match="barrier"):
         make_controller("astmftsm", 2, 1e-3, {"barrier": "no"})
 

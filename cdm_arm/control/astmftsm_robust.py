@@ -19,52 +19,69 @@ Changes (h = Δt, the control period)
    computes that critical gain k1_crit for an arm and a run (the sampled two-mass joint
    closed with the TDE and the describing-function linearisation of this law at the S
    amplitude of half the tightest envelope width). In a scenario, ``k1_max`` is derived
-   (``"auto"``, or not given): k1_max = k1_crit / :data:`~cdm_arm.control.tuning.K1_MARGIN` (2, a
-   6 dB gain margin) at the run's M̃ and estimator; on the paper's arm k1_crit = 37 (plain
-   TDE, L = 1; 66 averaged, L = 1; 116 averaged, L = 2; the plain form at L = 2 has no stable
-   k1, issue 11's numbers), so k1_max ≈ 18 and k1(0) = 10 sits below it: k1 still adapts
-   both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε (issue 20;
-   tests/test_fair.py). Where no k1 is stable (k1_crit = 0) no ceiling can be derived and
-   k1_max = k1(0): k1 only adapts down. A controller built without a scenario takes the
-   default 20 [choice: about the paper arm's k1_crit / 2].
+   (``"auto"``, or not given): k1_max = k1_crit / :data:`~cdm_arm.control.tuning.K1_MARGIN` (4, a
+   12 dB gain margin: 6 dB lost the envelope on a softer arm than the nominal one, see
+   K1_MARGIN) at the run's M̃ and estimator; on the paper's arm k1_crit = 37 (plain TDE, L =
+   1; 66 averaged, L = 1; 116 averaged, L = 2; the plain form at L = 2 has no stable k1,
+   issue 11's numbers). With the averaged estimator k1_max = 16.5 and k1(0) = 10 sits below
+   it: k1 adapts both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε
+   (issue 20; tests/test_fair.py). Where the derived ceiling is below k1(0) (the paper's plain
+   estimator: 37 / 4 = 9.3) or no k1 is stable (k1_crit = 0), no ceiling above k1(0) can be
+   derived and k1_max = k1(0): k1 only adapts down. A controller built without a scenario
+   takes the default 20 [choice: about the paper arm's k1_crit / 2].
 2. **Averaged TDE** (``tde_averaged``, off by default as for every controller: a scenario
    sets it for all in its ``[tde]`` table): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) − M̃ q̈_{k−L}
    (:mod:`cdm_arm.control.tde`); on a rigid joint the plain form has a root at z = −1 for
    every M̃ when L is even.
-3. **Implicit Euler discretization of the super-twisting terms** [fix] (``implicit``, default
-   on). The explicit Euler form evaluates ξ1, ξ2 at S_k: the ½ S/‖S‖ term of ξ2 steps z by
-   ½ h k2 every sample however small S is, and S/‖S‖^½ has an infinite slope at 0, so the
-   sampled loop chatters (paper case at the automatic M̃: shoulder torque variation 27-38
-   N·m/s explicit, 1.7 implicit). This is the implicit (backward) Euler discretization of
-   the super-twisting algorithm of the Brogliato-Polyakov-Efimov type (B. Brogliato, A.
-   Polyakov, D. Efimov, "The implicit discretization of the supertwisting sliding-mode
-   control algorithm", IEEE TAC 65(8), 2020; after V. Acary, B. Brogliato, Systems & Control
-   Letters 59, 2010): v is chosen so that the *predicted* sliding variable S⁺ = S_k + h v of the
-   nominal loop Ṡ = v satisfies the law at S⁺ itself::
+3. **Semi-implicit discretization of the super-twisting terms** [fix] (``implicit``, default
+   on; ``implicit_integral``, default off, makes it fully implicit). The explicit Euler form
+   evaluates ξ1, ξ2 at S_k: S/‖S‖^½ has an infinite slope at 0, so the sampled loop chatters
+   (paper case at the printed gains: shoulder torque variation 15.9 N·m/s, TDC's 1.65).
+
+   *Semi-implicit* (the default; an implicit-explicit Euler split, derived here [choice]): the
+   proportional term is backward Euler, the integral forward Euler driven by the measured
+   S_k::
+
+       S⁺ = S_k + h (−k1 ξ1(S⁺) + z_k),   v = −k1 ξ1(S⁺) + z_k,   z_{k+1} = z_k − h k2 ξ2(S_k)
+
+   ξ1 is S times a function of ‖S‖, so S⁺ is parallel to w = S_k + h z_k and r = ‖S⁺‖^½ is
+   the positive root of (1 + h k1 k3) r² + h k1 r = ‖w‖ (exactly, no iteration). The map
+   w ↦ k1 ξ1(S⁺) = (w − S⁺) / h has slope at most 1/h (no infinite gain at 0), and the
+   integral is untouched: under a constant perturbation β the fixed point is S_k = 0 and
+   z = −β − k1 ξ1(−h β) (the integral action of the continuous law; the fully implicit form
+   below leaves S = h β instead). Measured on the paper case at the printed gains
+   (tests/test_fair.py, docs/fair_comparison.md): post-move RMS error 1.15e-6 / 2.53e-6 rad
+   (the paper law's 1.36e-6 / 2.21e-6), shoulder torque variation 3.8 N·m/s (15.9). The
+   integral's sign term still steps z by ½ h k2 per sample: with k2 = η_q k1 large it
+   chatters (paper case at the automatic k1(0) = 20, k3 = 32: 5.1 N·m/s; η_q = 0.3: 2.0).
+   The tuner linearises it at its describing-function gain (:func:`cdm_arm.control.tuning.
+   semi_implicit_gain`), and, as S → 0, as the deadbeat v = −S/h (its small-signal loop,
+   below) on the joints where that loop can be stable with the others.
+
+   *Fully implicit* (``implicit_integral = true``): the implicit (backward) Euler
+   discretization of the whole super-twisting algorithm, Brogliato-Polyakov-Efimov type (B.
+   Brogliato, A. Polyakov, D. Efimov, "The implicit discretization of the supertwisting
+   sliding-mode control algorithm", IEEE TAC 65(8), 2020; after V. Acary, B. Brogliato,
+   Systems & Control Letters 59, 2010): v is chosen so that the *predicted* S⁺ = S_k + h v of
+   the nominal loop Ṡ = v satisfies the law at S⁺ itself::
 
        S⁺ = S_k + h (−k1 ξ1(S⁺) + z⁺),   z⁺ = z_k − h k2 ξ2(S⁺),   v = −k1 ξ1(S⁺) + z⁺
 
-   with the set-valued ½ S/‖S‖ ∈ ½ 𝔹 at S⁺ = 0 (the unit ball; Filippov's sign). Every term
-   of ξ1, ξ2 is S⁺ times a function of ‖S⁺‖, so S⁺ is parallel to w = S_k + h z_k and its
-   norm r² solves a quadratic in r = ‖S⁺‖^½ (exactly, no iteration)::
+   with the set-valued ½ S/‖S‖ ∈ ½ 𝔹 at S⁺ = 0 (Filippov's sign); r solves
+   a r² + b r + c = ‖w‖, a = 1 + h k1 k3 + h² k2 k3², b = h k1 + (3/2) h² k2 k3, c = ½ h² k2.
+   If ‖w‖ <= c, S⁺ = 0, z⁺ = −S_k / h and v = −S_k / h: a **one-step deadbeat** of the
+   nominal loop (whatever k1), which removes the chattering but resets z each sample, so a
+   TDE error β leaves S_{k+1} = h β: first order, O(h), near S = 0 (paper case: post-move
+   error 2-3x the paper law's at the same M̃). Its small-signal loop ϖ u = −ė − S/h has its
+   own, much narrower M̃ window, which :mod:`cdm_arm.control.tuning` models (case "implicit,
+   S+ = 0") on the joints where that loop and the other cases share a window of M̄ (elsewhere,
+   e.g. UR5's elbow, S leaves the set-valued region and the super-twisting cases apply:
+   :meth:`cdm_arm.control.tuning.RunModel.loops`). It is *not* the modified-sliding-variable
+   discretization of Seeber & Andritsch (Automatica 173 (2025) 112027).
 
-       a r² + b r + c = ‖w‖,   a = 1 + h k1 k3 + h² k2 k3²,   b = h k1 + (3/2) h² k2 k3,
-       c = ½ h² k2
-
-   If ‖w‖ <= c, S⁺ = 0 and the set-valued term is w / (h² k2): then z⁺ = −S_k / h and
-   v = −S_k / h, a **one-step deadbeat** of the nominal loop (whatever k1), which is what
-   removes the chattering. Order of accuracy: first order, O(h), near S = 0: z is reset
-   each sample, so a TDE error β2 leaves S_{k+1} = h β2 instead of being integrated out
-   (the explicit law's z converges to −β2). Measured on the paper case (docs/fair_comparison.md):
-   its error after the move is 2-3x the paper law's at the same M̃. Its small-signal loop
-   (ϖ u = −ė − S/h) has its own, much narrower M̃ window, which :mod:`cdm_arm.control.tuning`
-   models (case "implicit, S+ = 0") on the joints where that loop and the explicit law's share a
-   window of M̄ (elsewhere, e.g. UR5's elbow, S leaves the set-valued region and the explicit
-   cases apply: :meth:`cdm_arm.control.tuning.RunModel.loops`). With k1 → 0 it is the explicit
-   form. The multivariable (Euclidean-norm) form needs one k3 for every joint (the vector S⁺ is
-   then parallel to w); ``decoupled = true`` solves it per joint. [choice] This is the implicit
-   Euler form derived here; it is *not* the modified-sliding-variable discretization of Seeber &
-   Andritsch (Automatica 173 (2025) 112027), which an earlier docstring cited.
+   With k1 → 0 both are the explicit form. The multivariable (Euclidean-norm) form needs one k3
+   for every joint (the vector S⁺ is then parallel to w); ``decoupled = true`` solves it per
+   joint.
 4. **Conditioned super-twisting integral** (``conditioned``, default off [choice], see
    below), against saturation and dropped samples. The conditioning technique (Hanus), as Seeber &
    Reichhartinger (Automatica 116 (2020) 108921) apply it to the super-twisting algorithm:
@@ -74,12 +91,14 @@ Changes (h = Δt, the control period)
    gives v̇ = −k2 sign(v − u). Here, told the applied torque τ_a (``applied``), the
    realizable input is v_a = α τ_a + β1 and the integral step is redone with S_r solving
 
-       explicit:  k1 ξ1(S_r) = z_k − v_a,                  z⁺ = z_k − h k2 ξ2(S_r)
-       implicit:  h k1 ξ1(S_r) + h² k2 ξ2(S_r) ∋ h (z_k − v_a),   z⁺ = z_k − h k2 ξ2(S_r)
+       explicit:        k1 ξ1(S_r) = z_k − v_a,                  z⁺ = z_k − h k2 ξ2(S_r)
+       semi-implicit:   k1 ξ1(X) = z_k − v_a,  S_r = X − h v_a,  z⁺ = z_k − h k2 ξ2(S_r)
+       fully implicit:  h k1 ξ1(S_r) + h² k2 ξ2(S_r) ∋ h (z_k − v_a),   z⁺ = z_k − h k2 ξ2(S_r)
 
-   (the same quadratic in ‖S_r‖^½ without the 1 in ``a``). Without saturation v_a = v and
-   S_r = S_k (explicit) or S⁺ (implicit): the law is unchanged; the step is only redone
-   when some joint received something else than its command.
+   (the last, the same quadratic in ‖S_r‖^½ without the 1 in ``a``; in the second, X is the
+   S⁺ that gives v_a and S_r the measured S that gives that X). Without saturation v_a = v
+   and S_r = S_k (explicit, semi-implicit) or S⁺ (fully implicit): the law is unchanged; the
+   step is only redone when some joint received something else than its command.
    Why off by default (measured, docs/paper_case.md): once the TDE is fed the applied torque, f̂ is
    itself an integrator of what the plant received, so v_a ≈ the realised Ṡ; conditioning
    then drives z towards the realised Ṡ, i.e. against the error while the arm lags behind
@@ -127,7 +146,11 @@ class AstMftsmRobustGains(AstMftsmGains):
             (module docstring, change 1); built directly: 20 [choice].
         tde_averaged: Averaged TDE form (off, as every controller's; a scenario's ``[tde]``
             sets it for all).
-        implicit: Implicit discretization of the super-twisting terms (default on).
+        implicit: Implicit (backward) Euler on the proportional term k1 ξ1 (default on; with
+            ``implicit_integral`` off: the semi-implicit scheme of change 3).
+        implicit_integral: The integral term ξ2 implicit too: the fully implicit
+            (Brogliato-Polyakov-Efimov type) scheme, a one-step deadbeat near S = 0 (default
+            off).
         conditioned: Conditioned super-twisting integral (default off: see the docstring).
         barrier: The barrier transform of the envelope (off: η = e, γ = 1).
     """
@@ -135,6 +158,7 @@ class AstMftsmRobustGains(AstMftsmGains):
     k1_max: Any = 20.0
     tde_averaged: bool = False
     implicit: bool = True
+    implicit_integral: bool = False
     conditioned: bool = False
 
     _positive: ClassVar[tuple[str, ...]] = (*AstMftsmGains._positive, "k1_max")
@@ -203,9 +227,9 @@ def _explicit_realizable(u, k1, k3, decoupled, S_out):
 #: Parameters after the TDE block: per joint k3, ϖ, α = ϖ/M̃, the adaptation's gains and
 #: k1_max (inf: none), then the switches.
 PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=N, epsilon=N, eta_q=N, mu=N, k1_max=N,
-                decoupled=1, barrier=1, implicit=1, conditioned=1)
+                decoupled=1, barrier=1, implicit=1, implicit_integral=1, conditioned=1)
 (K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, K1_MAX, DECOUPLED, BARRIER, IMPLICIT,
- CONDITIONED) = PARAMS.slots
+ IMPLICIT_INTEGRAL, CONDITIONED) = PARAMS.slots
 #: State after the TDE block: z, k1, then for the conditioning z_k, β1, the k1 used, and the
 #: control period h (read by ``applied``).
 STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1)
@@ -224,6 +248,7 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     decoupled = P[at(DECOUPLED, n, pb)] != 0.0
     barrier = P[at(BARRIER, n, pb)] != 0.0
     implicit = P[at(IMPLICIT, n, pb)] != 0.0
+    whole = implicit and P[at(IMPLICIT_INTEGRAL, n, pb)] != 0.0
     fhat = X[n:2 * n]
     z, k1 = joints(X, Z, n, xb), joints(X, K1, n, xb)
     z_k, beta1 = joints(X, Z_K, n, xb), joints(X, BETA1, n, xb)
@@ -251,15 +276,23 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1_used[j] = k1[j]
     k2 = eta_q * k1_used
     if implicit:
+        # S⁺ = S + h (−k1 ξ1(S⁺) + z⁺): with the integral implicit too z⁺ solves its own step
+        # (k2 in the quadratic), else z⁺ = z_k here and z is stepped explicitly below.
         w = S + dt * z
         S_plus = np.empty(n)
         xi2 = np.empty(n)
-        _implicit_step(w, k1_used, k2, k3, dt, 1.0, decoupled, S_plus, xi2)
+        _implicit_step(w, k1_used, k2 if whole else 0.0 * k2, k3, dt, 1.0, decoupled, S_plus,
+                       xi2)
         tot_p = math.sqrt(np.sum(S_plus * S_plus))
         for j in range(n):
-            z[j] = z_k[j] - dt * k2[j] * xi2[j]
+            if whole:
+                z[j] = z_k[j] - dt * k2[j] * xi2[j]
             x1, _ = xi_terms(S_plus[j], abs(S_plus[j]) if decoupled else tot_p, k3[j])
             tau[j] = (-beta1[j] - k1_used[j] * x1 + z[j]) / alpha[j]
+        if not whole:  # the integral driven by the measured S_k (explicit Euler)
+            for j in range(n):
+                _, x2 = xi_terms(S[j], abs(S[j]) if decoupled else total, k3[j])
+                z[j] = z_k[j] - dt * k2[j] * x2
     else:
         for j in range(n):
             x1, x2 = xi_terms(S[j], abs(S[j]) if decoupled else total, k3[j])
@@ -307,6 +340,7 @@ def astmftsm_robust_applied(P, X, tau):
     eta_q = joints(P, ETA_Q, n, pb)
     decoupled = P[at(DECOUPLED, n, pb)] != 0.0
     implicit = P[at(IMPLICIT, n, pb)] != 0.0
+    whole = implicit and P[at(IMPLICIT_INTEGRAL, n, pb)] != 0.0
     z, z_k = joints(X, Z, n, xb), joints(X, Z_K, n, xb)
     beta1, k1_used = joints(X, BETA1, n, xb), joints(X, K1_USED, n, xb)
     h = X[at(H, n, xb)]
@@ -316,10 +350,15 @@ def astmftsm_robust_applied(P, X, tau):
         u[j] = z_k[j] - (alpha[j] * tau[j] + beta1[j])  # z_k − v_a
     S_r = np.empty(n)
     xi2 = np.empty(n)
-    if implicit:
+    if whole:
         _implicit_step(h * u, k1_used, k2, k3, h, 0.0, decoupled, S_r, xi2)
     else:
+        # k1 ξ1(X) = z_k − v_a at X = S_r (explicit) or at X = S⁺_r (semi-implicit, whose
+        # S_r = S⁺_r − h v_a: the measured S that gives that S⁺)
         _explicit_realizable(u, k1_used, k3, decoupled, S_r)
+        if implicit:
+            for j in range(n):
+                S_r[j] -= h * (z_k[j] - u[j])
         tot = math.sqrt(np.sum(S_r * S_r))
         for j in range(n):
             _, xi2[j] = xi_terms(S_r[j], abs(S_r[j]) if decoupled else tot, k3[j])
@@ -328,8 +367,8 @@ def astmftsm_robust_applied(P, X, tau):
 
 
 class AstMftsmRobust(TdeController, TwistingState):
-    """AST-MFTSM with a bounded gain, averaged TDE, implicit and conditioned super-twisting
-    terms (module docstring); every change switchable."""
+    """AST-MFTSM with a bounded gain, averaged TDE, semi-implicit (or fully implicit) and
+    conditioned super-twisting terms (module docstring); every change switchable."""
 
     name: ClassVar[str] = "astmftsm_robust"
     gains_class = AstMftsmRobustGains
@@ -373,6 +412,7 @@ class AstMftsmRobust(TdeController, TwistingState):
                 "k1_rate": a["k1_rate"], "epsilon": a["epsilon"], "eta_q": a["eta_q"],
                 "mu": a["mu"], "k1_max": self.k1_max, "decoupled": bool(g.decoupled),
                 "barrier": bool(g.barrier), "implicit": bool(g.implicit),
+                "implicit_integral": bool(g.implicit_integral),
                 "conditioned": bool(g.conditioned)}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:

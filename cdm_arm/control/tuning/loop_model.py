@@ -19,7 +19,7 @@ from scipy.linalg import expm
 from ...errors import ScenarioError
 
 __all__ = ["JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",
-           "outer_loops", "DF_SQRT", "DF_SIGN"]
+           "outer_loops", "semi_implicit_gain", "DF_SQRT", "DF_SIGN"]
 
 #: Describing-function constant of sig(x)^½ (gain 1.113 A^(−½) at amplitude A):
 #: 2 Γ(5/4) / (√π Γ(7/4)).
@@ -212,6 +212,10 @@ def closed_loop_matrix(model: JointModel, M_bar: Any, outer: OuterLoop, dt: floa
     A[ia] = a_hat
     if integral:
         A[iw] = w - dt * (Kie @ Cq + Kid @ Cdq)
+        # A joint without an integral term (a mixed loop, RunModel.loops) keeps w = 0: its
+        # row is zeroed, else w_{k+1} = w_k is a spurious pole at 1 that nothing excites.
+        none = (np.diag(Kie) == 0) & (np.diag(Kid) == 0)
+        A[off + n + np.flatnonzero(none)] = 0.0
     E = np.zeros((dim, n))
     E[ix] = Ed
     return A, E, Cq
@@ -256,6 +260,26 @@ def _arr(gains: Mapping[str, Any], name: str, n: int) -> np.ndarray:
 IMPLICIT_CASE = "implicit, S+ = 0"
 
 
+def semi_implicit_gain(k1: Any, k3: Any, h: float, amplitude: Any) -> np.ndarray:
+    """Describing-function gain N [1/s] of the semi-implicit proportional term at amplitude
+    ``amplitude`` of w = S + h z (per joint): the static map w ↦ k1 ξ1(S⁺), S⁺ solving
+    S⁺ + h k1 ξ1(S⁺) = w (:mod:`cdm_arm.control.astmftsm_robust`, change 3), i.e.
+    (w − S⁺(w)) / h, averaged over one sine period (64-point Gauss-Legendre). 0 < N < 1/h:
+    near 1/h (the deadbeat) when the amplitude is far below (h k1)², near
+    k1 (k3 + DF_SQRT A^(−½)) / (1 + h k1 k3) (the explicit gain, its linear part taken
+    backward) far above it."""
+    k1, k3, A = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (k1, k3, amplitude)))
+    x, wq = np.polynomial.legendre.leggauss(64)
+    th = 0.25 * math.pi * (x + 1.0)  # θ over [0, π/2]
+    m = A[..., None] * np.sin(th)
+    a = (1.0 + h * k1 * k3)[..., None]
+    b = (h * k1)[..., None]
+    r = 2.0 * m / (b + np.sqrt(b * b + 4.0 * a * m))
+    f = (m - r * r) / h
+    integral = (0.25 * math.pi * wq * f * np.sin(th)).sum(axis=-1)
+    return 4.0 * integral / (math.pi * A)
+
+
 def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
                 dt: float | None = None) -> list[OuterLoop]:
     """The linearised laws of controller ``kind`` with ``gains`` (every gain given), at
@@ -266,17 +290,19 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
     - AST-MFTSM (S = η + ϖ e_ω, η ≈ e and γ ≈ 1 near e = 0, per-joint norm: the worst case of
       the Euclidean one): ϖ u = −ė − k1 ξ1(S) + z, ż = −η_q k1 ξ2(S), with
       ξ1 → (k3 + DF_SQRT A^(−½)) S and ξ2 → (k3² + 1.5 k3 DF_SQRT A^(−½) + ½ DF_SIGN / A) S;
-      cases k1 = μ and k1 = max(k1(0), μ). The robust variant (``astmftsm_robust``) is
-      linearised as the same law (k1(0) capped by its ``k1_max``) for its large-amplitude
-      behaviour, and, with its implicit step on (``implicit``, the default) and the control
-      period ``dt`` [s] given, as it runs near S = 0: there the implicit Euler step is a
-      one-step deadbeat (S⁺ = 0, z⁺ = −S/Δt, v = −S/Δt, whatever k1), i.e. the linear law
-      ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S⁺ = 0",
-      first). Its window is far narrower than the explicit law's (paper shoulder: upper edge
-      ≈ 0.13 against 0.60), which is why it must be modelled: linearising the explicit law
-      there picked an M̄ at which the implicit law chatters (issue 20). :meth:`RunModel.loops`
-      keeps that case only on the joints where it can hold S = 0 at an M̄ the explicit cases
-      also hold (a window overlap of :data:`GAIN_MARGIN`²); this function returns it for all.
+      cases k1 = μ and k1 = max(k1(0), μ). The robust variant (``astmftsm_robust``, k1(0)
+      capped by its ``k1_max``) with the control period ``dt`` [s] given is linearised as it
+      runs. Semi-implicit (``implicit``, the default): v = z − k1 ξ1(S⁺(S + Δt z)), whose
+      proportional map has the describing-function gain N = :func:`semi_implicit_gain`
+      (< 1/Δt), so v ≈ −N S + (1 − N Δt) z: K_p = N/ϖ, K_d = N + 1/ϖ and the integral gains
+      times (1 − N Δt). As S → 0 both implicit forms are the deadbeat v = −S/Δt, i.e.
+      ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S+ = 0",
+      first); for the fully implicit form (``implicit_integral``) that is the set-valued
+      region ‖S + Δt z‖ <= ½ Δt² k2, and its other cases are the explicit law's. That window is
+      far narrower than the explicit law's (paper shoulder: upper edge ≈ 0.06 against 0.30),
+      which is why it must be modelled (issue 20). :meth:`RunModel.loops` keeps that case only
+      on the joints where it can hold S = 0 at an M̄ the other cases also hold (a window
+      overlap of :data:`GAIN_MARGIN`²); this function returns it for all.
     - AST-NFTSM (|e| < Δ: β ≈ r1 e, s = ė + λ e, λ = k1 + k2 r1): u = −λ ė − ρ1 sig(s)^½ + v,
       v̇ = −ρ2 sign(s), ρ2 = 2θρ1 + 4θ²; cases ρ1 = ρ1min and ρ1 = ρ1max.
     """
@@ -291,12 +317,21 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         if gains.get("k1_max") is not None:  # the robust variant's ceiling
             k1_0 = np.minimum(k1_0, _arr(gains, "k1_max", n))
         out = []
-        if kind == "astmftsm_robust" and dt is not None and bool(gains.get("implicit", True)):
+        robust = kind == "astmftsm_robust" and dt is not None
+        implicit = robust and bool(gains.get("implicit", True))
+        whole = implicit and bool(gains.get("implicit_integral", False))
+        if implicit:  # both implicit forms: v = −S/Δt as S → 0 (the small-signal loop)
             out.append(OuterLoop(1.0 / (varpi * dt), 1.0 / varpi + 1.0 / dt,
                                  label=IMPLICIT_CASE))
         for k1, label in ((mu, "k1 = mu"), (np.maximum(k1_0, mu), "k1 = k1_init")):
-            g1 = k1 * (k3 + sq)
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
+            if implicit and not whole:
+                g1 = semi_implicit_gain(k1, k3, dt, A)
+                keep = 1.0 - g1 * dt  # v = −N S + (1 − N h) z
+                out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, keep * g2 / varpi,
+                                     keep * g2, f"{label}, semi-implicit"))
+                continue
+            g1 = k1 * (k3 + sq)
             out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, g2 / varpi, g2, label))
         return out
     if kind == "nftsm":

@@ -217,7 +217,15 @@ def k1_ceiling(run: Any, gains: Mapping[str, Any] | None = None, k1_hi: float = 
     """The largest k1 at which the linearised explicit law (:func:`outer_loops` with k1 held)
     is stable on every joint and inertia of ``run`` (a :class:`RunModel`) at the given M̃ and
     TDE form; 0 if none is: the critical gain of the adaptive laws
-    (:mod:`cdm_arm.control.astmftsm_robust`, issue 11)."""
+    (:mod:`cdm_arm.control.astmftsm_robust`, issue 11).
+
+    The explicit law also for the robust law's semi-implicit step: its proportional gain is
+    lower (at most 1/Δt), but its integral is the explicit one, k2 = η_q k1, and that is
+    what a large k1 destabilises. The semi-implicit describing-function model alone lets k1
+    grow without bound (its gain saturates): measured on a soft-cable run of
+    benchmarks/robustness_2dof_wide.toml (tag 44, stiffness x0.48, damping x0.42, noise 3e-5
+    rad), a ceiling of 500 derived that way let k1 climb and lost the envelope at 11.4 s; the
+    explicit one (18) kept it."""
     from ..astmftsm import AstMftsmGains
 
     g = {**AstMftsmGains().as_dict(), **dict(gains or {})}

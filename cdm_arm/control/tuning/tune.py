@@ -38,9 +38,14 @@ TUNABLE: dict[str, tuple[str, ...]] = {
     "tdc": ("M_bar", "Kp", "Kd"),
 }
 #: The robust AST-MFTSM's automatic k1 ceiling is the critical k1 of its linearised loop
-#: (:func:`cdm_arm.control.astmftsm_robust.k1_ceiling`) divided by this factor: 2, the same
-#: 6 dB gain margin as :data:`GAIN_MARGIN` keeps on M̄.
-K1_MARGIN = 2.0
+#: (:func:`cdm_arm.control.tuning.k1_ceiling`, on the nominal arm) divided by this factor: 4,
+#: a 12 dB gain margin. 2 (6 dB, as :data:`GAIN_MARGIN` keeps on M̄) was not enough for an arm
+#: that differs from the nominal one: on benchmarks/robustness_2dof_wide.toml's run 44 (cable
+#: stiffness x0.48, damping x0.42, encoder noise 3e-5 rad keeping ‖S‖ above ε) k1 climbed
+#: from 10 to its ceiling, and ceilings of 20 and above lost the envelope (33 = 66 / 2 at 11.4
+#: s), 19 kept it with 0.028 rad of error, 16.5 = 66 / 4 with 0.001 rad; that arm's own
+#: critical k1 is 9.9.
+K1_MARGIN = 4.0
 #: The word that asks for an automatic gain in a scenario file.
 AUTO = "auto"
 #: One rule for every law (issue 20): its automatic gains are the fastest of the same ladder

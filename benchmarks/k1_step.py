@@ -4,6 +4,11 @@ paper case (benchmarks/paper_2dof.toml, or the file given) with its cosine repla
 just before each step and at the end, and the derived ceiling k1_max.
 
     .venv/bin/python benchmarks/k1_step.py [SCENARIO] [--high 20] [--up 1] [--down 2] [--duration 4]
+        [--averaged]
+
+``--averaged`` gives every controller the averaged TDE (a ``[tde]`` table): with the paper's
+plain one the derived ceiling is barely above k1(0) (10.6 on this 4 s cut; on the 20 s paper
+case 37 / K1_MARGIN < 10, so it is k1(0) itself and k1 cannot rise).
 """
 
 from __future__ import annotations
@@ -39,9 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--down", type=float, default=2.0)
     ap.add_argument("--duration", type=float, default=4.0)
     ap.add_argument("--controller", default="astmftsm_robust")
+    ap.add_argument("--averaged", action="store_true", help="the averaged TDE for all")
     args = ap.parse_args(argv)
     base = load_scenario(args.scenario)
-    sc = scenario_from_mapping({**base.data, "arm": base.arm, "duration": args.duration})
+    data = {**base.data, "arm": base.arm, "duration": args.duration}
+    if args.averaged:
+        data["tde"] = {**data.get("tde", {}), "averaged": True}
+    sc = scenario_from_mapping(data)
     inp = sc.simulation_inputs(args.controller)
     n = inp["arm"].n_joints
     r = simulate_fast(**{**inp, "disturbance": Steps(n, args.high, args.up, args.down)},

@@ -48,13 +48,11 @@ _DEFERRED = (signal.SIGINT, signal.SIGTERM)
 def signals_deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM until the block ends (main thread only; elsewhere a no-op).
 
-    ``partial.json`` and the manifest change together: a signal that arrived between the two
-    writes would leave a folder whose files disagree, and the KeyboardInterrupt would be raised
-    outside the command's handler. While the block runs, a holding handler records the signal;
-    afterwards the previous handlers are back and the first signal held is handed to its own
-    (the CLI's raises KeyboardInterrupt; the default one ends the process as it would have).
-    A handler, not a signal mask: the mask is per thread, and a process-directed signal goes
-    to any thread that does not block it (numba's and BLAS's included)."""
+    ``partial.json`` and the manifest change together: a signal between the two writes would
+    leave files that disagree, raised outside the command's handler. A holding handler records
+    the signal; afterwards the first one held goes to the previous handler (the CLI's raises
+    KeyboardInterrupt; the default one ends the process). Not a signal mask: that is per
+    thread, and a process-directed signal goes to any thread that does not block it."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

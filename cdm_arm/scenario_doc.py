@@ -175,13 +175,18 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
     "astmftsm.barrier": ("", "false: no barrier transform (η = e, γ = 1, η_Ω = 0), the "
                          "ablation of the envelope; the run still stops outside it."),
     "astmftsm_robust.k1_max": ("", "Ceiling of k1 (`inf`: none, the paper's law); automatic: "
-                               "the critical k1 of the linearised loop / 2 (k1(0) below it, so "
-                               "k1 adapts both ways); at least k1_init. The implicit "
+                               "the critical k1 of the linearised loop / 4 (12 dB: k1 adapts "
+                               "both ways when k1(0) is below it); at least k1_init. The implicit "
                                "multivariable form (the default) takes one value of each "
                                "adaptive gain for every joint."),
-    "astmftsm_robust.implicit": ("", "Implicit Euler discretization of the super-twisting "
-                                 "terms (no sampled chattering; O(h): a one-step deadbeat near "
-                                 "S = 0, its own M̄ window in the tuner)."),
+    "astmftsm_robust.implicit": ("", "Backward Euler on the proportional term k1 ξ1 (no "
+                                 "infinite slope at S = 0), the integral forward Euler on the "
+                                 "measured S: the semi-implicit scheme, which keeps the paper "
+                                 "law's post-move accuracy with less chattering. `false`: the "
+                                 "paper's explicit form."),
+    "astmftsm_robust.implicit_integral": ("", "The integral implicit too (needs `implicit`): "
+                                          "a one-step deadbeat near S = 0, the least chatter, "
+                                          "O(h): post-move error 2-3x the paper law's."),
     "astmftsm_robust.conditioned": ("", "Conditioned super-twisting integral (no wind-up of z "
                                     "while the torque saturates)."),
     "nftsm.k1": ("1/s", "Surface gain on e."),

@@ -134,9 +134,11 @@ class Case:
                               control=StepControl(rtol=1e-12, atol=1e-12))
         self.tight = simulate_fast(**{**self.inp, "plant": plant}).q
 
-    def run_cdm(self) -> tuple[float, np.ndarray, str]:
+    def run_cdm(self, spec: str = "default") -> tuple[float, np.ndarray, str]:
+        inp = self.inp if spec == "default" else {**self.inp,
+                                                   "plant": cdm_plant(self.inp["arm"], spec)}
         c0 = time.process_time()
-        res = simulate_fast(**self.inp)
+        res = simulate_fast(**inp)
         cpu = time.process_time() - c0
         i = res.meta["integrator"]
         return cpu, res.q, f"{i['substeps_total'] / self.K:.2f}"
@@ -172,6 +174,93 @@ class Case:
                     float(np.sqrt(np.mean(d**2))))
 
 
+def cdm_plant(arm: Any, spec: str) -> FlexiblePlant:
+    """A cdm_arm integrator from ``method[@tol][xK]``: ``rodas4`` (error control at the
+    default tolerances), ``ros34pw2@1e-9`` (rtol = atol = 1e-9), ``ros34pw2x2`` (two fixed
+    sub-steps per period)."""
+    method, substeps, control = spec, None, None
+    if "x" in method:
+        method, k = method.split("x")
+        substeps = int(k)
+    if "@" in method:
+        method, tol = method.split("@")
+        control = StepControl(rtol=float(tol), atol=float(tol))
+    return FlexiblePlant(arm, method, substeps=substeps, control=control)
+
+
+def open_loop(arm_name: str, specs: list[str], rk4: list[int], repeats: int) -> None:
+    """The open-loop UR5 check of tests/test_plant.py (5 s from rest, holding torque plus
+    0.3 diag(M(q0)) sin(2π 0.4 t), held per 1 ms period) against SciPy DOP853 at rtol 1e-12
+    (``integrate_reference``): max |q − q_ref| and CPU µs per period of cdm_arm
+    (``FlexiblePlant.rollout``) and of MuJoCo RK4 x k (the same inputs)."""
+    import mujoco
+
+    from cdm_arm import load_arm
+    from cdm_arm.plant.reference_solution import integrate_reference
+
+    arm = load_arm(arm_name)
+    dt, K = 1e-3, 5000
+    q0 = np.array([0.0, -1.2, 1.0, -1.0, 0.5, 0.3])
+    amp = 0.3 * np.diag(arm.mass_matrix(q0))
+    taus = arm.gravity(q0) + amp * np.sin(2 * np.pi * 0.4 * np.arange(K) * dt)[:, None]
+    s0 = FlexiblePlant(arm).equilibrium_state(q0)
+    ref = integrate_reference(arm.model, arm.transmission, s0.x, taus, dt)[:, :arm.n_joints]
+    mj = mm.load_mujoco(arm)
+    step = ctypes.cast(mm.libmujoco().mj_step, ctypes.c_void_p).value
+    m, d = mj.model, mj.data
+    n = arm.n_joints
+    zero = np.zeros(n)
+
+    def run_mj(k: int) -> tuple[float, np.ndarray]:
+        Q = np.zeros((K + 1, n))
+        c0 = time.process_time()
+        m.opt.timestep = dt / k
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        mj.install()
+        mujoco.mj_resetData(m, d)
+        mj.set_state(s0.x, zero, zero)
+        _mj_open(step, m._address, d._address, k, d.qpos, d.qfrc_applied, mj.q_adr, mj.w_adr,
+                 taus, Q)
+        return time.process_time() - c0, Q
+
+    def run_cdm(spec: str) -> tuple[float, np.ndarray]:
+        plant = FlexiblePlant(arm) if spec == "default" else cdm_plant(arm, spec)
+        plant.rollout(s0, taus[:5], dt)
+        c0 = time.process_time()
+        out = plant.rollout(s0, taus, dt)
+        return time.process_time() - c0, out.q
+
+    runs = ([(f"cdm_arm {s}", lambda s=s: run_cdm(s)) for s in specs]
+            + [(f"MuJoCo RK4 x{k}", lambda k=k: run_mj(k)) for k in rk4])
+    run_mj(1)
+    best: dict[str, float] = {}
+    err: dict[str, float] = {}
+    for _ in range(repeats):
+        for label, fn in runs:
+            cpu, q = fn()
+            best[label] = min(best.get(label, np.inf), cpu)
+            err[label] = float(np.abs(q - ref).max())
+    print(f"\n## open loop, {arm.name}, 5 s (tests/test_plant.py's UR5 check), against DOP853")
+    print(f"{'run':<32} {'µs/period':>9} {'max |q - q_ref|':>15}")
+    for label, _ in runs:
+        print(f"{label:<32} {best[label] / K * 1e6:>9.2f} {err[label]:>15.1e}", flush=True)
+
+
+@nb.njit
+def _mj_open(step, m, d, k_sub, qpos, qfrc, q_adr, w_adr, TAUS, Q):
+    """Open loop on MuJoCo: τ_m of period k held over k_sub steps; q recorded per period."""
+    n = q_adr.size
+    for k in range(TAUS.shape[0] + 1):
+        for j in range(n):
+            Q[k, j] = qpos[q_adr[j]]
+        if k == TAUS.shape[0]:
+            break
+        for j in range(n):
+            qfrc[w_adr[j]] = TAUS[k, j]
+        for _ in range(k_sub):
+            _c_call2(step, m, d)
+
+
 def _ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
 
@@ -184,6 +273,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="RK4 sub-steps per control period (paper case: from 2; at 1 it "
                          "diverges on the cable pole)")
     ap.add_argument("--implicit", default="1,2,4", help="implicitfast sub-steps per period")
+    ap.add_argument("--cdm", default="default",
+                    help="cdm_arm integrators, comma-separated: 'default' (the scenario's), "
+                         "or method[@tol][xK], e.g. rodas3, rodas4, ros34pw2@3e-10, ros34pw2x2")
+    ap.add_argument("--open-loop", action="store_true",
+                    help="also the open-loop UR5 check against DOP853")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--samples", type=int, default=50,
                     help="random states of the acceleration check")
@@ -195,8 +289,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     warnings.simplefilter("ignore")
     stamp = f"{datetime.datetime.now():%Y-%m-%d %H:%M}"
-    print(f"# mujoco_compare, MuJoCo {mujoco.__version__}, {stamp}, load {os.getloadavg()[0]:.1f}; {a.controller}; CPU time, best of "
-          f"{a.repeats} interleaved rounds")
+    print(f"# mujoco_compare, MuJoCo {mujoco.__version__}, {stamp}, load "
+          f"{os.getloadavg()[0]:.1f}; {a.controller}; CPU time, best of {a.repeats} "
+          "interleaved rounds")
     cases = [Case(name, a.controller) for name in a.cases.split(",")]
     print("# accelerations, MuJoCo against FlexiblePlant.derivative, max relative difference "
           f"over {a.samples} random states:")
@@ -205,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[tuple[str, Any]]] = {}
     for c in cases:
         rk4 = [k for k in _ints(a.rk4) if not (c.name.startswith("paper") and k < 2)]
-        runs[c.name] = ([("cdm_arm default", c.run_cdm)]
+        runs[c.name] = ([(f"cdm_arm {s}", lambda c=c, s=s: c.run_cdm(s))
+                         for s in a.cdm.split(",")]
                         + [(f"MuJoCo RK4 x{k}", lambda c=c, k=k: c.run_mujoco("RK4", k))
                            for k in rk4]
                         + [(f"MuJoCo implicitfast x{k}",
@@ -229,18 +325,36 @@ def main(argv: list[str] | None = None) -> int:
                 best[key] = min(best.get(key, np.inf), cpu)
                 result[key] = (q, sub)
     for c in cases:
-        base = best[(c.name, "cdm_arm default")]
+        first = f"cdm_arm {a.cdm.split(',')[0]}"
+        base = best[(c.name, first)]
         print(f"\n## {c.name}, {c.K * c.inp['dt']:g} s, {c.n} joints; max |q − q_tight| [rad]"
               f" (t1 = {c.t_move:g} s)")
         print(f"{'run':<24} {'sub/ms':>6} {'µs/period':>9} {'x real':>7} {'x cdm':>6} "
               f"{'at t1':>8} {'max move':>8} {'at end':>8} {'RMS':>8}")
+        errs = {}
         for label, _ in runs[c.name]:
             q, sub = result[(c.name, label)]
             cpu = best[(c.name, label)]
-            e = c.errors(q)
+            errs[label] = e = c.errors(q)
+            bad = not np.all(np.isfinite(q)) or e[1] > 1e-2
             print(f"{label:<24} {sub:>6} {cpu / c.K * 1e6:>9.2f} "
                   f"{c.K * c.inp['dt'] / cpu:>7.1f} {cpu / base:>6.2f} "
-                  + " ".join(f"{v:>8.1e}" for v in e), flush=True)
+                  + (" diverged (MuJoCo reset it)" if bad else
+                     " ".join(f"{v:>8.1e}" for v in e)), flush=True)
+        # Matched accuracy: the cheapest MuJoCo run at least as accurate over the move.
+        for label, _ in runs[c.name]:
+            if not label.startswith("cdm_arm"):
+                continue
+            ok = [(best[(c.name, m)], m) for m, _ in runs[c.name]
+                  if m.startswith("MuJoCo") and errs[m][1] <= errs[label][1]]
+            if ok:
+                cpu, m = min(ok)
+                print(f"  {label}: cheapest MuJoCo run as accurate over the move: {m}, "
+                      f"MuJoCo / cdm_arm time {cpu / best[(c.name, label)]:.2f}")
+            else:
+                print(f"  {label}: no MuJoCo run here is as accurate over the move")
+    if a.open_loop:
+        open_loop("ur5", a.cdm.split(","), [k for k in _ints(a.rk4) if k <= 4], a.repeats)
     mm.set_passive_callback(None)
     print(f"\n# load at the end {os.getloadavg()[0]:.1f}")
     return 0

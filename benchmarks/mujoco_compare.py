@@ -288,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         print(mm.MISSING)
         return 0
     warnings.simplefilter("ignore")
+    warned: list[str] = []
+    mujoco.set_mju_user_warning(warned.append)  # unstable runs are marked in the tables
     stamp = f"{datetime.datetime.now():%Y-%m-%d %H:%M}"
     print(f"# mujoco_compare, MuJoCo {mujoco.__version__}, {stamp}, load "
           f"{os.getloadavg()[0]:.1f}; {a.controller}; CPU time, best of {a.repeats} "
@@ -356,6 +358,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.open_loop:
         open_loop("ur5", a.cdm.split(","), [k for k in _ints(a.rk4) if k <= 4], a.repeats)
     mm.set_passive_callback(None)
+    mujoco.set_mju_user_warning(None)
+    if warned:
+        print(f"\n# MuJoCo warned {len(warned)} times (unstable runs, reset by MuJoCo), e.g. "
+              f"{warned[0].strip()!r}")
     print(f"\n# load at the end {os.getloadavg()[0]:.1f}")
     return 0
 

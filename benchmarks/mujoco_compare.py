@@ -20,7 +20,8 @@ the loop), best of ``--repeats`` rounds, the rounds interleaved (every run of ev
 per round); "x cdm" is the run's time over cdm_arm's default in the same case.
 
     .venv/bin/python benchmarks/mujoco_compare.py [--cases paper_2dof,ur5_envelope,...]
-        [--rk4 1,2,4,8,12,16,24] [--implicit 1,2,4] [--repeats 3]
+        [--rk4 1,2,4,8,10,12,16,24] [--implicit 1,2,4] [--cdm default,rodas3,rodas4]
+        [--open-loop] [--repeats 3]
 
 MuJoCo is the optional extra ``bench``: without it this prints how to install it and exits 0.
 """
@@ -269,11 +270,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--controller", default="astmftsm")
-    ap.add_argument("--rk4", default="1,2,4,8,12,16,24",
+    ap.add_argument("--rk4", default="1,2,4,8,10,12,16,24",
                     help="RK4 sub-steps per control period (paper case: from 2; at 1 it "
                          "diverges on the cable pole)")
     ap.add_argument("--implicit", default="1,2,4", help="implicitfast sub-steps per period")
-    ap.add_argument("--cdm", default="default",
+    ap.add_argument("--cdm", default="default,rodas3,rodas4",
                     help="cdm_arm integrators, comma-separated: 'default' (the scenario's), "
                          "or method[@tol][xK], e.g. rodas3, rodas4, ros34pw2@3e-10, ros34pw2x2")
     ap.add_argument("--open-loop", action="store_true",

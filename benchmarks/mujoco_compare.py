@@ -21,7 +21,7 @@ per round); "x cdm" is the run's time over cdm_arm's default in the same case.
 
     .venv/bin/python benchmarks/mujoco_compare.py [--cases paper_2dof,ur5_envelope,...]
         [--rk4 1,2,4,8,10,12,16,24] [--implicit 1,2,4] [--cdm default,rodas3,rodas4]
-        [--open-loop] [--repeats 3]
+        [--open-loop] [--chains 12,20,30] [--repeats 3]
 
 MuJoCo is the optional extra ``bench``: without it this prints how to install it and exits 0.
 """
@@ -34,6 +34,7 @@ import datetime
 import math
 import os
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -103,11 +104,11 @@ def _mj_loop(step, m, d, k_sub, qpos, qvel, qfrc, q_adr, v_adr, w_adr, law, appl
 class Case:
     """One scenario: its inputs, the tight reference, the MuJoCo model and what a run needs."""
 
-    def __init__(self, name: str, controller: str) -> None:
-        sc = load_scenario(ROOT / "benchmarks" / f"{name}.toml")
+    def __init__(self, name: str, controller: str, sc: Any = None) -> None:
+        sc = sc or load_scenario(ROOT / "benchmarks" / f"{name}.toml")
         self.name = name
         self.inp = {**sc.simulation_inputs(controller), "progress": False}
-        self.t_move = float(sc.data["trajectory"]["t1"])
+        self.t_move = min(float(sc.data["trajectory"]["t1"]), float(sc.duration))
         inp = self.inp
         arm, dt = inp["arm"], inp["dt"]
         self.n = arm.n_joints
@@ -129,6 +130,14 @@ class Case:
         self.lib = mm.libmujoco()
         self.step_addr = ctypes.cast(self.lib.mj_step, ctypes.c_void_p).value
         self.tight = None
+
+    def rk4_floor(self) -> int:
+        """The fewest RK4 steps per period that are stable at the start: h |λ|max <= 2.785
+        (RK4's stability limit on the negative real axis), λ the eigenvalues of ∂f/∂x."""
+        plant = FlexiblePlant(self.inp["arm"])
+        J, _ = plant.jacobian(self.x0, self.tau0, np.zeros(self.n))
+        lam = float(np.abs(np.linalg.eigvals(J)).max())
+        return int(np.ceil(self.inp["dt"] * lam / 2.785))
 
     def run_tight(self) -> None:
         plant = FlexiblePlant(self.inp["arm"], "rodas4", substeps=None,
@@ -173,6 +182,19 @@ class Case:
         with np.errstate(invalid="ignore"):
             return (float(d[self.k_move]), float(d[: self.k_move + 1].max()), float(d[-1]),
                     float(np.sqrt(np.mean(d**2))))
+
+
+def chain_case(n: int, folder: Path, duration: float) -> Case:
+    """A generated chain of n joints (benchmarks/chain_scaling.py) on its any-arm scenario
+    (benchmarks/any_arm.py: a 0.3 rad quintic per joint, automatic gains), with TDC."""
+    from any_arm import any_arm_scenario
+    from chain_scaling import chain_urdf
+
+    from cdm_arm.experiment.scenario import scenario_from_mapping
+
+    path = folder / f"chain{n}.urdf"
+    path.write_text(chain_urdf(n))
+    return Case(f"chain{n}", "tdc", scenario_from_mapping(any_arm_scenario(str(path), duration)))
 
 
 def cdm_plant(arm: Any, spec: str) -> FlexiblePlant:
@@ -279,6 +301,13 @@ def main(argv: list[str] | None = None) -> int:
                          "or method[@tol][xK], e.g. rodas3, rodas4, ros34pw2@3e-10, ros34pw2x2")
     ap.add_argument("--open-loop", action="store_true",
                     help="also the open-loop UR5 check against DOP853")
+    ap.add_argument("--chains", default="",
+                    help="also generated serial chains of these joint counts "
+                         "(benchmarks/chain_scaling.py's, TDC on its any-arm scenario)")
+    ap.add_argument("--chain-duration", type=float, default=1.0, help="[s] per chain run")
+    ap.add_argument("--chain-rk4", default="auto",
+                    help="RK4 sub-steps per period on the chains; auto: the stability floor "
+                         "at the start and 1.5x it")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--samples", type=int, default=50,
                     help="random states of the acceleration check")
@@ -295,14 +324,24 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# mujoco_compare, MuJoCo {mujoco.__version__}, {stamp}, load "
           f"{os.getloadavg()[0]:.1f}; {a.controller}; CPU time, best of {a.repeats} "
           "interleaved rounds")
-    cases = [Case(name, a.controller) for name in a.cases.split(",")]
+    cases = [Case(name, a.controller) for name in a.cases.split(",") if name]
+    tmp = tempfile.TemporaryDirectory()
+    for n in _ints(a.chains):
+        cases.append(chain_case(n, Path(tmp.name), a.chain_duration))
     print("# accelerations, MuJoCo against FlexiblePlant.derivative, max relative difference "
           f"over {a.samples} random states:")
     for c in cases:
         print(f"#   {c.name:<16} {mm.check_accelerations(c.inp['arm'], a.samples):.1e}")
     runs: dict[str, list[tuple[str, Any]]] = {}
     for c in cases:
-        rk4 = [k for k in _ints(a.rk4) if not (c.name.startswith("paper") and k < 2)]
+        if c.name.startswith("chain") and a.chain_rk4 == "auto":
+            k0 = c.rk4_floor()
+            rk4 = [k0, int(np.ceil(1.5 * k0))]
+            print(f"# {c.name}: RK4 stable from {k0} steps per period (|λ|max of ∂f/∂x at the "
+                  "start); timed at that and 1.5x")
+        else:
+            rk4 = [k for k in _ints(a.chain_rk4 if c.name.startswith("chain") else a.rk4)
+                   if not (c.name.startswith("paper") and k < 2)]
         runs[c.name] = ([(f"cdm_arm {s}", lambda c=c, s=s: c.run_cdm(s))
                          for s in a.cdm.split(",")]
                         + [(f"MuJoCo RK4 x{k}", lambda c=c, k=k: c.run_mujoco("RK4", k))
@@ -330,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     for c in cases:
         first = f"cdm_arm {a.cdm.split(',')[0]}"
         base = best[(c.name, first)]
-        print(f"\n## {c.name}, {c.K * c.inp['dt']:g} s, {c.n} joints; max |q − q_tight| [rad]"
+        print(f"\n## {c.name}, {type(c.inp['controller']).__name__}, {c.K * c.inp['dt']:g} s, "
+              f"{c.n} joints; max |q − q_tight| [rad]"
               f" (t1 = {c.t_move:g} s)")
         print(f"{'run':<24} {'sub/ms':>6} {'µs/period':>9} {'x real':>7} {'x cdm':>6} "
               f"{'at t1':>8} {'max move':>8} {'at end':>8} {'RMS':>8}")

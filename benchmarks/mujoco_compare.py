@@ -16,8 +16,8 @@ RK4 is timed from its stability floor (the eigenvalues of ∂f/∂x at the start
 default integrator (the scenario's plant, ``simulate_fast``), MuJoCo RK4 at k sub-steps per ms,
 MuJoCo implicitfast at k sub-steps. Each against a tight cdm_arm run (RODAS4, rtol = atol =
 1e-12): max |q − q_tight| over the joints at the end of the move (the trajectory's t1),
-the largest over the move, at the end of the run, and the RMS over the whole run. CPU time of this process
-(``time.process_time``) of the whole call (cdm_arm: ``simulate_fast``; MuJoCo: reset, state,
+the largest over the move, at the end of the run, and the RMS over the whole run. CPU time of
+this process (``time.process_time``) of the whole call (cdm_arm: ``simulate_fast``; MuJoCo: reset, state,
 the loop), best of ``--repeats`` rounds, the rounds interleaved (every run of every case once
 per round); "x cdm" is the run's time over cdm_arm's default in the same case.
 

@@ -15,11 +15,11 @@ Cases: the paper case (``paper_2dof.toml``, 20 s), UR5 (``ur5_envelope.toml``, 8
 RK4 is timed from its stability floor (the eigenvalues of ∂f/∂x at the start). Runs: cdm_arm's
 default integrator (the scenario's plant, ``simulate_fast``), MuJoCo RK4 at k sub-steps per ms,
 MuJoCo implicitfast at k sub-steps. Each against a tight cdm_arm run (RODAS4, rtol = atol =
-1e-12): max |q − q_tight| over the joints at the end of the move (the trajectory's t1),
-the largest over the move, at the end of the run, and the RMS over the whole run. CPU time of
-this process (``time.process_time``) of the whole call (cdm_arm: ``simulate_fast``; MuJoCo: reset, state,
-the loop), best of ``--repeats`` rounds, the rounds interleaved (every run of every case once
-per round); "x cdm" is the run's time over cdm_arm's default in the same case.
+1e-12): max |q − q_tight| over the joints at the end of the move (the trajectory's t1), the
+largest over the move, at the end of the run, and the RMS over the whole run. CPU time of this
+process (``time.process_time``) of the whole call (cdm_arm: ``simulate_fast``; MuJoCo: reset,
+state, the loop), best of ``--repeats`` rounds, the rounds interleaved (every run of every case
+once per round); "x cdm" is the run's time over cdm_arm's default in the same case.
 
     .venv/bin/python benchmarks/mujoco_compare.py [--cases paper_2dof,ur5_envelope,...]
         [--rk4 1,2,4,8,10,12,16,24] [--implicit 1,2,4] [--cdm default,rodas3,rodas4]

@@ -3,14 +3,16 @@ paper case, UR5 and Panda scenarios; the whole `simulate_fast` call, best of 2) 
 sub-steps it took, and `FlexiblePlant.step` called from a Python loop on the 2-DOF arm
 (20 000 steps holding torque + 0.01 N·m, best of 5).
 
-    .venv/bin/python benchmarks/period_cost.py [--breakdown]
+    .venv/bin/python benchmarks/period_cost.py [--breakdown] [--repeat SCENARIO:N]
 
-``--breakdown`` splits each closed loop's period (issue 25, item 3): the Pinocchio floor (the
-native calls the sub-steps make, at their cost measured here in a compiled loop: per ROS34PW2
-sub-step one ``aba`` + ``computeMinverse`` and three ``aba``, ``computeABADerivatives`` once
-per ``jacobian_reuse`` sub-steps), the control law (the scenario controller's compiled law and
-``applied`` called in a compiled loop on the run's own samples), and the rest (stage algebra,
-the n × n solve, error control, recording, metrics, the call's set-up).
+``--repeat ur5_envelope:80`` only runs that scenario's closed loop N times (for a sampling
+profiler: ``perf record -D 5000 ...`` leaves the imports out). ``--breakdown`` splits each
+closed loop's period (issue 25, item 3): the Pinocchio floor (the native calls the sub-steps
+make, at their cost measured here in a compiled loop: per ROS34PW2 sub-step one ``aba`` +
+``computeMinverse`` and three ``aba``, ``computeABADerivatives`` once per ``jacobian_reuse``
+sub-steps), the control law (the scenario controller's compiled law and ``applied`` called in a
+compiled loop on the run's own samples), and the rest (stage algebra, the n × n solve, error
+control, recording, metrics, the call's set-up).
 
 CPU time of this process (`time.process_time`): less disturbed by other processes than wall
 time, still noisy on a loaded machine; compare rows of one run, or runs interleaved.
@@ -136,8 +138,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--breakdown", action="store_true",
                     help="only the split of each closed-loop period (Pinocchio, law, rest)")
+    ap.add_argument("--repeat", default=None, metavar="SCENARIO:N",
+                    help="only run SCENARIO's closed loop N times (for a profiler)")
     a = ap.parse_args(argv)
     warnings.simplefilter("ignore")
+    if a.repeat:
+        name, times = a.repeat.split(":")
+        sc = load_scenario(ROOT / "benchmarks" / f"{name}.toml")
+        inp = {**sc.simulation_inputs("astmftsm"), "progress": False}
+        simulate_fast(**{**inp, "duration": 0.01})
+        for _ in range(int(times)):
+            simulate_fast(**inp)
+        return 0
     print(f"# period_cost, load {os.getloadavg()[0]:.1f}")
     if a.breakdown:
         for name in CASES:

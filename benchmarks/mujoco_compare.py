@@ -106,11 +106,14 @@ def _mj_loop(step, m, d, k_sub, qpos, qvel, qfrc, q_adr, v_adr, w_adr, law, appl
 class Case:
     """One scenario: its inputs, the tight reference, the MuJoCo model and what a run needs."""
 
-    def __init__(self, name: str, controller: str, sc: Any = None) -> None:
+    def __init__(self, name: str, controller: str, sc: Any = None,
+                 duration: float | None = None) -> None:
         sc = sc or load_scenario(ROOT / "benchmarks" / f"{name}.toml")
         self.name = name
         self.inp = {**sc.simulation_inputs(controller), "progress": False}
-        self.t_move = min(float(sc.data["trajectory"]["t1"]), float(sc.duration))
+        if duration is not None:
+            self.inp["duration"] = duration
+        self.t_move = min(float(sc.data["trajectory"]["t1"]), float(self.inp["duration"]))
         inp = self.inp
         arm, dt = inp["arm"], inp["dt"]
         self.n = arm.n_joints

@@ -82,3 +82,20 @@ def test_compare_without_mujoco_says_which_extra(monkeypatch: pytest.MonkeyPatch
     assert compare.main([]) == 0
     out = capsys.readouterr().out
     assert "bench" in out and "pip install" in out
+
+
+@pytest.mark.parametrize(("scenario", "k"), [("paper_2dof", 100), ("ur5_envelope", 4)])
+def test_mujoco_closed_loop_follows_cdm_arm(scenario: str, k: int) -> None:
+    """The comparison's compiled MuJoCo loop (the scenario controller's own law, its
+    disturbance, inputs held per period) follows a tight cdm_arm run of the same closed loop:
+    the first 0.1 s within 1e-9 rad."""
+    pytest.importorskip("mujoco", reason="optional extra 'bench'")
+    compare = _load("mujoco_compare")
+    case = compare.Case(scenario, "astmftsm", duration=0.1)
+    try:
+        case.run_tight()
+        _, q, _ = case.run_mujoco("RK4", k)
+    finally:
+        compare.mm.set_passive_callback(None)
+    assert np.abs(q - case.tight).max() <= 1e-9
+    assert np.abs(case.tight[-1] - case.tight[0]).max() > 1e-6  # it moved

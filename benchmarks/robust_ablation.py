@@ -33,6 +33,7 @@ CASES = {
     "  without the k1 ceiling": ("astmftsm_robust", {"k1_max": math.inf}),
     "  with the plain TDE": ("astmftsm_robust", {"tde_averaged": False}),
     "  with explicit super-twisting": ("astmftsm_robust", {"implicit": False}),
+    "  with the fully implicit step": ("astmftsm_robust", {"implicit_integral": True}),
     "astmftsm + averaged TDE": ("astmftsm", {"tde_averaged": True}),
     "nftsm + averaged TDE": ("nftsm", {"tde_averaged": True}),
     "tdc + averaged TDE": ("tdc", {"tde_averaged": True}),
@@ -40,8 +41,8 @@ CASES = {
 
 
 PAPER_CASES = {
-    "paper_2dof.toml": [{}, {"implicit": False}, {"tde_averaged": False},
-                        {"implicit": False, "tde_averaged": False}],
+    "paper_2dof.toml": [{}, {"implicit": False}, {"implicit_integral": True},
+                        {"tde_averaged": True}, {"implicit": False, "tde_averaged": True}],
     "paper_2dof_saturation.toml": [{}, {"conditioned": True}],
 }
 

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError, did_you_mean, read_text_file
+from ..errors import ModelError, did_you_mean, read_text_file, read_toml
 from .link_inertia import InertiaOptions, physical_text
 from .model_check import check_mass_matrix, check_moving_bodies
+from .routing import CableRouting, is_routing_file
 from .transmission import Transmission
 from .urdf_check import check_urdf_text, missing_meshes
 from .urdf_model import END_EFFECTOR_WORDS, build_model
@@ -99,7 +100,7 @@ class Arm:
         urdf_path: Path,
         package_dirs: tuple[str, ...] = (),
         locked_joints: tuple[str, ...] = (),
-        transmission: Transmission | Mapping[str, object] | str | Path | None = None,
+        transmission: Transmission | CableRouting | Mapping[str, object] | str | Path | None = None,
         unbounded_joints: tuple[str, ...] = (),
         merged_links: Mapping[str, str] | None = None,
         notices: tuple[str, ...] = (),
@@ -121,12 +122,30 @@ class Arm:
         body_frames = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
         self.ee_frame = body_frames[-1] if body_frames else model.frames[-1].name
         self._ee_frame_id = model.getFrameId(self.ee_frame)
+        #: The cable routing when the transmission is one (a routing file or a
+        #: :class:`CableRouting`), else None; ``transmission`` is then its per-joint,
+        #: taut, quasi-static equivalent (:meth:`CableRouting.to_transmission`).
+        self.routing: CableRouting | None = None
         self.transmission = self._resolve_transmission(transmission)
 
     # ------------------------------------------------------------------ transmission
     def _resolve_transmission(
-        self, transmission: Transmission | Mapping[str, object] | str | Path | None
+        self, transmission: Transmission | CableRouting | Mapping[str, object] | str | Path
+        | None
     ) -> Transmission:
+        if isinstance(transmission, CableRouting):
+            if transmission.joint_names != self.joint_names:
+                raise ModelError(
+                    f"routing joints {list(transmission.joint_names)} do not match the "
+                    f"arm's joints {list(self.joint_names)}", source=transmission.source,
+                    value=list(transmission.joint_names))
+            self.routing = transmission
+            return transmission.to_transmission()
+        if isinstance(transmission, str | Path):
+            data = read_toml(Path(transmission), "transmission", ModelError)
+            if is_routing_file(data):
+                return self._resolve_transmission(CableRouting.from_mapping(
+                    data, self.joint_names, source=str(transmission)))
         if isinstance(transmission, Transmission):
             if transmission.joint_names != self.joint_names:
                 raise ModelError(
@@ -210,7 +229,7 @@ class Arm:
             urdf_path=self.urdf_path,
             package_dirs=self.package_dirs,
             locked_joints=self.locked_joints,
-            transmission=self.transmission,
+            transmission=self.transmission if self.routing is None else self.routing,
             **self._loader_facts(),
         )
 
@@ -388,7 +407,7 @@ def _package_dirs(dirs: Iterable[str | Path] | str | Path) -> tuple[str, ...]:
 
 def load_arm(
     source: str | Path,
-    transmission: Transmission | Mapping[str, object] | str | Path | None = None,
+    transmission: Transmission | CableRouting | Mapping[str, object] | str | Path | None = None,
     *,
     lock: Iterable[str] | str = (),
     keep: Iterable[str] | str = (),
@@ -427,9 +446,10 @@ def load_arm(
     if not isinstance(source, str | Path):
         raise ModelError(f"source must be a URDF path or a robot name, got "
                          f"{type(source).__name__} {source!r}", field="source", value=source)
-    if transmission is not None and not isinstance(transmission, Transmission | Mapping | str
-                                                   | Path):
-        raise ModelError(f"transmission must be a Transmission, a transmission file path or a "
+    if transmission is not None and not isinstance(transmission, Transmission | CableRouting
+                                                   | Mapping | str | Path):
+        raise ModelError(f"transmission must be a Transmission, a CableRouting, a transmission "
+                         f"or routing file path or a "
                          f"mapping {{joint: {{field: value}}}}, got {type(transmission).__name__}"
                          f" {transmission!r}", source=source, field="transmission",
                          value=transmission)

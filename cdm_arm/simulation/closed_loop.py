@@ -34,9 +34,18 @@ __all__ = [
 
 
 def check_run_inputs(arm: Arm, controller: Controller, duration: object, dt: object,
-                     record_every: object = 1) -> None:
-    """Duration > 0, 0 < dt <= duration, a controller for the arm's joint count, and a
-    recording stride that is an integer >= 1."""
+                     record_every: object = 1, routed: bool = False) -> None:
+    """Duration > 0, 0 < dt <= duration, a controller for the arm's joint count, a
+    recording stride that is an integer >= 1, and (unless ``routed``: the cable loop's call)
+    no routed transmission other than one closed cable per joint, which this loop and the
+    fused engine do not model (they would run its per-joint equivalent)."""
+    routing = getattr(arm, "routing", None)
+    if not routed and routing is not None and not routing.is_identity_closed:
+        raise ScenarioError(
+            f"the arm's transmission is a cable routing ({routing.n_cables} cables, "
+            f"{int(routing.open.sum())} open) from {routing.source}: run it with "
+            "cdm_arm.simulation.cable_loop.simulate_cables (the per-joint loop and the fused "
+            "engine model one closed cable per joint only)", key="arm", value=routing.source)
     if isinstance(record_every, bool) or not isinstance(record_every, int | np.integer) \
             or record_every < 1:
         raise ScenarioError(f"expected an integer >= 1, got {record_every!r}",

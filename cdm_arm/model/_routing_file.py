@@ -11,7 +11,22 @@ import numpy as np
 
 from ..errors import ModelError, did_you_mean
 
-__all__ = ["parse_routing"]
+__all__ = ["parse_routing", "CABLE_FIELDS", "MOTOR_FIELDS", "FRICTION_FIELDS"]
+
+#: Cable field -> (unit, required?)
+CABLE_FIELDS: dict[str, tuple[str, bool]] = {
+    "motor": ("motor name", True), "motor_radius": ("m", True), "routing": ("m", True),
+    "stiffness": ("N/m", True), "damping": ("N·s/m", True), "kind": ("open|closed", True),
+    "pretension": ("N", False), "tension_min": ("N", False), "tension_max": ("N", False),
+    "tension_offset": ("N", False),
+}
+#: Motor field -> unit (both required).
+MOTOR_FIELDS: dict[str, str] = {"inertia": "kg·m²", "damping": "N·m·s/rad"}
+#: Link friction field -> (unit, default).
+FRICTION_FIELDS: dict[str, tuple[str, float]] = {
+    "viscous_friction": ("N·m·s/rad", 0.0), "coulomb_friction": ("N·m", 0.0),
+    "coulomb_velocity": ("rad/s", 0.01),
+}
 
 TOP_KEYS = ("description", "joints", "motors", "cables")
 
@@ -42,8 +57,6 @@ def _known(table: Mapping[str, object], allowed: tuple[str, ...] | list[str], wh
 def parse_routing(data: Mapping[str, object], joint_names: tuple[str, ...],
                   source: str) -> dict[str, object]:
     """The keyword arguments of :class:`CableRouting` from a parsed routing file."""
-    from .routing import CABLE_FIELDS, FRICTION_FIELDS, MOTOR_FIELDS
-
     _known(data, TOP_KEYS, "", source)
     for key in ("motors", "cables"):
         if key not in data:

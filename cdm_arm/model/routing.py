@@ -58,25 +58,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ModelError, read_toml
+from ._routing_file import CABLE_FIELDS, FRICTION_FIELDS, MOTOR_FIELDS, parse_routing
 from .transmission import Transmission
 
 __all__ = ["CableRouting", "UncontrollableRouting", "is_routing_file", "CABLE_FIELDS",
            "MOTOR_FIELDS", "FRICTION_FIELDS"]
 
-#: Cable field -> (unit, required?)
-CABLE_FIELDS: dict[str, tuple[str, bool]] = {
-    "motor": ("motor name", True), "motor_radius": ("m", True), "routing": ("m", True),
-    "stiffness": ("N/m", True), "damping": ("N·s/m", True), "kind": ("open|closed", True),
-    "pretension": ("N", False), "tension_min": ("N", False), "tension_max": ("N", False),
-    "tension_offset": ("N", False),
-}
-#: Motor field -> unit (both required).
-MOTOR_FIELDS: dict[str, str] = {"inertia": "kg·m²", "damping": "N·m·s/rad"}
-#: Link friction field -> (unit, default).
-FRICTION_FIELDS: dict[str, tuple[str, float]] = {
-    "viscous_friction": ("N·m·s/rad", 0.0), "coulomb_friction": ("N·m", 0.0),
-    "coulomb_velocity": ("rad/s", 0.01),
-}
 #: Rank tolerance of the routing matrix (relative to its largest singular value).
 RANK_RTOL = 1e-9
 #: Smallest margin s of the positive null vector (h normalised to max 1) that counts as > 0.
@@ -213,10 +200,10 @@ class CableRouting:
                 raise bad("motors", motor, "damping", dm, "must be finite and >= 0")
         for name, (unit, _d) in FRICTION_FIELDS.items():
             for i, v in enumerate(getattr(self, name).tolist()):
-                ok = math.isfinite(v) and (v > 0 if name == "coulomb_velocity" else v >= 0)
-                if not ok:
+                strict = name == "coulomb_velocity"
+                if not (math.isfinite(v) and (v > 0 if strict else v >= 0)):
                     raise bad("joints", self.joint_names[i], name, v,
-                              f"must be finite and {'> 0' if name == 'coulomb_velocity' else '>= 0'} [{unit}]")
+                              f"must be finite and {'> 0' if strict else '>= 0'} [{unit}]")
 
     def _check_controllable(self) -> np.ndarray:
         """The positive null vector h of Rᵀ (h_j > 0 on open cables, max |h| = 1), or an empty
@@ -345,6 +332,4 @@ class CableRouting:
                      source: str = "mapping") -> CableRouting:
         """Build from the parsed file: ``{"motors": {...}, "cables": {...}, "joints": {...}}``.
         Unknown keys, joints, motors and fields are refused by name."""
-        from ._routing_file import parse_routing
-
         return cls(**parse_routing(data, tuple(joint_names), source))  # type: ignore[arg-type]

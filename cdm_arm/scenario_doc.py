@@ -20,6 +20,8 @@ from collections.abc import Iterator
 from dataclasses import MISSING, fields
 from pathlib import Path
 
+from .model._routing_file import routing_doc_lines
+
 __all__ = ["schema_keys", "gain_keys", "missing_docs", "stale_docs", "render", "DOC_PATH"]
 
 #: The generated page.
@@ -34,7 +36,7 @@ DOC: dict[str, tuple[str, str, str]] = {
     "arm": ("", "", "A URDF path (relative to this file) or an example-robot-data name "
             "(`ur5`, `panda`, ...; `cdm-arm check NAME` tells what loads)."),
     "transmission": ("", "the URDF's sidecar `<urdf stem>.transmission.toml`, else the default "
-                     "rule", "A transmission file (relative to this file), see below."),
+                     "rule", "A transmission or routing file (relative to this file), see below."),
     "duration": ("s", "", "Simulated time; a multiple of `control_period`."),
     "control_period": ("s", "0.001", "Δt: the controller's sampling period (zero-order hold on "
                        "τ_m), also TDE's delay."),
@@ -494,6 +496,7 @@ def render() -> str:
     for name, (unit, _positive) in FIELDS.items():
         meaning = TRANSMISSION_DOC.get(name, "**undocumented**")
         out.append(f"| `{name}` | {unit} | {_cell(meaning)} |")
+    out += routing_doc_lines()
     sweep, variation = _sweep_keys()
     out += [
         "",

@@ -138,3 +138,50 @@ def parse_routing(data: Mapping[str, object], joint_names: tuple[str, ...],
     return dict(joint_names=joint_names, motor_names=motor_names, cable_names=cable_names,
                 routing=R, motor_map=B, open=np.array(is_open), motor_inertia=inertia,
                 motor_damping=damping, source=source, **cols, **friction)
+
+
+#: The meaning of each field, for the generated docs/scenario.md (:func:`routing_doc_lines`).
+FIELD_DOC: dict[str, str] = {
+    "motor": "The motor the cable is wound on (a `[motors.<name>]` table).",
+    "motor_radius": "b, the motor pulley radius (> 0): the cable's row of B holds it.",
+    "routing": "The cable's row of R: `{joint = radius}`, signed pulley radii; a positive "
+               "radius pulls that joint positive. Joints left out are 0.",
+    "stiffness": "k, cable stiffness (> 0).",
+    "damping": "d, cable damping (>= 0).",
+    "kind": "`\"open\"` (tension only: t = max(0, k δ + d δ̇ + t_0), slack below) or "
+            "`\"closed\"` (bilateral, today's model).",
+    "pretension": "The tension the distribution aims at, within the bounds (default: "
+                  "tension_min on open cables, 0 on closed).",
+    "tension_min": "Lower tension bound (open: >= 0, default 0; closed: default -inf).",
+    "tension_max": "Upper tension bound, > tension_min (default inf).",
+    "tension_offset": "t_0, the tension at zero stretch δ = B θ − R q (default 0).",
+    "inertia": "J of the motor rotor (> 0).",
+    "motor_damping": "d_m of the motor (>= 0).",
+}
+
+
+def routing_doc_lines() -> list[str]:
+    """The "Cable routing files" section of docs/scenario.md (markdown lines)."""
+    out = [
+        "", "## Cable routing files", "",
+        "A transmission described by its routing (issue 26; [cables.md](cables.md)): "
+        "`[motors.<name>]` tables (`inertia` [kg·m²], `damping` [N·m·s/rad], both required), "
+        "`[cables.<name>]` tables (below) and optional `[joints.<joint>]` tables of link "
+        "friction (`viscous_friction`, `coulomb_friction`, `coulomb_velocity`; default 0, 0, "
+        "0.01). A transmission file with `[cables]` tables is read as one, as the URDF's "
+        "sidecar or by the `transmission` key. Stretch δ = B θ − R q, tension t = k δ + d δ̇ "
+        "+ t_0 (open cables: max(0, ·)), joint torque Rᵀ t, motor load Bᵀ t. A routing that "
+        "cannot make every joint torque with positive tensions on its open cables (rank R < "
+        "n, or no null vector of Rᵀ positive on them) is refused with the reason; so is a "
+        "group of cables the tension distribution cannot handle (more than n+1 on n joints). "
+        "Runs go through `simulate_cables` (`benchmarks/cables.py`); the per-joint loops "
+        "refuse a routed arm, except one closed cable per joint with R = B = I, which is "
+        "today's transmission and runs today's plant. Examples: "
+        "`urdf/cable_arm_2dof_2n.cables.toml`, `urdf/cable_arm_2dof_n1.cables.toml`, "
+        "`urdf/cable_arm_3dof_n1.transmission.toml`.",
+        "", "| cable field | unit | required | meaning |", "|---|---|---|---|",
+    ]
+    for name, (unit, required) in CABLE_FIELDS.items():
+        out.append(f"| `{name}` | {unit} | {'yes' if required else 'no'} | "
+                   f"{FIELD_DOC[name].replace('|', '&#124;')} |")
+    return out

@@ -1,0 +1,78 @@
+"""Routed cable arms (issue 26) with all four controllers: the paper's 2-DOF case on the
+series-elastic arm (today's per-joint transmission, fused engine), on its 2n antagonistic
+rebuild and on its n+1 rebuild, and the 3-joint n+1 arm of ``benchmarks/cables_3dof_n1.toml``;
+each at the scenario's disturbance, at 20 N·m cos 5t on every joint (within the tension
+bounds of the routed arms, but near them) and at 40 N·m cos 5t (beyond them).
+Prints the markdown table of docs/cables.md.
+Run: `.venv/bin/python benchmarks/cables.py [--duration S]` (default the scenarios' 20 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from cdm_arm.engine import simulate_fast
+from cdm_arm.experiment.cables import run_cable_scenario
+from cdm_arm.experiment.scenario import load_scenario
+from cdm_arm.signals.disturbance import CosineDisturbance
+
+ROOT = Path(__file__).resolve().parent.parent
+CONTROLLERS = ("astmftsm", "astmftsm_robust", "nftsm", "tdc")
+PAPER, ARM3 = ROOT / "benchmarks" / "paper_2dof.toml", ROOT / "benchmarks" / "cables_3dof_n1.toml"
+CASES = (  # (arm label, scenario, routing file or None for the arm's own, heavy amplitude)
+    ("2-DOF series-elastic", PAPER, "per-joint", 40.0),
+    ("2-DOF 2n", PAPER, ROOT / "urdf" / "cable_arm_2dof_2n.cables.toml", 40.0),
+    ("2-DOF n+1", PAPER, ROOT / "urdf" / "cable_arm_2dof_n1.cables.toml", 40.0),
+    ("3-DOF n+1", ARM3, None, 40.0),
+)
+
+
+def row(label: str, dist: str, ctrl: str, metrics: dict, cables: dict | None,
+        wall: float) -> str:
+    kept = metrics["envelope_violation"] is None and metrics["diverged"] is None
+    where = "" if kept else (f" (left at {metrics['envelope_violation']['t']:.3g} s)"
+                             if metrics["envelope_violation"] else " (diverged)")
+    emax = max(metrics["max_abs_error"])
+    if cables is None:
+        tail = "– | – | – | –"
+    else:
+        slack = (f"yes, {max(cables['slack_time_s']):.3g} s" if cables["any_slack"] else "no")
+        tail = (f"{min(cables['min_tension_N']):.3g} | {max(cables['peak_over_max']):.3g} | "
+                f"{slack} | {cables['saturated_time_s']:.3g}")
+    return (f"| {label} | {dist} | {ctrl} | {'yes' if kept else 'no'}{where} | {emax:.3g} | "
+            f"{tail} | {wall:.0f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=None, help="simulated time [s]")
+    args = ap.parse_args()
+    print("| arm | disturbance | controller | envelope kept | max abs e [rad] | min tension "
+          "[N] | peak / bound | any slack (longest cable) | saturated [s] | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for label, scen_path, routing, heavy in CASES:
+        sc = load_scenario(scen_path)
+        n = sc.build_arm().n_joints
+        duration = sc.duration if args.duration is None else args.duration
+        for dist_label, dist in [("scenario", None)] + [
+                (f"{a:g} cos 5t", CosineDisturbance(a, 5.0, n)) for a in (heavy / 2, heavy)]:
+            for ctrl in CONTROLLERS:
+                t0 = time.perf_counter()
+                if routing == "per-joint":
+                    inputs = {**sc.simulation_inputs(ctrl), "duration": duration}
+                    if dist is not None:
+                        inputs["disturbance"] = dist
+                    res = simulate_fast(**inputs, progress=False)
+                    print(row(label, dist_label, ctrl, res.metrics(), None,
+                              time.perf_counter() - t0), flush=True)
+                    continue
+                run = run_cable_scenario(sc, ctrl, routing, duration, dist)
+                m = run.metrics()
+                print(row(label, dist_label, ctrl, m, m["cables"], time.perf_counter() - t0),
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()

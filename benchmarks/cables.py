@@ -2,7 +2,7 @@
 series-elastic arm (today's per-joint transmission, fused engine), on its 2n antagonistic
 rebuild and on its n+1 rebuild, and the 3-joint n+1 arm of ``benchmarks/cables_3dof_n1.toml``;
 each at the scenario's disturbance, at 20 N·m cos 5t on every joint (within the tension
-bounds of the routed arms, but near them) and at 40 N·m cos 5t (beyond them).
+bounds of the 2n arm, beyond those of the n+1 arms) and at 40 N·m cos 5t (beyond all).
 Prints the markdown table of docs/cables.md.
 Run: `.venv/bin/python benchmarks/cables.py [--duration S]` (default the scenarios' 20 s).
 """

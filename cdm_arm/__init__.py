@@ -5,6 +5,8 @@ The public API, all importable from ``cdm_arm`` itself (``__all__``):
 * the arm: :func:`load_arm`, :class:`Arm`, :class:`Transmission` (and the notices
   :class:`ArmNotice`, :class:`DefaultTransmissionWarning`, :class:`MissingMeshWarning`);
 * the plant: :class:`FlexiblePlant`, :class:`PlantState`;
+* routed cables (issue 26, docs/cables.md): :class:`CableRouting`, :class:`CablePlant`,
+  :class:`TensionDistribution`, :func:`simulate_cables`, :class:`CableRun`;
 * the closed loop: :func:`simulate` (Python), :func:`simulate_fast` (the fused engine, imported
   on first use), :class:`SimulationResult`, :class:`Faults`;
 * scenario files: :func:`load_scenario`, :func:`run_scenario`, :class:`Scenario`;
@@ -47,20 +49,26 @@ from typing import Any
 #: The package version (pyproject.toml reads it from here).
 __version__ = "0.1.0"
 
+from .control.distribution import TensionDistribution
 from .errors import CdmArmError, EnvelopeViolation, ModelError, ScenarioError, SimulationDiverged
 from .experiment.scenario import Scenario, load_scenario, run_scenario
 from .model.arm import Arm, ArmNotice, DefaultTransmissionWarning, MissingMeshWarning, load_arm
+from .model.routing import CableRouting
 from .model.transmission import Transmission
+from .plant.cables import CablePlant
 from .plant.flexible import FlexiblePlant, PlantState
+from .simulation.cable_loop import CableRun, simulate_cables
 from .simulation.closed_loop import Faults, simulate
 from .simulation.result import SimulationResult
 
 __all__ = [
-    "Arm", "ArmNotice", "CdmArmError", "DefaultTransmissionWarning", "EnvelopeViolation",
+    "Arm", "ArmNotice", "CablePlant", "CableRouting", "CableRun", "CdmArmError",
+    "DefaultTransmissionWarning", "EnvelopeViolation",
     "Faults", "FlexiblePlant", "MissingMeshWarning", "ModelError", "PlantState", "Scenario",
     "ScenarioError",
-    "SimulationDiverged", "SimulationResult", "Transmission", "Variation", "__version__",
-    "load_arm", "load_scenario", "run_scenario", "simulate", "simulate_batch", "simulate_fast",
+    "SimulationDiverged", "SimulationResult", "TensionDistribution", "Transmission",
+    "Variation", "__version__", "load_arm", "load_scenario", "run_scenario", "simulate",
+    "simulate_batch", "simulate_cables", "simulate_fast",
 ]
 
 

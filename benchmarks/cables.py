@@ -68,8 +68,7 @@ def main() -> None:
                     print(row(label, dist_label, ctrl, res.metrics(), None,
                               time.perf_counter() - t0), flush=True)
                     continue
-                run = run_cable_scenario(sc, ctrl, routing, duration, dist)
-                m = run.metrics()
+                m = run_cable_scenario(sc, ctrl, routing, duration, dist).metrics()
                 print(row(label, dist_label, ctrl, m, m["cables"], time.perf_counter() - t0),
                       flush=True)
 

@@ -6,7 +6,8 @@ The public API, all importable from ``cdm_arm`` itself (``__all__``):
   :class:`ArmNotice`, :class:`DefaultTransmissionWarning`, :class:`MissingMeshWarning`);
 * the plant: :class:`FlexiblePlant`, :class:`PlantState`;
 * routed cables (issue 26, docs/cables.md): :class:`CableRouting`, :class:`CablePlant`,
-  :class:`TensionDistribution`, :func:`simulate_cables`, :class:`CableRun`;
+  :class:`TensionDistribution`, :func:`simulate_cables` (its result's ``cables``, a
+  :class:`CableRecord`);
 * the closed loop: :func:`simulate` (Python), :func:`simulate_fast` (the fused engine, imported
   on first use), :class:`SimulationResult`, :class:`Faults`;
 * scenario files: :func:`load_scenario`, :func:`run_scenario`, :class:`Scenario`;
@@ -57,12 +58,13 @@ from .model.routing import CableRouting
 from .model.transmission import Transmission
 from .plant.cables import CablePlant
 from .plant.flexible import FlexiblePlant, PlantState
-from .simulation.cable_loop import CableRun, simulate_cables
+from .simulation.cable_loop import simulate_cables
+from .simulation.cable_record import CableRecord
 from .simulation.closed_loop import Faults, simulate
 from .simulation.result import SimulationResult
 
 __all__ = [
-    "Arm", "ArmNotice", "CablePlant", "CableRouting", "CableRun", "CdmArmError",
+    "Arm", "ArmNotice", "CablePlant", "CableRecord", "CableRouting", "CdmArmError",
     "DefaultTransmissionWarning", "EnvelopeViolation",
     "Faults", "FlexiblePlant", "MissingMeshWarning", "ModelError", "PlantState", "Scenario",
     "ScenarioError",

@@ -391,7 +391,7 @@ def test_3dof_arm_runs_inside_its_bounds_and_reports_infeasible_torque(arm3: Arm
     run = simulate_cables(arm3, inputs["controller"], inputs["reference"], inputs["envelope"],
                           0.5, DT, inputs["disturbance"])
     m = run.metrics()["cables"]
-    assert run.result.violation is None and not m["any_slack"]
+    assert run.violation is None and not m["any_slack"]
     assert m["saturated_time_s"] == 0.0
     assert min(m["min_tension_N"]) > 10.0 and max(m["peak_over_max"]) < 1.0
     # a disturbance no tension within the bounds can hold (j3 needs c (t1 + t2 + t3 − t4) =
@@ -413,11 +413,52 @@ def test_closed_loop_matches_the_reference_through_slack(arm2: Arm, n1: CableRou
     # the elbow pushed hard enough that a cable slackens and re-tensions
     dist = lambda t: np.array([0.0, 40.0 * np.sin(2 * np.pi * 10 * t)])  # noqa: E731
     run = simulate_cables(arm, Tdc(2, DT, TdcGains()), ref, None, 0.2, DT, dist)
-    assert run.slack.any() and not run.slack[-1].all()
+    assert run.cables.slack.any() and not run.cables.slack[-1].all()
     p = CablePlant(arm, n1)
     hold = TensionDistribution(n1)(arm.gravity(np.zeros(2)))
     x0 = p.equilibrium_state(np.zeros(2), hold.tensions).x
-    taus_d = np.array([dist(t) for t in run.result.t[:-1]])
-    xs, kinks = integrate_cables_reference(p, x0, run.motor_torque[:-1], DT, taus_d)
+    taus_d = np.array([dist(t) for t in run.t[:-1]])
+    xs, kinks = integrate_cables_reference(p, x0, run.cables.motor_torque[:-1], DT, taus_d)
     assert kinks > 0
-    assert np.max(np.abs(xs[:, :2] - run.result.q)) < 1e-6
+    assert np.max(np.abs(xs[:, :2] - run.q)) < 1e-6
+
+
+# ---------------------------------------------------------------------- scenario, files, CLI
+def short_scenario(tmp_path: Path, extra: str = "") -> Path:
+    text = (ROOT / "benchmarks" / "cables_3dof_n1.toml").read_text()
+    text = text.replace("duration = 20.0", "duration = 0.2").replace(
+        '"../urdf/cable_arm_3dof_n1.urdf"', f'"{URDF / "cable_arm_3dof_n1.urdf"}"')
+    path = tmp_path / "c3.toml"
+    path.write_text(text + extra)
+    return path
+
+
+def test_run_scenario_runs_a_routed_arm_and_its_files_keep_the_cables(tmp_path: Path) -> None:
+    from cdm_arm import run_scenario
+    from cdm_arm.engine import ReferenceEngineNotice
+    from cdm_arm.simulation.result import SimulationResult
+
+    with pytest.warns(ReferenceEngineNotice, match="cable loop"):
+        r = run_scenario(short_scenario(tmp_path), "tdc", progress=False)
+    assert r.cables is not None and r.cables.tensions.shape == (201, 4)
+    m = r.metrics()
+    assert m["cables"]["cable_names"] == ["c1", "c2", "c3", "c4"] and not m["cables"]["any_slack"]
+    r.save(tmp_path / "run")
+    back = SimulationResult.load(tmp_path / "run")
+    assert back.metrics()["cables"] == m["cables"]
+    assert np.array_equal(back.cables.slack, r.cables.slack)
+    # a per-joint run has no cable record: its metrics and files are today's
+    sc = load_scenario(ROOT / "benchmarks" / "paper_2dof.toml")
+    plain = simulate(**{**sc.simulation_inputs("tdc"), "duration": 0.01}, progress=False)
+    assert plain.cables is None and "cables" not in plain.metrics()
+    plain.save(tmp_path / "plain")
+    with np.load(tmp_path / "plain" / "trajectory.npz") as z:
+        assert not any(k.startswith("cable_") for k in z.files)
+
+
+def test_faults_on_a_routed_arm_are_refused(tmp_path: Path) -> None:
+    from cdm_arm import run_scenario
+
+    path = short_scenario(tmp_path, "\n[faults]\nnoise_std = 1e-4\nseed = 1\n")
+    with pytest.raises(ScenarioError, match="faults are not modelled on a routed"):
+        run_scenario(path, "tdc", progress=False, engine="reference")

@@ -12,7 +12,8 @@ from typing import Any
 from ..errors import ModelError, ScenarioError
 from ..model.arm import load_arm
 from ..signals.disturbance import Disturbance
-from ..simulation.cable_loop import CableRun, simulate_cables
+from ..simulation.cable_loop import simulate_cables
+from ..simulation.result import SimulationResult
 from .scenario import Scenario, load_scenario
 
 __all__ = ["run_cable_scenario"]
@@ -20,7 +21,7 @@ __all__ = ["run_cable_scenario"]
 
 def run_cable_scenario(scenario: Scenario | str | Path, controller: str,
                        routing_file: str | Path | None = None, duration: float | None = None,
-                       disturbance: Disturbance | Any = None) -> CableRun:
+                       disturbance: Disturbance | Any = None) -> SimulationResult:
     """Run ``controller`` of ``scenario`` through a routing.
 
     Args:

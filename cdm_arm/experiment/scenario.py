@@ -454,7 +454,9 @@ def run_scenario(scenario: Scenario | str | Path, controller: str,
     scenario.check_memory(inputs["arm"].n_joints, every)
     scenario.warn_unstable_gains([controller])
     report = scenario.gain_report(controller)
-    if engine == "fast":
+    if _routed(inputs["arm"]):
+        run = _cable_runner(scenario, inputs, engine)
+    elif engine == "fast":
         from ..engine import simulate_fast as run
     else:
         run = simulate
@@ -477,6 +479,38 @@ def run_scenario(scenario: Scenario | str | Path, controller: str,
             raise ScenarioError(exc.reason,
                                 source=scenario.source, key=exc.key, value=exc.value) from None
         raise
+
+
+def _routed(arm: Arm) -> bool:
+    """Whether the arm's transmission is a cable routing other than one closed cable per
+    joint (which is today's transmission and runs today's plant)."""
+    return arm.routing is not None and not arm.routing.is_identity_closed
+
+
+def _cable_runner(scenario: Scenario, inputs: dict[str, Any], engine: str) -> Any:
+    """The run of a routed arm: :func:`~cdm_arm.simulation.cable_loop.simulate_cables` with
+    the inputs it takes (no faults: refused; the fused engine has no routed plant: a
+    :class:`~cdm_arm.engine.ReferenceEngineNotice` says so)."""
+    import warnings
+
+    from ..engine import ReferenceEngineNotice
+    from ..simulation.cable_loop import simulate_cables
+
+    if inputs["faults"].active:
+        raise ScenarioError("faults are not modelled on a routed cable arm (docs/cables.md)",
+                            source=scenario.source, key="faults")
+    if engine == "fast":
+        warnings.warn(ReferenceEngineNotice(
+            f"{scenario.name}: the arm's transmission is a cable routing "
+            f"({inputs['arm'].routing.source}); the fused engine has no routed plant, so it "
+            "runs in the Python cable loop (simulate_cables)"), stacklevel=3)
+
+    def run(**kw: Any) -> SimulationResult:
+        for key in ("plant", "faults", "progress"):
+            kw.pop(key, None)
+        return simulate_cables(**kw)
+
+    return run
 
 
 def _tuning_meta(tuning: Tuning | None) -> dict[str, Any] | None:

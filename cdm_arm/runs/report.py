@@ -86,6 +86,26 @@ def metrics_table(results: Mapping[str, SimulationResult], threshold: float) -> 
     return "\n".join(rows)
 
 
+def tension_table(results: Mapping[str, SimulationResult]) -> list[str]:
+    """The "Cable tensions" section (runs through a cable routing only; else no lines): one
+    row per controller and cable, from the result's own tension metrics."""
+    routed = {c: r for c, r in results.items() if r.cables is not None}
+    if not routed:
+        return []
+    rows = ["## Cable tensions", "", "| controller | cable | min tension [N] | peak tension "
+            "[N] | peak / bound | below bound [s] | slack [s] | run saturated [s] |",
+            "|---|---|---|---|---|---|---|---|"]
+    for ctrl, r in routed.items():
+        m = r.metrics()["cables"]
+        for i, cable in enumerate(m["cable_names"]):
+            rows.append("| " + " | ".join([
+                md_escape(ctrl), md_escape(cable), _fmt(m["min_tension_N"][i]),
+                _fmt(m["peak_tension_N"][i]), _fmt(m["peak_over_max"][i]),
+                _fmt(m["below_min_time_s"][i]), _fmt(m["slack_time_s"][i]),
+                _fmt(m["saturated_time_s"])]) + " |")
+    return [*rows, ""]
+
+
 def joint_verdict(r: SimulationResult, j: int) -> str:
     """The "envelope kept" cell of joint ``j``: from this joint's own samples, not the run's
     first violation repeated on every joint. "yes" when its margin stayed positive over the
@@ -258,6 +278,7 @@ def write_report(results: Mapping[str, SimulationResult], out_dir: Any, title: s
                      "real time)" for c, r in results.items() if r.wall_time_s > 0)
     if wall:
         lines += [f"Wall time: {wall}.", ""]
+    lines += tension_table(results)
     lines += gains_section(results)
     if claims:
         lines += ["## The paper's claims", ""]

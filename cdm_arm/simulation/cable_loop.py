@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,69 +33,11 @@ from ..plant.cables import CablePlant
 from ..signals.disturbance import Disturbance, NoDisturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
+from .cable_record import CableRecord
 from .closed_loop import check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables", "CableRun", "tension_metrics"]
-
-
-@dataclass
-class CableRun:
-    """A run on a routed transmission: the joint-space result and the cable records.
-
-    Attributes:
-        result: The :class:`SimulationResult` (``tau_m`` holds the joint torque Rᵀ t the
-            tensions made).
-        cable_names: The cables, the columns of the arrays below.
-        tensions: Cable tensions of the plant at each sample [N], (N, c).
-        commanded: The distribution's tensions at each sample [N], (N, c).
-        slack: Per sample and cable, True for an open cable without tension, (N, c).
-        saturated: Per sample, True when τ was not feasible within the tension bounds, (N,).
-        tension_min, tension_max: The bounds [N], (c,).
-        open: Per cable, True for an open cable, (c,).
-        motor_torque: u = Bᵀ t at each sample [N·m], (N, m).
-    """
-
-    result: SimulationResult
-    cable_names: tuple[str, ...]
-    tensions: np.ndarray
-    commanded: np.ndarray
-    slack: np.ndarray
-    saturated: np.ndarray
-    tension_min: np.ndarray
-    tension_max: np.ndarray
-    open: np.ndarray
-    motor_torque: np.ndarray
-
-    def metrics(self) -> dict[str, Any]:
-        """The result's metrics and :func:`tension_metrics` under ``"cables"``."""
-        return {**self.result.metrics(), "cables": tension_metrics(self)}
-
-
-def tension_metrics(run: CableRun) -> dict[str, Any]:
-    """Tension metrics of a run, per cable (lists in the order of ``cable_names``).
-
-    - ``min_tension_N``, ``peak_tension_N``: the plant's extreme tensions;
-    - ``peak_over_max``: peak tension over its upper bound (> 1: bound exceeded);
-    - ``below_min_time_s``: time the plant's tension spent below its lower bound;
-    - ``slack_time_s``: time an open cable was slack (s <= 0), ``any_slack``: whether any was;
-    - ``saturated_time_s``: time the distribution could not meet the bounds (``saturated``).
-    Times count samples, each standing for one control period.
-    """
-    dt = run.result.dt * run.result.record_every
-    t = run.tensions
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(np.isfinite(run.tension_max), t.max(axis=0) / run.tension_max, 0.0)
-    return {
-        "cable_names": list(run.cable_names),
-        "min_tension_N": t.min(axis=0).tolist(),
-        "peak_tension_N": t.max(axis=0).tolist(),
-        "peak_over_max": ratio.tolist(),
-        "below_min_time_s": ((t < run.tension_min).sum(axis=0) * dt).tolist(),
-        "slack_time_s": (run.slack.sum(axis=0) * dt).tolist(),
-        "any_slack": bool(run.slack.any()),
-        "saturated_time_s": float(run.saturated.sum() * dt),
-    }
+__all__ = ["simulate_cables"]
 
 
 def simulate_cables(
@@ -111,19 +52,25 @@ def simulate_cables(
     plant: CablePlant | None = None,
     meta: dict[str, Any] | None = None,
     routing: CableRouting | None = None,
-) -> CableRun:
+    record_every: int = 1,
+) -> SimulationResult:
     """Run the closed loop through the routing for ``duration`` [s] at period ``dt`` [s].
 
-    Args: as :func:`~.closed_loop.simulate` (no faults, no progress bar), and
+    Args: as :func:`~.closed_loop.simulate` (no faults, no progress bar; ``record_every``
+        decimates at the end), and
         plant: The plant (default ``CablePlant(arm, routing)``).
         routing: The cable routing (default ``arm.routing``, the arm's routing file).
 
     Raises:
         ScenarioError: bad inputs, before anything runs.
-        SimulationDiverged: as :func:`simulate`, with the partial :class:`CableRun` attached
-            as ``partial_result``.
+        SimulationDiverged: as :func:`simulate`, with the partial result attached as
+            ``partial_result``.
+
+    Returns:
+        The :class:`SimulationResult`, its ``cables`` the :class:`CableRecord` (``tau_m``
+        holds the joint torque Rᵀ t the commanded tensions make).
     """
-    check_run_inputs(arm, controller, duration, dt, routed=True)
+    check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
     routing = routing or (plant.routing if plant is not None else arm.routing)
     if routing is None:
         raise ScenarioError("the arm has no cable routing (a routing file as its "
@@ -195,20 +142,21 @@ def simulate_cables(
     except SimulationDiverged as exc:
         diverged = exc
         last = max(exc.step - 1 if exc.step is not None else k - 1, 0)
-    sl = slice(0, last + 1)
+    sl = slice(0, last + 1, int(record_every))
     info = {"arm": arm.source, "n_joints": n, "routing": routing.source,
             "integrator": {**plant.describe(), "substeps_total": substeps[0],
                            "substeps_max_per_period": substeps[1], "rejected": substeps[2]},
             **(meta or {})}
+    record = CableRecord(routing.cable_names, tens, cmd, slack, sat, motor,
+                         np.array(routing.tension_min), np.array(routing.tension_max),
+                         np.array(routing.open))
     result = SimulationResult(
         t=t_arr[sl].copy(), **{name: arr[sl].copy() for name, arr in buf.items()},
         joint_names=arm.joint_names, controller=controller.label, duration=float(duration),
         dt=float(dt), violation=violation, diverged=None if diverged is None else str(diverged),
-        wall_time_s=time.perf_counter() - wall0, meta=info)
-    run = CableRun(result, routing.cable_names, tens[sl].copy(), cmd[sl].copy(),
-                   slack[sl].copy(), sat[sl].copy(), np.array(routing.tension_min),
-                   np.array(routing.tension_max), np.array(routing.open), motor[sl].copy())
+        wall_time_s=time.perf_counter() - wall0, meta=info, record_every=int(record_every),
+        cables=record.sliced(sl))
     if diverged is not None:
-        diverged.partial_result = run  # type: ignore[attr-defined]
+        diverged.partial_result = result  # type: ignore[attr-defined]
         raise diverged
-    return run
+    return result

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import EnvelopeViolation
+from .cable_record import CableRecord, tension_metrics
 
 __all__ = ["SimulationResult", "DEFAULT_CONVERGENCE_THRESHOLD", "TRAJECTORY_ARRAYS",
            "CONVERGENCE_LEVELS", "POST_MOVE_MARGIN"]
@@ -78,6 +79,9 @@ class SimulationResult:
         diverged: Message of the divergence that stopped the run, or ``None``.
         wall_time_s: Wall-clock time of the loop [s].
         meta: Free-form description (arm source, scenario...).
+        record_every: The recording stride.
+        cables: A run through a cable routing: its :class:`~.cable_record.CableRecord`
+            (metrics under ``"cables"``, arrays ``cable_*`` in trajectory.npz), else None.
     """
 
     t: np.ndarray
@@ -101,6 +105,7 @@ class SimulationResult:
     wall_time_s: float = 0.0
     meta: dict[str, Any] = field(default_factory=dict)
     record_every: int = 1
+    cables: CableRecord | None = None
 
     # ------------------------------------------------------------------ checks
     @property
@@ -210,6 +215,8 @@ class SimulationResult:
             "diverged": self.diverged,
             "wall_time_s": self.wall_time_s,
             "real_time_factor": simulated / self.wall_time_s if self.wall_time_s > 0 else None,
+            **({} if self.cables is None else
+               {"cables": tension_metrics(self.cables, self.dt * self.record_every)}),
         }
 
     # ------------------------------------------------------------------ files
@@ -236,7 +243,8 @@ class SimulationResult:
         metrics["record_every"] = self.record_every
         text = dumps(metrics) + "\n"  # before any file: an unencodable value writes nothing
         with atomic_open(target(out_dir, "trajectory.npz")) as fh:
-            np.savez(fh, joint_names=np.array(self.joint_names), **self.arrays())
+            np.savez(fh, joint_names=np.array(self.joint_names), **self.arrays(),
+                     **({} if self.cables is None else self.cables.arrays()))
         path = target(out_dir, "metrics.json")
         atomic_write(path, text)
         return path.parent
@@ -251,6 +259,7 @@ class SimulationResult:
         with np.load(run_dir / "trajectory.npz", allow_pickle=False) as z:
             arrays = {name: np.array(z[name]) for name in TRAJECTORY_ARRAYS}
             names = tuple(str(s) for s in z["joint_names"])
+            cables = CableRecord.from_arrays(z)
         v = metrics.get("envelope_violation")
         return cls(
             **arrays,
@@ -263,6 +272,7 @@ class SimulationResult:
             wall_time_s=metrics["wall_time_s"],
             meta=json_restore(metrics.get("meta", {}), _TEXT_KEYS),
             record_every=int(metrics.get("record_every", 1)),
+            cables=cables,
         )
 
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from cdm_arm import Arm, FlexiblePlant, ModelError, load_arm
@@ -462,3 +464,70 @@ def test_faults_on_a_routed_arm_are_refused(tmp_path: Path) -> None:
     path = short_scenario(tmp_path, "\n[faults]\nnoise_std = 1e-4\nseed = 1\n")
     with pytest.raises(ScenarioError, match="faults are not modelled on a routed"):
         run_scenario(path, "tdc", progress=False, engine="reference")
+
+
+# ---------------------------------------------------------------------- property: distribution
+def random_n_plus_1(n: int, seed: int) -> CableRouting:
+    """A random n+1 routing of open cables: a random R projected so that Rᵀ h = 0 for a
+    random h > 0, random bounds and pretensions."""
+    rng = np.random.default_rng(seed)
+    c = n + 1
+    h = rng.uniform(0.3, 1.0, c)
+    R = rng.normal(size=(c, n)) * 0.05
+    R -= np.outer(h, h @ R) / (h @ h)
+    lo = rng.uniform(0.0, 20.0, c)
+    hi = lo + rng.uniform(50.0, 1000.0, c)
+    names = tuple(f"j{i}" for i in range(n))
+    cables = tuple(f"c{i}" for i in range(c))
+    return CableRouting(joint_names=names, motor_names=cables, cable_names=cables, routing=R,
+                        motor_map=np.eye(c) * 0.05, stiffness=np.full(c, 1e6),
+                        damping=np.full(c, 1e3), open=np.ones(c, bool),
+                        pretension=lo + rng.uniform(0, 1, c) * (hi - lo), tension_min=lo,
+                        tension_max=hi, motor_inertia=np.full(c, 0.1),
+                        motor_damping=np.zeros(c), viscous_friction=np.zeros(n),
+                        coulomb_friction=np.zeros(n), coulomb_velocity=np.full(n, 0.01))
+
+
+def feasible_by_lp(r: CableRouting, tau: np.ndarray) -> bool:
+    """The independent answer: is there t within the bounds with Rᵀ t = τ (an LP)?"""
+    from scipy.optimize import linprog
+
+    res = linprog(np.zeros(r.n_cables), A_eq=r.routing.T, b_eq=tau,
+                  bounds=list(zip(r.tension_min, r.tension_max, strict=True)), method="highs")
+    return res.status == 0
+
+
+@given(n=st.integers(1, 4), seed=st.integers(0, 2**31), scale=st.floats(0.1, 20.0))
+@settings(max_examples=60, deadline=None)
+def test_n_plus_1_distribution_agrees_with_an_lp(n: int, seed: int, scale: float) -> None:
+    """On random n+1 routings and torques: the closed-form interval says "saturated" exactly
+    when an LP finds no tensions within the bounds (up to a 1e-6 margin), and otherwise
+    returns tensions within the bounds that make τ."""
+    r = random_n_plus_1(n, seed)
+    tau = np.random.default_rng(seed + 1).normal(size=n) * scale
+    out = TensionDistribution(r)(tau)
+    assert np.all(out.tensions >= r.tension_min - 1e-9)
+    assert np.all(out.tensions <= r.tension_max + 1e-9)
+    if not out.saturated:
+        assert np.allclose(r.routing.T @ out.tensions, tau, atol=1e-8 * max(1.0, scale))
+        assert feasible_by_lp(r, tau)
+    else:
+        # not feasible, unless only by a hair (the LP's own tolerance)
+        assert not feasible_by_lp(r, tau) or not feasible_by_lp(r, tau * (1 + 1e-6))
+
+
+def test_cable_plant_refuses_bad_inputs(arm2: Arm, n1: CableRouting) -> None:
+    p = CablePlant(arm2, n1)
+    s = p.equilibrium_state(np.zeros(2), TensionDistribution(n1)(arm2.gravity(np.zeros(2)))
+                            .tensions)
+    with pytest.raises(ModelError, match="u should be 3 finite numbers") as info:
+        p.step(s, np.zeros(2), DT)
+    assert info.value.field == "u"
+    with pytest.raises(ModelError, match="tau_d should be 2 finite"):
+        p.step(s, np.zeros(3), DT, np.array([np.nan, 0.0]))
+    with pytest.raises(ModelError, match="dt must be"):
+        p.step(s, np.zeros(3), 0.0)
+    with pytest.raises(ModelError, match="CableState of 2 joints and 3 motors"):
+        p.step(CablePlant(arm2, routing(arm2, "2n")).state(0.0, np.zeros(12)), np.zeros(3), DT)
+    with pytest.raises(ModelError, match="routing joints"):
+        CablePlant(load_arm(URDF / "cable_arm_3dof_n1.urdf"), n1)

@@ -274,8 +274,7 @@ class CablePlant:
             SimulationDiverged: a non-finite or huge state.
             StepSizeTooSmall: a sub-step below ``control.min_step`` needed.
         """
-        u = np.asarray(u, dtype=float)
-        tau_d = np.zeros(self.n) if tau_d is None else np.asarray(tau_d, dtype=float)
+        u, tau_d = self._check_inputs(state, u, dt, tau_d)
         exponent = -1.0 / (self.tableau.embedded_order + 1)
         x = np.array(state.x)
         h = self._carry if 0.0 < self._carry <= dt else float(dt)
@@ -300,6 +299,25 @@ class CablePlant:
             self._check(x, state.t + done)
             h *= factor
         return CableState(state.t + dt, x, self.n, self.m), StepInfo(accepted, rejected, h_min)
+
+    def _check_inputs(self, state: CableState, u: object, dt: float,
+                      tau_d: object) -> tuple[np.ndarray, np.ndarray]:
+        """(u, τ_d) as finite float arrays of shapes (m,) and (n,); a state of this plant and
+        a finite dt > 0, else :class:`ModelError` naming the input."""
+        if not isinstance(state, CableState) or (state.n, state.m) != (self.n, self.m):
+            raise ModelError(f"state should be a CableState of {self.n} joints and {self.m} "
+                             f"motors, got {state!r:.80}", field="state")
+        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+            raise ModelError(f"dt must be a finite number > 0 [s], got {dt!r}", field="dt",
+                             value=dt)
+        out = []
+        for name, v, size in (("u", u, self.m), ("tau_d", tau_d, self.n)):
+            arr = np.zeros(size) if v is None else np.asarray(v, dtype=float)
+            if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+                raise ModelError(f"{name} should be {size} finite numbers, got shape "
+                                 f"{arr.shape}", field=name, value=arr.tolist())
+            out.append(arr)
+        return out[0], out[1]
 
     def _error_norm(self, x: np.ndarray, x_new: np.ndarray, err: np.ndarray) -> float:
         ctl = self.control
@@ -332,7 +350,10 @@ class CablePlant:
             rejected += 1
             h *= min(factor, 1.0)
             if h < ctl.min_step:
-                raise StepSizeTooSmall("q", self.arm.joint_names[0], t, h, ctl.min_step)
+                ratio = np.abs(err) / (ctl.atol + ctl.rtol * np.abs(x))
+                i = int(np.argmax(np.where(np.isfinite(ratio), ratio, np.inf)))
+                var, who = self._names()[i]
+                raise StepSizeTooSmall(var, who, t, h, ctl.min_step)
 
     def _locate(self, x: np.ndarray, jac: np.ndarray, f0: np.ndarray, u: np.ndarray,
                 tau_d: np.ndarray, h: float, s0: np.ndarray, s1: np.ndarray,
@@ -385,13 +406,14 @@ class CablePlant:
         bad = ~np.isfinite(x) | (np.abs(x) > DIVERGENCE_LIMIT)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            n, m = self.n, self.m
-            names = ([("q", j) for j in self.arm.joint_names]
-                     + [("theta", mo) for mo in self.routing.motor_names]
-                     + [("dq", j) for j in self.arm.joint_names]
-                     + [("dtheta", mo) for mo in self.routing.motor_names])
-            var, who = names[i] if i < 2 * (n + m) else ("x", "?")
+            var, who = self._names()[i]
             raise SimulationDiverged(var, who, t, float(x[i]))
+
+    def _names(self) -> list[tuple[str, str]]:
+        """(variable, joint or motor) of each state entry."""
+        joints, motors = self.arm.joint_names, self.routing.motor_names
+        return ([("q", j) for j in joints] + [("theta", m) for m in motors]
+                + [("dq", j) for j in joints] + [("dtheta", m) for m in motors])
 
     def step(self, state: CableState, u: np.ndarray, dt: float,
              tau_d: np.ndarray | None = None) -> CableState:

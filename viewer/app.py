@@ -343,6 +343,7 @@ class ViewerApp(SceneMixin, PanelsMixin):
                 self._viser_ghost.update_cfg(self._cfg(q_ref))
                 self._viser_arm.update_cfg(self._cfg(q))
                 self._update_spheres(q, usage)
+                self._update_cables(run, q, k)
                 # Every frame, like the clock: the table shows the sample the arm shows.
                 self._usage_md.content = self._usage_text(run, k, usage)
             if slow:

@@ -22,6 +22,7 @@ import numpy as np
 from cdm_arm import Arm, ArmNotice, CdmArmError, DefaultTransmissionWarning, load_arm
 from cdm_arm.model.link_inertia import InertiaOptions
 from cdm_arm.outdir import is_complete
+from viewer.cables import CableView, read_cables
 
 __all__ = ["ViewerError", "Run", "find_run_dirs", "load_run", "load_runs", "load_arm_of",
            "check_same_arm", "run_from_result", "PackageResolver", "capsule_visuals",
@@ -73,6 +74,9 @@ class Run:
     #: Why the folder is partial (its ``partial.json``, or an interrupted run's metadata):
     #: the page says so; ``None`` for a complete run.
     partial: str | None = None
+    #: A run through a cable routing: its tensions, slack flags, bounds and routing
+    #: (:mod:`viewer.cables`); ``None`` for a per-joint run.
+    cables: CableView | None = None
 
     @property
     def controller(self) -> str:
@@ -196,7 +200,17 @@ def load_run(run_dir: str | Path) -> Run:
     if not isinstance(source, str) or not source:
         raise ViewerError(f"{mpath}: no meta.arm: cannot tell which arm the run is of")
     return Run(label=d.name, path=d, metrics=metrics, joint_names=names,
-               arm_source=source, partial=_partial_reason(d, meta), **arrays)
+               arm_source=source, partial=_partial_reason(d, meta),
+               cables=_read_cables(tpath, len(arrays["t"]), len(names)), **arrays)
+
+
+def _read_cables(path: Path, n_samples: int, n_joints: int) -> CableView | None:
+    """The run's cable arrays (:func:`viewer.cables.read_cables`), checked."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return read_cables(z, n_samples, n_joints)
+    except (ValueError, KeyError, OSError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ViewerError(f"{path}: cable arrays: {exc}") from exc
 
 
 def _partial_reason(d: Path, meta: dict[str, Any]) -> str | None:
@@ -299,8 +313,13 @@ def run_from_result(result: Any, label: str | None = None) -> Run:
     arrays = {k: np.asarray(getattr(result, k), dtype=float) for k in REQUIRED_ARRAYS}
     where = Path(f"<result {name}>")
     _check_shapes(where, arrays, tuple(result.joint_names))
+    cables = getattr(result, "cables", None)
+    view = None if cables is None else CableView(
+        tuple(cables.cable_names), np.asarray(cables.tensions, float),
+        np.asarray(cables.slack, bool), np.asarray(cables.tension_min, float),
+        np.asarray(cables.tension_max, float), np.asarray(cables.routing, float))
     return Run(label=name, path=where, metrics=metrics, joint_names=tuple(result.joint_names),
-               arm_source=source, **arrays)
+               arm_source=source, cables=view, **arrays)
 
 
 def _is_result(item: Any) -> bool:

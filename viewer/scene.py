@@ -16,10 +16,11 @@ import pinocchio as pin
 from viser.extras import ViserUrdf
 
 from cdm_arm.names import html_escape, md_escape
+from viewer.cables import SLACK_COLOR, cable_segments, tension_text
 from viewer.data import Run
 from viewer.plots import run_styles
 
-__all__ = ["SceneMixin", "usage_of", "usage_color", "inflated"]
+__all__ = ["SceneMixin", "usage_of", "usage_color", "inflated", "tension_colors"]
 
 #: Points of each end-effector path drawn.
 PATH_POINTS = 2000
@@ -73,6 +74,20 @@ def inflated(urdf: Any, distance: float) -> Any:
                 vertices=geom.vertices + distance * geom.vertex_normals, faces=geom.faces,
                 process=False)
     return ghost
+
+
+def tension_colors(tensions: np.ndarray, tension_max: np.ndarray,
+                   slack: np.ndarray) -> np.ndarray:
+    """RGB per cable, (c, 3) uint8: hue from green (no tension) to red (at or beyond its
+    bound; an unbounded cable is scaled to the largest finite bound, else to its own
+    tension), grey while slack."""
+    finite = np.isfinite(tension_max)
+    scale = np.where(finite, tension_max,
+                     np.max(tension_max[finite]) if finite.any() else np.maximum(tensions, 1.0))
+    out = np.empty((len(tensions), 3), dtype=np.uint8)
+    for j, (t, s) in enumerate(zip(tensions, scale, strict=True)):
+        out[j] = SLACK_COLOR if slack[j] else usage_color(float(np.clip(t / s, 0.0, 1.0)))
+    return out
 
 
 class SceneMixin:
@@ -133,6 +148,7 @@ class SceneMixin:
                                       mesh_color_override=GHOST_COLOR)
 
         self._add_paths()
+        self._cable_lines: Any = None
 
         self._spheres = [
             server.scene.add_icosphere(f"/usage/{name}", radius=radius,
@@ -216,6 +232,29 @@ class SceneMixin:
             sphere.position = tuple(float(x) for x in data.oMi[j + 1].translation)
             sphere.color = usage_color(float(usage[j]))
 
+    def _update_cables(self, run: Run, q: np.ndarray, k: int) -> None:
+        """The cables of a routed run at sample ``k`` (after :meth:`_update_spheres` posed
+        the joints at ``q``): one line-segment set, hidden for a run without cables."""
+        lines = getattr(self, "_cable_lines", None)
+        view = run.cables
+        if view is None:
+            if lines is not None:
+                lines.visible = False
+            return
+        data = self._pin_data
+        joints = np.array([data.oMi[j].translation for j in range(1, self.arm.model.njoints)])
+        end = self.arm.end_effector_path(q[None, :])[0]
+        segs, owner = cable_segments(joints, end, view.routing, self._size)
+        rgb = tension_colors(view.tensions[k], view.tension_max, view.slack[k])[owner]
+        colors = np.repeat(rgb[:, None, :], 2, axis=1)
+        if lines is None or lines.points.shape != segs.shape:
+            if lines is not None:
+                lines.remove()
+            self._cable_lines = self.ui.scene.add_line_segments(
+                "/cables", segs, colors, thickness=4.0, thickness_units="screen")
+        else:
+            lines.points, lines.colors, lines.visible = segs, colors, True
+
     def _header_text(self, runs: list[Run]) -> str:
         """The arm and the runs, in their colours; a run whose command did not finish
         (``partial.json``, or a manifest not ``complete``) is marked partial."""
@@ -232,5 +271,6 @@ class SceneMixin:
             u = usage[j]
             pct = "unconstrained" if not math.isfinite(u) else f"{100 * u:.1f} %"
             lines.append(f"| {md_escape(name)} | {run.e[k, j]:.3g} | {pct} |")
+        cables = "" if run.cables is None else "\n\n" + tension_text(run.cables, k)
         return (f"run **{md_escape(run.label)}**, sample t = {run.t[k]:.3f} s\n\n"
-                + "\n".join(lines))
+                + "\n".join(lines) + cables)

@@ -149,7 +149,7 @@ def simulate_cables(
             **(meta or {})}
     record = CableRecord(routing.cable_names, tens, cmd, slack, sat, motor,
                          np.array(routing.tension_min), np.array(routing.tension_max),
-                         np.array(routing.open))
+                         np.array(routing.open), np.array(routing.routing))
     result = SimulationResult(
         t=t_arr[sl].copy(), **{name: arr[sl].copy() for name, arr in buf.items()},
         joint_names=arm.joint_names, controller=controller.label, duration=float(duration),

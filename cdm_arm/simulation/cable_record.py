@@ -15,7 +15,7 @@ __all__ = ["CableRecord", "tension_metrics", "CABLE_ARRAYS"]
 #: The per-sample arrays, saved as ``cable_<name>`` in trajectory.npz.
 CABLE_ARRAYS = ("tensions", "commanded", "slack", "saturated", "motor_torque")
 #: The per-cable constants, saved likewise.
-CABLE_CONSTANTS = ("tension_min", "tension_max", "open")
+CABLE_CONSTANTS = ("tension_min", "tension_max", "open", "routing")
 
 
 @dataclass
@@ -31,6 +31,8 @@ class CableRecord:
         motor_torque: u = Bᵀ t [N·m], (N, m).
         tension_min, tension_max: The bounds [N], (c,).
         open: True for an open cable, (c,).
+        routing: R, the routing matrix [m], (c, n) (the viewer draws each cable over the
+            joints it crosses).
     """
 
     cable_names: tuple[str, ...]
@@ -42,12 +44,14 @@ class CableRecord:
     tension_min: np.ndarray
     tension_max: np.ndarray
     open: np.ndarray
+    routing: np.ndarray
 
     def sliced(self, sl: slice) -> CableRecord:
         """The record of the samples ``sl``."""
         kw = {name: getattr(self, name)[sl].copy() for name in CABLE_ARRAYS}
         return CableRecord(self.cable_names, tension_min=self.tension_min,
-                           tension_max=self.tension_max, open=self.open, **kw)
+                           tension_max=self.tension_max, open=self.open, routing=self.routing,
+                           **kw)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The ``cable_*`` arrays of trajectory.npz."""

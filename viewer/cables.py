@@ -5,8 +5,9 @@ the bound, grey while slack), and lists the tensions of the shown sample with th
 
 The drawing is schematic (a routing file holds pulley radii, not pulley positions): cable j
 runs from the base along the chain through the origin of every joint up to the last one it
-crosses, then to the next joint's origin (or the end effector), offset sideways from its
-neighbours so that parallel cables show apart.
+crosses, then to the next joint's origin (or the end effector), drawn beside the arm on the
+side that faces the initial camera (world −y, clear of the links' meshes), each cable a
+little further out than the one before so that parallel cables show apart.
 """
 
 from __future__ import annotations
@@ -23,8 +24,9 @@ __all__ = ["CableView", "read_cables", "cable_segments", "tension_text", "SLACK_
 
 #: Colour of a slack cable.
 SLACK_COLOR = (150, 150, 150)
-#: Sideways spacing of neighbouring cables, as a fraction of the arm's size.
-SPACING = 0.012
+#: Offset of the first cable from the arm, and the spacing of the next ones, along world −y,
+#: as fractions of the arm's size.
+OFFSET, SPACING = 0.06, 0.02
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ def cable_segments(joints: np.ndarray, end: np.ndarray, routing: np.ndarray,
     for j in range(c):
         crossed = np.flatnonzero(routing[j] != 0.0)
         last = int(crossed.max()) if crossed.size else 0
-        pts = pts_all[: last + 2] + np.array([0.0, (j - (c - 1) / 2) * SPACING * size, 0.0])
+        pts = pts_all[: last + 2] - np.array([0.0, (OFFSET + j * SPACING) * size, 0.0])
         for a, b in zip(pts[:-1], pts[1:], strict=True):
             segs.append((a, b))
             owner.append(j)

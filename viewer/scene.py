@@ -251,7 +251,7 @@ class SceneMixin:
             if lines is not None:
                 lines.remove()
             self._cable_lines = self.ui.scene.add_line_segments(
-                "/cables", segs, colors, thickness=4.0, thickness_units="screen")
+                "/cables", segs, colors, thickness=5.0, thickness_units="screen")
         else:
             lines.points, lines.colors, lines.visible = segs, colors, True
 

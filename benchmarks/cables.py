@@ -2,7 +2,9 @@
 series-elastic arm (today's per-joint transmission, fused engine), on its 2n antagonistic
 rebuild and on its n+1 rebuild, and the 3-joint n+1 arm of ``benchmarks/cables_3dof_n1.toml``;
 each at the scenario's disturbance, at 20 N·m cos 5t on every joint (within the tension
-bounds of the 2n arm, beyond those of the n+1 arms) and at 40 N·m cos 5t (beyond all).
+bounds of the 2n arm, beyond those of the n+1 arms) and at 40 N·m cos 5t (beyond all); and
+the UR5 of ``benchmarks/ur5_envelope.toml`` per joint and with a wrist cable differential
+(``benchmarks/ur5_differential.toml``: two coupled closed cables).
 Prints the markdown table of docs/cables.md.
 Run: `.venv/bin/python benchmarks/cables.py [--duration S]` (default the scenarios' 20 s).
 """
@@ -20,12 +22,16 @@ from cdm_arm.signals.disturbance import CosineDisturbance
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("astmftsm", "astmftsm_robust", "nftsm", "tdc")
-PAPER, ARM3 = ROOT / "benchmarks" / "paper_2dof.toml", ROOT / "benchmarks" / "cables_3dof_n1.toml"
-CASES = (  # (arm label, scenario, routing file or None for the arm's own, heavy amplitude)
-    ("2-DOF series-elastic", PAPER, "per-joint", 40.0),
-    ("2-DOF 2n", PAPER, ROOT / "urdf" / "cable_arm_2dof_2n.cables.toml", 40.0),
-    ("2-DOF n+1", PAPER, ROOT / "urdf" / "cable_arm_2dof_n1.cables.toml", 40.0),
-    ("3-DOF n+1", ARM3, None, 40.0),
+BENCH, URDF = ROOT / "benchmarks", ROOT / "urdf"
+PAPER, ARM3 = BENCH / "paper_2dof.toml", BENCH / "cables_3dof_n1.toml"
+LOADS = (20.0, 40.0)  # [N·m] the heavy disturbances, A cos 5t on every joint
+CASES = (  # (arm label, scenario, routing file (None: the arm's own; "per-joint"), loads)
+    ("2-DOF series-elastic", PAPER, "per-joint", LOADS),
+    ("2-DOF 2n", PAPER, URDF / "cable_arm_2dof_2n.cables.toml", LOADS),
+    ("2-DOF n+1", PAPER, URDF / "cable_arm_2dof_n1.cables.toml", LOADS),
+    ("3-DOF n+1", ARM3, None, LOADS),
+    ("UR5 per-joint", BENCH / "ur5_envelope.toml", "per-joint", ()),
+    ("UR5 wrist differential", BENCH / "ur5_differential.toml", None, ()),
 )
 
 
@@ -52,12 +58,12 @@ def main() -> None:
     print("| arm | disturbance | controller | envelope kept | max abs e [rad] | min tension "
           "[N] | peak / bound | any slack (longest cable) | saturated [s] | wall [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for label, scen_path, routing, heavy in CASES:
+    for label, scen_path, routing, loads in CASES:
         sc = load_scenario(scen_path)
         n = sc.build_arm().n_joints
         duration = sc.duration if args.duration is None else args.duration
         for dist_label, dist in [("scenario", None)] + [
-                (f"{a:g} cos 5t", CosineDisturbance(a, 5.0, n)) for a in (heavy / 2, heavy)]:
+                (f"{a:g} cos 5t", CosineDisturbance(a, 5.0, n)) for a in loads]:
             for ctrl in CONTROLLERS:
                 t0 = time.perf_counter()
                 if routing == "per-joint":

@@ -531,3 +531,40 @@ def test_cable_plant_refuses_bad_inputs(arm2: Arm, n1: CableRouting) -> None:
         p.step(CablePlant(arm2, routing(arm2, "2n")).state(0.0, np.zeros(12)), np.zeros(3), DT)
     with pytest.raises(ModelError, match="routing joints"):
         CablePlant(load_arm(URDF / "cable_arm_3dof_n1.urdf"), n1)
+
+
+def test_ur5_wrist_differential_is_coupled_and_runs() -> None:
+    """The UR5's wrist differential: two closed cables over both wrist joints with unequal
+    stiffness, so Rᵀ K R has the off-diagonal r² (k_a − k_b) = 1200 N·m/rad; the
+    distribution is the routing's inverse; a short run keeps the envelope."""
+    import warnings
+
+    from cdm_arm.experiment.cables import run_cable_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = load_scenario(ROOT / "benchmarks" / "ur5_differential.toml")
+        arm = sc.build_arm()
+    r = arm.routing
+    assert r is not None and not r.open.any() and not r.is_identity_closed
+    K = (r.routing.T * r.stiffness) @ r.routing
+    w1, w2 = arm.joint_names.index("wrist_1_joint"), arm.joint_names.index("wrist_2_joint")
+    assert K[w1, w2] == pytest.approx(1200.0) and K[w1, w1] == pytest.approx(4400.0)
+    tau = np.linspace(-3.0, 3.0, 6)
+    out = TensionDistribution(r)(tau)
+    assert not out.saturated and np.allclose(out.joint_torque, tau, rtol=1e-12, atol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = run_cable_scenario(sc, "tdc", duration=0.05)
+    assert run.violation is None and run.cables is not None
+
+
+def test_a_step_depends_only_on_its_inputs(arm2: Arm, n1: CableRouting) -> None:
+    """The carried first sub-step serves only a step that continues the last one: a step
+    from a state where the last did not end gives what a fresh plant gives, bit for bit."""
+    p, s, u = slack_inputs(arm2, n1, 40)
+    for k in range(30):
+        s = p.step(s, u[k], DT)
+    p.step(s, u[30], DT)
+    p.step(p.state(0.0, np.array(s.x) * 1.001), u[0], DT)  # an unrelated step
+    assert np.array_equal(p.step(s, u[30], DT).x, CablePlant(arm2, n1).step(s, u[30], DT).x)

@@ -116,7 +116,9 @@ class CablePlant:
         self._open = np.array(r.open)
         self._J, self._dm = r.motor_inertia, r.motor_damping
         self._Fv, self._Fc, self._vs = r.viscous_friction, r.coulomb_friction, r.coulomb_velocity
-        self._carry = 0.0
+        # The first sub-step the last period proposed, and where that period ended: it
+        # serves only a step that starts there (else a step is a function of its inputs).
+        self._carry, self._ended = 0.0, (math.nan, np.empty(0))
 
     # ------------------------------------------------------------------ model pieces
     def split(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -277,7 +279,9 @@ class CablePlant:
         u, tau_d = self._check_inputs(state, u, dt, tau_d)
         exponent = -1.0 / (self.tableau.embedded_order + 1)
         x = np.array(state.x)
-        h = self._carry if 0.0 < self._carry <= dt else float(dt)
+        t_end, x_end = self._ended
+        continues = state.t == t_end and np.array_equal(state.x, x_end)
+        h = self._carry if continues and 0.0 < self._carry <= dt else float(dt)
         done, h_min, accepted, rejected = 0.0, math.inf, 0, 0
         first = True
         while done < dt * (1.0 - 1e-12):
@@ -298,7 +302,9 @@ class CablePlant:
             x = x_new
             self._check(x, state.t + done)
             h *= factor
-        return CableState(state.t + dt, x, self.n, self.m), StepInfo(accepted, rejected, h_min)
+        out = CableState(state.t + dt, x, self.n, self.m)
+        self._ended = (out.t, out.x)
+        return out, StepInfo(accepted, rejected, h_min)
 
     def _check_inputs(self, state: CableState, u: object, dt: float,
                       tau_d: object) -> tuple[np.ndarray, np.ndarray]:

@@ -82,3 +82,23 @@ def test_viewer_draws_a_routed_run(slack_run: Path) -> None:
                         == np.array(SLACK_COLOR, np.uint8)).all(axis=-1).any()
     finally:
         app.stop()
+
+
+def test_tension_plots_with_their_bounds(slack_run: Path) -> None:
+    from viewer.plots import TimeGrid, build_tension_plots
+
+    runs, _arm = load_runs([slack_run])
+    specs = build_tension_plots(runs, TimeGrid(runs))
+    assert [s.title for s in specs] == [f"tension: c{i} [N]" for i in range(1, 5)]
+    labels = [c["label"] for c in specs[3].config]
+    assert labels == ["t [s]", "tdc", "t_min", "t_max", "now"]
+    assert specs[3].y_range[0] <= 0.0 and specs[3].y_range[1] >= 1500.0
+    app = start_viewer([slack_run], port=free_port())
+    try:
+        with app._lock:  # noqa: SLF001
+            assert len(app._ten_handles) == 4  # noqa: SLF001
+        app.set_runs(runs)
+        with app._lock:  # noqa: SLF001
+            assert len(app._ten_handles) == 4  # noqa: SLF001
+    finally:
+        app.stop()

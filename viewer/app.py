@@ -37,7 +37,7 @@ import viser
 from viewer import connection_log
 from viewer.data import Run, ViewerError, actuated_index, load_runs, load_visual_urdf
 from viewer.panels import PanelsMixin
-from viewer.plots import TimeGrid, build_plots
+from viewer.plots import TimeGrid, build_plots, build_tension_plots
 from viewer.scene import SceneMixin, usage_of
 
 __all__ = ["ViewerApp", "start_viewer", "serve", "check_port_free"]
@@ -159,8 +159,10 @@ class ViewerApp(SceneMixin, PanelsMixin):
 
         self._grid = TimeGrid(runs)
         self._err_specs, self._tau_specs = build_plots(runs, self._grid)
+        self._ten_specs = build_tension_plots(runs, self._grid)
         # Plot cursors while playing: every PLOT_PERIOD, slower when the plots hold much data.
-        floats = sum(len(s.x) * (len(s.series) + 2) for s in self._err_specs + self._tau_specs)
+        floats = sum(len(s.x) * (len(s.series) + 2)
+                     for s in self._err_specs + self._tau_specs + self._ten_specs)
         self._plot_period = float(np.clip(floats / 400_000.0, PLOT_PERIOD, 1.0))
         self._ee = [(arm.end_effector_path(r.q[self._path_rows(r)]),
                      arm.end_effector_path(r.q_ref[self._path_rows(r)])) for r in runs]
@@ -218,6 +220,7 @@ class ViewerApp(SceneMixin, PanelsMixin):
             self.duration = self.t1 - self.t0
             self._grid = TimeGrid(runs)
             self._err_specs, self._tau_specs = build_plots(runs, self._grid)
+            self._ten_specs = build_tension_plots(runs, self._grid)
             self._driver = labels.index(pick)
             t = float(min(max(self._t, self.t0), self.t1))
             with self.ui.atomic():
@@ -233,6 +236,7 @@ class ViewerApp(SceneMixin, PanelsMixin):
                         if getattr(h, prop) != value:
                             setattr(h, prop, value)
                     h.data = s.data_at(t)
+                self._replace_tension_plots()
                 self._last_plot = time.monotonic()
                 self._metrics_md.content = self._metrics_text(runs)
                 self._replacing = True  # the dropdown's callback would draw the scene now
@@ -252,6 +256,16 @@ class ViewerApp(SceneMixin, PanelsMixin):
             self._scene_timer = threading.Timer(SCENE_DELAY, self._update_scene)
             self._scene_timer.daemon = True
             self._scene_timer.start()
+
+    def _replace_tension_plots(self) -> None:
+        """The cable-tension plots of the new runs in their folder (a page opened without
+        routed runs has no such folder, and shows none)."""
+        for h in self._ten_handles:
+            h.remove()
+        self._ten_handles = []
+        if self._ten_folder is not None:
+            with self._ten_folder:
+                self._ten_handles = [self._add_plot(s) for s in self._ten_specs]
 
     @property
     def scene_pending(self) -> bool:
@@ -350,6 +364,8 @@ class ViewerApp(SceneMixin, PanelsMixin):
                 self._last_plot = now
                 for h, s in zip(self._err_handles + self._tau_handles,
                                 self._err_specs + self._tau_specs, strict=True):
+                    h.data = s.data_at(t)
+                for h, s in zip(self._ten_handles, self._ten_specs, strict=False):
                     h.data = s.data_at(t)
 
     def _run_loop(self) -> None:

@@ -124,6 +124,11 @@ class PanelsMixin:
                 self._err_handles = [self._add_plot(s, log_like=True) for s in self._err_specs]
             with gui.add_folder("Motor torque τ_m(t)"):
                 self._tau_handles = [self._add_plot(s) for s in self._tau_specs]
+            self._ten_folder, self._ten_handles = None, []
+            if self._ten_specs:  # runs through a cable routing
+                with gui.add_folder("Cable tensions and their bounds") as folder:
+                    self._ten_folder = folder
+                    self._ten_handles = [self._add_plot(s) for s in self._ten_specs]
         with panel.add_tab("Metrics", viser.Icon.TABLE):
             self._metrics_md = gui.add_markdown(self._metrics_text(runs))
         panel.dock_right()

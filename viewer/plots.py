@@ -20,7 +20,8 @@ import numpy as np
 from cdm_arm.runs.palette import style_of
 from viewer.data import Run
 
-__all__ = ["MAX_POINTS", "TimeGrid", "PlotSpec", "build_plots", "run_styles"]
+__all__ = ["MAX_POINTS", "TimeGrid", "PlotSpec", "build_plots", "build_tension_plots",
+           "run_styles"]
 
 #: Points per series sent to the page (shared time axis, before the two cursor points).
 MAX_POINTS = 2000
@@ -366,3 +367,36 @@ def build_plots(runs: list[Run], grid: TimeGrid) -> tuple[list[PlotSpec], list[P
             title=f"τ_m(t): {joint} [N·m]", x=grid.x, series=series, config=config,
             bands=[], y_range=_nice_range(lo, hi), x_range=grid.x_range))
     return err_plots, tau_plots
+
+
+def build_tension_plots(runs: list[Run], grid: TimeGrid) -> list[PlotSpec]:
+    """Per cable (those of the first run through a routing; none when no run has cables):
+    its tension in every run that has that cable, and its finite bounds t_min, t_max
+    (dashed grey lines)."""
+    first = next((r for r in runs if r.cables is not None), None)
+    if first is None or first.cables is None:
+        return []
+    styles = run_styles(runs)
+    plots = []
+    for j, name in enumerate(first.cables.names):
+        series: list[np.ndarray] = []
+        config: list[dict[str, Any]] = [{"label": "t [s]"}]
+        lo, hi = 0.0, -math.inf
+        for r, run in enumerate(runs):
+            if run.cables is None or name not in run.cables.names:
+                continue
+            s = grid.resample(run.t, run.cables.tensions[:, run.cables.names.index(name)])
+            series.append(s)
+            config.append(_line(run.label, styles[r][0], dash=styles[r][1]))
+            lo, hi = min(lo, _finite_min(s)), max(hi, _finite_max(s))
+        for bound, label in ((first.cables.tension_min[j], "t_min"),
+                             (first.cables.tension_max[j], "t_max")):
+            if math.isfinite(bound):
+                series.append(np.full(len(grid.x), float(bound)))
+                config.append(_line(label, BAND_STROKE, 1.0, (4.0, 3.0)))
+                lo, hi = min(lo, float(bound)), max(hi, float(bound))
+        config.append(_cursor_cfg())
+        plots.append(PlotSpec(title=f"tension: {name} [N]", x=grid.x, series=series,
+                              config=config, bands=[], y_range=_nice_range(lo, hi),
+                              x_range=grid.x_range))
+    return plots

@@ -13,9 +13,10 @@ Per group of c_g cables on n_g joints:
   minimum-norm solution and h the null vector of R_gᵀ (positive on open cables). Each bound
   is an interval of λ; their intersection [λ_lo, λ_hi] is computed in closed form (no LP, no
   iteration) and λ is the one nearest the pretension target (λ* = hᵀ(t_pre − t_p)/hᵀh),
-  clipped into the interval. When the interval is empty, τ is not feasible: λ is the midpoint
-  of the two nearest bounds, t is clipped into its bounds (the torque actually made, Rᵀ t,
-  differs from τ) and the sample is flagged *saturated*.
+  clipped into the interval. When the interval is empty (λ_lo > λ_hi), τ is not feasible: λ
+  is the midpoint of the crossed interval, (λ_lo + λ_hi)/2, which shares the violation
+  between the most restrictive lower and upper bound, t is clipped into its bounds (the
+  torque actually made, Rᵀ t, differs from τ) and the sample is flagged *saturated*.
 
 Groups with more null-space dimensions (a coupled 2n routing) are refused when the
 distribution is built (:class:`~cdm_arm.errors.ModelError`), with the group named.

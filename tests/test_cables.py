@@ -568,3 +568,27 @@ def test_a_step_depends_only_on_its_inputs(arm2: Arm, n1: CableRouting) -> None:
     p.step(s, u[30], DT)
     p.step(p.state(0.0, np.array(s.x) * 1.001), u[0], DT)  # an unrelated step
     assert np.array_equal(p.step(s, u[30], DT).x, CablePlant(arm2, n1).step(s, u[30], DT).x)
+
+
+def test_general_path_on_the_identity_routing_is_todays_loop_to_round_off(arm2: Arm) -> None:
+    """simulate_cables on today's transmission as a routing (one closed cable per joint)
+    against simulate on FlexiblePlant with the same method (RODAS4, error-controlled, the
+    Jacobian every step): the same sub-steps and rejections, q equal to round-off (measured
+    5.6e-16 rad over 2 s with tdc, 4.7e-15 with astmftsm)."""
+    sc = load_scenario(ROOT / "benchmarks" / "paper_2dof.toml")
+    runs = []
+    for routed in (False, True):
+        i = sc.simulation_inputs("astmftsm")
+        if routed:
+            runs.append(simulate_cables(
+                i["arm"], i["controller"], i["reference"], i["envelope"], 0.5, DT,
+                i["disturbance"], i["q0"],
+                routing=CableRouting.from_transmission(i["arm"].transmission)))
+        else:
+            plant = FlexiblePlant(i["arm"], "rodas4", None, jacobian_reuse=1)
+            runs.append(simulate(**{**i, "duration": 0.5, "plant": plant}, progress=False))
+    a, b = runs
+    assert np.max(np.abs(a.q - b.q)) < 1e-13
+    assert np.allclose(a.tau_m, b.tau_m, rtol=0, atol=1e-9)
+    for key in ("substeps_total", "rejected"):
+        assert a.meta["integrator"][key] == b.meta["integrator"][key]

@@ -181,11 +181,9 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
                                "both ways when k1(0) is below it); at least k1_init. The implicit "
                                "multivariable form (the default) takes one value of each "
                                "adaptive gain for every joint."),
-    "astmftsm_robust.implicit": ("", "Backward Euler on the proportional term k1 ξ1 (no "
-                                 "infinite slope at S = 0), the integral forward Euler on the "
-                                 "measured S: the semi-implicit scheme, which keeps the paper "
-                                 "law's post-move accuracy with less chattering. `false`: the "
-                                 "paper's explicit form."),
+    "astmftsm_robust.implicit": ("", "Semi-implicit step: backward Euler on k1 ξ1 (no infinite "
+                                 "slope at S = 0), the integral forward Euler on the measured "
+                                 "S (keeps its accuracy). `false`: the paper's explicit form."),
     "astmftsm_robust.implicit_integral": ("", "The integral implicit too (needs `implicit`): "
                                           "a one-step deadbeat near S = 0, the least chatter, "
                                           "O(h): post-move error 2-3x the paper law's."),

@@ -211,3 +211,12 @@ def test_binding_envelope_b8_the_barrier_keeps_it_tdc_does_not() -> None:
             assert share > 0.9  # it does bind: over 90 % of the envelope used
     assert kept == {"astmftsm": True, "astmftsm_robust": True, "tdc": False,
                     "tdc_retuned": True, "astmftsm_nobarrier": False}
+
+
+def test_implicit_integral_needs_implicit() -> None:
+    """The fully implicit switch without the implicit one is refused, naming the gain (it
+    would otherwise run the explicit law in silence)."""
+    with pytest.raises(ScenarioError, match="implicit_integral"):
+        make_controller("astmftsm_robust", 2, 1e-3, {"implicit": False,
+                                                     "implicit_integral": True})
+    make_controller("astmftsm_robust", 2, 1e-3, {"implicit_integral": True})

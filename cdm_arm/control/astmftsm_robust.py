@@ -168,6 +168,10 @@ class AstMftsmRobustGains(AstMftsmGains):
         if isinstance(self.k1_max, float) and self.k1_max == math.inf:  # TOML's `inf`: none
             object.__setattr__(self, "k1_max", None)
         super().__post_init__()
+        if self.implicit_integral is True and self.implicit is False:
+            raise ScenarioError("implicit_integral = true needs implicit = true (the fully "
+                                "implicit step is the semi-implicit one with its integral "
+                                "implicit too)", key="implicit_integral", value=True)
 
 
 @nb.njit(cache=True, inline="always")

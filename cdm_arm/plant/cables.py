@@ -239,24 +239,8 @@ class CablePlant:
         """One Rosenbrock sub-step of size h from x: (x⁺, error estimate)."""
         tab = self.tableau
         lu = _lu(np.eye(x.size) / (h * tab.gamma) - jac)
-        ks: list[np.ndarray] = []
-        x_new, err, f = x.copy(), np.zeros_like(x), f0
-        for i in range(tab.stages):
-            if i > 0 and tab.new_evaluation(i):
-                xi = x.copy()
-                for j in range(i):
-                    if tab.a[i, j] != 0.0:
-                        xi += tab.a[i, j] * ks[j]
-                f = self.derivative(xi, u, tau_d)
-            rhs = f.copy()
-            for j in range(i):
-                rhs += (tab.c[i, j] / h) * ks[j]
-            k = _solve(lu, rhs)
-            ks.append(k)
-            x_new += tab.m[i] * k
-            if tab.m[i] != tab.m_hat[i]:
-                err += (tab.m[i] - tab.m_hat[i]) * k
-        return x_new, err
+        return tab.step(x, f0, h, lambda xi: self.derivative(xi, u, tau_d),
+                        lambda rhs: _solve(lu, rhs))
 
     def _mode(self, s: np.ndarray, f0: np.ndarray) -> np.ndarray:
         """Which open cables count as taut for the sub-step starting at s: s > KINK_TOL, or

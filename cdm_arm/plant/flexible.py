@@ -336,27 +336,7 @@ class FlexiblePlant:
         if mem.age == 0:
             mem.links, mem.age = links, 1
         system = self._stage_system(lin, h * tab.gamma)
-        ks: list[np.ndarray] = []
-        x_new = x.copy()
-        err = np.zeros_like(x)
-        f = f0
-        for i in range(tab.stages):
-            if i > 0 and tab.new_evaluation(i):
-                xi = x.copy()
-                for j in range(i):
-                    if tab.a[i, j] != 0.0:
-                        xi += tab.a[i, j] * ks[j]
-                f = self.derivative(xi, tau_m, tau_d)
-            rhs = f.copy()
-            for j in range(i):
-                rhs += (tab.c[i, j] / h) * ks[j]
-            k = system.solve(rhs)
-            ks.append(k)
-            x_new += tab.m[i] * k
-            e = tab.m[i] - tab.m_hat[i]
-            if e != 0.0:
-                err += e * k
-        return x_new, err
+        return tab.step(x, f0, h, lambda xi: self.derivative(xi, tau_m, tau_d), system.solve)
 
     def _stage_system(self, lin: Linearisation, hg: float) -> StageSystem:
         """(I/(hγ) − ∂f/∂x) of one step, factored with the motor rows eliminated

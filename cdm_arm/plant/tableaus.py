@@ -5,6 +5,7 @@ by name (ROS34PW2, ROS3Pw, RODAS3, RODAS4, ROS4; Hairer & Wanner, Rang & Angerma
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,35 @@ class RosenbrockTableau:
     def new_evaluation(self, i: int) -> bool:
         """Whether stage ``i`` needs f at a new point (False: same point as stage i−1)."""
         return i == 0 or not np.array_equal(self.a[i], self.a[i - 1])
+
+    def step(self, x: np.ndarray, f0: np.ndarray, h: float,
+               derivative: Callable[[np.ndarray], np.ndarray],
+               solve: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """One step of size ``h`` from ``x`` (f(x) = ``f0``): (x⁺, x⁺ − x̂⁺), the new state and
+        the local error estimate. ``derivative(x)`` is f; ``solve(r)`` is (I/(hγ) − J)⁻¹ r,
+        the stage matrix factored by the caller (the plain NumPy steps of the plants; the
+        compiled kernels have their own)."""
+        ks: list[np.ndarray] = []
+        x_new = x.copy()
+        err = np.zeros_like(x)
+        f = f0
+        for i in range(self.stages):
+            if i > 0 and self.new_evaluation(i):
+                xi = x.copy()
+                for j in range(i):
+                    if self.a[i, j] != 0.0:
+                        xi += self.a[i, j] * ks[j]
+                f = derivative(xi)
+            rhs = f.copy()
+            for j in range(i):
+                rhs += (self.c[i, j] / h) * ks[j]
+            k = solve(rhs)
+            ks.append(k)
+            x_new += self.m[i] * k
+            e = self.m[i] - self.m_hat[i]
+            if e != 0.0:
+                err += e * k
+        return x_new, err
 
 
 def _lower(n: int, rows: list[list[float]]) -> np.ndarray:

@@ -280,27 +280,24 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1_used[j] = k1[j]
     k2 = eta_q * k1_used
     if implicit:
-        # S⁺ = S + h (−k1 ξ1(S⁺) + z⁺): with the integral implicit too z⁺ solves its own step
-        # (k2 in the quadratic), else z⁺ = z_k here and z is stepped explicitly below.
+        # The proportional term at S⁺ = S + h (−k1 ξ1(S⁺) + z⁺): with the integral implicit
+        # too z⁺ solves its own step (k2 in the quadratic), else z⁺ = z_k (k2 left out).
         w = S + dt * z
         S_plus = np.empty(n)
         xi2 = np.empty(n)
-        _implicit_step(w, k1_used, k2 if whole else 0.0 * k2, k3, dt, 1.0, decoupled, S_plus,
-                       xi2)
+        _implicit_step(w, k1_used, k2 if whole else np.zeros(n), k3, dt, 1.0, decoupled,
+                       S_plus, xi2)
         tot_p = math.sqrt(np.sum(S_plus * S_plus))
         for j in range(n):
             if whole:
                 z[j] = z_k[j] - dt * k2[j] * xi2[j]
             x1, _ = xi_terms(S_plus[j], abs(S_plus[j]) if decoupled else tot_p, k3[j])
             tau[j] = (-beta1[j] - k1_used[j] * x1 + z[j]) / alpha[j]
-        if not whole:  # the integral driven by the measured S_k (explicit Euler)
-            for j in range(n):
-                _, x2 = xi_terms(S[j], abs(S[j]) if decoupled else total, k3[j])
-                z[j] = z_k[j] - dt * k2[j] * x2
-    else:
+    if not whole:  # explicit and semi-implicit: the integral from the measured S_k
         for j in range(n):
             x1, x2 = xi_terms(S[j], abs(S[j]) if decoupled else total, k3[j])
-            tau[j] = (-beta1[j] - k1_used[j] * x1 + z[j]) / alpha[j]
+            if not implicit:
+                tau[j] = (-beta1[j] - k1_used[j] * x1 + z[j]) / alpha[j]
             z[j] = z_k[j] - dt * k2[j] * x2
     for j in range(n):
         nrm = abs(S[j]) if decoupled else total

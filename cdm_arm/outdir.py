@@ -258,13 +258,7 @@ class OutDir:
                     f"{self.given}: output folder already holds results ({_shown(ours)}); "
                     "use --force to replace them (only what cdm-arm listed in its "
                     f"{MANIFEST_NAME} is removed), or choose another --out")
-        listed = set() if manifest is None else set(manifest["files"])
-        for name in names:
-            if name not in listed and os.path.lexists(self.path / name):
-                raise OutputError(f"{self.given / name}: exists and cdm-arm did not write it "
-                                  "(not in its manifest); refusing to replace it: move it "
-                                  "or choose another --out")
-        self.check_names(names)
+        self._refuse_unlisted(set() if manifest is None else set(manifest["files"]), names)
         return manifest
 
     @staticmethod
@@ -446,7 +440,12 @@ class OutDir:
     def expect(self, names: Iterable[str]) -> None:
         """Refuse, before any work, if a file this command will write (``names``) exists
         and is not listed (the user's), or is a symlink or a folder."""
-        listed = set(self._manifest["files"])
+        self._refuse_unlisted(set(self._manifest["files"]), names)
+
+    def _refuse_unlisted(self, listed: set[str], names: Iterable[str]) -> None:
+        """Refuse a file of ``names`` that exists but is not in ``listed`` (a manifest's
+        files: the user's, never replaced), then :meth:`check_names`."""
+        names = tuple(names)
         for name in names:
             if name not in listed and os.path.lexists(self.path / name):
                 raise OutputError(f"{self.given / name}: exists and cdm-arm did not write it "

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ...experiment.scenario import Scenario
+from ...outdir import signals_deferred
 from .objective import trial_metrics
 from .plan import N_STARTUP_TRIALS, Plan, StudyError
 from .space import plain
@@ -267,11 +268,13 @@ def run_trials(plan: Plan, studies: Studies, executor: Any = None, progress: boo
 
     def finished(asked: dict[str, Any], gains: dict[str, Any], c: str,
                  rows: list[dict[str, Any]]) -> None:
-        trial = asked.pop(c)
         m = trial_metrics(rows)
-        trial.set_user_attr("gains", plain(gains[c]))
-        trial.set_user_attr("metrics", m)
-        studies.study(c).tell(trial, m["objective"])
+        with signals_deferred():  # told complete, or still in `asked` to be told failed
+            trial = asked[c]
+            trial.set_user_attr("gains", plain(gains[c]))
+            trial.set_user_attr("metrics", m)
+            studies.study(c).tell(trial, m["objective"])
+            del asked[c]
         done[c] += 1
         if bar is not None:
             bar.update(1)
@@ -282,9 +285,14 @@ def run_trials(plan: Plan, studies: Studies, executor: Any = None, progress: boo
     try:
         while any(done[c] < plan.trials for c in plan.controllers):
             todo = [c for c in plan.controllers if done[c] < plan.trials]
-            asked = {c: studies.study(c).ask(plan.spaces[c].distributions()) for c in todo}
-            gains = {c: plan.spaces[c].gains(t.params) for c, t in asked.items()}
+            asked: dict[str, Any] = {}
             try:
+                for c in todo:
+                    # A trial is RUNNING in the study from ask(): it is in `asked` before an
+                    # interrupt can land, so the handler below tells it failed.
+                    with signals_deferred():
+                        asked[c] = studies.study(c).ask(plan.spaces[c].distributions())
+                gains = {c: plan.spaces[c].gains(t.params) for c, t in asked.items()}
                 run_batches(plan.scenario, {c: (c, with_gains(train[c], gains[c]))
                                             for c in todo}, executor,
                             functools.partial(finished, asked, gains))

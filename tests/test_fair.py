@@ -16,7 +16,14 @@ import pytest
 from cdm_arm.cli import main
 from cdm_arm.control import CONTROLLERS
 from cdm_arm.control.astmftsm_robust import _implicit_step
-from cdm_arm.control.tuning import GAIN_SCALES, K1_MARGIN, k1_ceiling, outer_loops
+from cdm_arm.control.tuning import (
+    GAIN_MARGIN,
+    GAIN_SCALES,
+    K1_HEADROOM,
+    K1_MARGIN,
+    k1_ceiling,
+    outer_loops,
+)
 from cdm_arm.control.tuning.tune import (
     _MFTSM_CANDIDATES,
     _NFTSM_CANDIDATES,
@@ -285,6 +292,28 @@ def test_the_semi_implicit_step_keeps_the_paper_laws_accuracy() -> None:
     assert np.all(semi_tv < paper_tv), (semi_tv, paper_tv)
 
 
+def test_the_robust_law_at_automatic_gains_does_not_chatter() -> None:
+    """Issue 20's acceptance on the paper case at every law's automatic gains
+    (benchmarks/paper_2dof_auto.toml): the ladder's k1(0) = 20 is within 6 dB of the critical
+    k1 (19.2), so k1(0) starts K1_HEADROOM under the ceiling k1_crit / K1_MARGIN (k1 can
+    rise); the shoulder's torque variation is then within 1.2x NFTSM's (measured 1.67 against
+    1.65 N·m/s; 5.12 with k1(0) = 20) and the post-move RMS error within 1.2x the paper law's
+    (9.7e-7 / 2.1e-6 against 2.1e-6 / 2.2e-6 rad)."""
+    sc = load_scenario(ROOT / "benchmarks" / "paper_2dof_auto.toml")
+    t = sc.tuning("astmftsm_robust")
+    crit = k1_ceiling(sc.run_model(), t.gains, rtol=0.02)
+    assert t.gains["k1_max"] == pytest.approx(crit / K1_MARGIN)
+    assert t.gains["k1_init"] == pytest.approx(t.gains["k1_max"] / K1_HEADROOM)
+    assert crit < GAIN_MARGIN * 20.0  # the ladder's k1(0) = 20 is within 6 dB of it
+    m = {name: run_scenario(sc, name, progress=False).metrics()
+         for name in ("astmftsm", "astmftsm_robust", "nftsm")}
+    tv = {name: np.asarray(v["torque_variation"]) for name, v in m.items()}
+    post = {name: np.asarray(v["post_move_rms_error"]) for name, v in m.items()}
+    assert tv["astmftsm_robust"][0] <= 1.2 * tv["nftsm"][0], tv
+    assert np.all(post["astmftsm_robust"] <= 1.2 * post["astmftsm"]), post
+    assert m["astmftsm_robust"]["envelope_violation"] is None
+
+
 def test_semi_implicit_gain_is_the_describing_function_of_the_step() -> None:
     """The tuner's gain N of the semi-implicit proportional map is its describing function:
     the first Fourier coefficient of the map (the compiled step's own solve) over a sine of
@@ -325,8 +354,9 @@ def test_the_robust_law_gets_stable_automatic_gains_on_ur5() -> None:
     run = sc.run_model()
     assert robust.problems(run.dt) == []
     assert robust.coupled_radius < 1.0
-    # k1_crit 12.1 / K1_MARGIN (4) is below k1(0) = 5: the ceiling is held at k1(0)
-    assert robust.gains["k1_init"] == robust.gains["k1_max"]
+    # k1_crit 12.1 / K1_MARGIN (4) is below k1(0) = 5, which is more than 6 dB under k1_crit:
+    # k1(0) is kept and the ceiling held at it
+    assert robust.gains["k1_init"] == 5.0 == robust.gains["k1_max"]
     raw = outer_loops("astmftsm_robust", robust.gains, run.n, run.amplitude, run.dt)
     used = run.loops("astmftsm_robust", robust.gains)
     assert raw[0].label == used[0].label == "implicit, S+ = 0"

@@ -27,8 +27,11 @@ Changes (h = Δt, the control period)
    it: k1 adapts both ways, up when ‖S‖ > ε (a disturbance that grows), down when ‖S‖ < ε
    (issue 20; tests/test_fair.py). Where the derived ceiling is below k1(0) (the paper's plain
    estimator: 37 / 4 = 9.3) or no k1 is stable (k1_crit = 0), no ceiling above k1(0) can be
-   derived and k1_max = k1(0): k1 only adapts down. A controller built without a scenario
-   takes the default 20 [choice: about the paper arm's k1_crit / 2].
+   derived and k1_max = k1(0): k1 only adapts down. An automatic k1(0) within 6 dB of k1_crit
+   starts at k1_max / :data:`~cdm_arm.control.tuning.K1_HEADROOM` instead (2: paper case at
+   automatic gains, k1(0) = 2.4 under k1_max = 4.8, where the gain ladder's k1(0) = 20 sat at
+   k1_crit = 19.2 and chattered). A controller built without a scenario takes the default 20
+   [choice: about the paper arm's k1_crit / 2].
 2. **Averaged TDE** (``tde_averaged``, off by default as for every controller: a scenario
    sets it for all in its ``[tde]`` table): f̂ = ½ (τ_{k−L} + τ_{k−L−1}) − M̃ q̈_{k−L}
    (:mod:`cdm_arm.control.tde`); on a rigid joint the plain form has a root at z = −1 for
@@ -53,7 +56,8 @@ Changes (h = Δt, the control period)
    (tests/test_fair.py, docs/fair_comparison.md): post-move RMS error 1.15e-6 / 2.53e-6 rad
    (the paper law's 1.36e-6 / 2.21e-6), shoulder torque variation 3.8 N·m/s (15.9). The
    integral's sign term still steps z by ½ h k2 per sample: with k2 = η_q k1 large it
-   chatters (paper case at the automatic k1(0) = 20, k3 = 32: 5.1 N·m/s; η_q = 0.3: 2.0).
+   chatters (paper case at k1(0) = 20, k3 = 32: 5.1 N·m/s; η_q = 0.3: 2.0; the tuner keeps
+   an automatic k1(0) 6 dB under k1_crit, above).
    The tuner linearises it at its describing-function gain (:func:`cdm_arm.control.tuning.
    semi_implicit_gain`), and, as S → 0, as the deadbeat v = −S/h (its small-signal loop,
    below) on the joints where that loop can be stable with the others.

@@ -43,6 +43,7 @@ from .run_model import UNCONSTRAINED_AMPLITUDE, RunModel, k1_ceiling
 from .tune import (
     AUTO,
     GAIN_SCALES,
+    K1_HEADROOM,
     K1_MARGIN,
     TUNABLE,
     Tuning,
@@ -57,6 +58,6 @@ __all__ = [
     "JointModel", "OuterLoop", "discretise", "closed_loop_matrix", "spectral_radius",
     "stable_window", "pick_in_window", "outer_loops", "DF_SQRT", "DF_SIGN",
     "MARGIN", "JointWindow", "joint_windows", "RunModel", "Tuning", "tune", "evaluate",
-    "disturbance_problems", "is_auto", "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN",
+    "disturbance_problems", "is_auto", "TUNABLE", "AUTO", "GAIN_MARGIN", "K1_MARGIN", "K1_HEADROOM",
     "GAIN_SCALES", "k1_ceiling", "UNCONSTRAINED_AMPLITUDE",
 ]

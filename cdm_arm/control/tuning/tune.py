@@ -25,7 +25,7 @@ from .run_model import RunModel, k1_ceiling
 from .windows import _SCAN, GAIN_MARGIN, JointWindow, joint_windows, pick_in_window
 
 __all__ = ["Tuning", "tune", "evaluate", "disturbance_problems", "is_auto", "TUNABLE", "AUTO",
-           "K1_MARGIN", "GAIN_SCALES"]
+           "K1_MARGIN", "K1_HEADROOM", "GAIN_SCALES"]
 
 
 # ---------------------------------------------------------------------- the arm and its run
@@ -46,6 +46,14 @@ TUNABLE: dict[str, tuple[str, ...]] = {
 #: s), 19 kept it with 0.028 rad of error, 16.5 = 66 / 4 with 0.001 rad; that arm's own
 #: critical k1 is 9.9.
 K1_MARGIN = 4.0
+#: An automatic k1(0) of the robust AST-MFTSM within 6 dB (:data:`GAIN_MARGIN`) of the critical
+#: k1 is lowered to this factor under its ceiling k1_max (6 dB), so that the adaptation (27)
+#: can raise k1 when the disturbance grows. Without it the ladder's k1(0) = 20 sat at the
+#: explicit law's critical k1 (19.2 on the paper case at k3 = 32) and the shoulder torque
+#: chattered at 60 Hz (torque variation 5.1 N·m/s, NFTSM's 1.65; with it 1.67). A k1(0)
+#: further from the critical k1 is kept: lowering UR5e's 5 (k1_crit 10.7) to 1.3 multiplied
+#: its RMS error by 8 with no less chatter.
+K1_HEADROOM = 2.0
 #: The word that asks for an automatic gain in a scenario file.
 AUTO = "auto"
 #: One rule for every law (issue 20): its automatic gains are the fastest of the same ladder
@@ -310,29 +318,44 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     gains = chosen if chosen is not None else best[1]
     if kind == "nftsm" and {"k1", "k2"} <= auto:
         gains = _nftsm_surface(run, gains, fixed_at)
-    windows = run.windows(kind, gains)
-    if "M_bar" in auto:
-        # No window: the middle of the gap between the cases' windows (each end as far,
-        # in ratio, from the M̄ it needs), or, if a case has none, the least unstable M̄.
-        Mb = np.array([pick_in_window(*w.window) if w.window is not None
-                       else math.sqrt(w.ends[0] * w.ends[1]) if w.ends is not None
-                       else _least_unstable(run, kind, gains, i)
-                       for i, w in enumerate(windows)])
-        gains["M_bar"] = Mb.tolist()
-        windows = _raise_on_coupled(run, kind, gains, windows)
-        if kind == "tdc" and {"Kp", "Kd"} <= auto:
-            windows = _faster_where_raised(run, gains, windows, base)
+    windows = (_pick_M_bar(run, kind, gains, base, auto) if "M_bar" in auto
+               else run.windows(kind, gains))
     if kind == "astmftsm_robust" and "k1_max" in auto:
         # No stable k1 at all (the linearised loop is unstable for every k1: e.g. an envelope
-        # far tighter than the law can hold), or a derived ceiling below the k1(0) the file
-        # pins: no ceiling above k1(0) can be derived; k1 is held at its start and only adapts
-        # down (k1_max = k1(0), the bound k1_init <= k1_max kept).
+        # far tighter than the law can hold), or a derived ceiling below k1(0) (pinned, or
+        # automatic and more than 6 dB under k1_crit): no ceiling above k1(0) can be derived;
+        # k1 is held at its start and only adapts down (k1_max = k1(0), k1_init <= k1_max).
         crit = k1_ceiling(run, gains, rtol=0.02)
+        ceiling = crit / K1_MARGIN
+        if "k1_init" in auto and 0.0 < crit < GAIN_MARGIN * float(np.max(gains["k1_init"])):
+            # The candidate's k1(0) is within 6 dB (GAIN_MARGIN, as on M̄) of the critical
+            # k1: it starts K1_HEADROOM under the ceiling instead, so that k1 can rise. M̄
+            # stays (its window only widens as k1(0) falls), and so does the ceiling (it
+            # depends on M̄ and k3, not on k1(0)).
+            gains["k1_init"] = max(ceiling / K1_HEADROOM, float(np.max(gains["mu"])))
+            windows = run.windows(kind, gains)
         start = max(float(np.max(gains["k1_init"])), float(np.max(gains["mu"])))
-        gains["k1_max"] = crit / K1_MARGIN if crit / K1_MARGIN >= start else start
+        gains["k1_max"] = ceiling if ceiling >= start else start
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)
+
+
+def _pick_M_bar(run: RunModel, kind: str, gains: dict[str, Any], base: dict[str, Any],
+               auto: set[str]) -> list[JointWindow]:
+    """Choose M̄ (in ``gains``) for the other gains there; the joints' windows at it."""
+    windows = run.windows(kind, gains)
+    # No window: the middle of the gap between the cases' windows (each end as far, in
+    # ratio, from the M̄ it needs), or, if a case has none, the least unstable M̄.
+    Mb = np.array([pick_in_window(*w.window) if w.window is not None
+                   else math.sqrt(w.ends[0] * w.ends[1]) if w.ends is not None
+                   else _least_unstable(run, kind, gains, i)
+                   for i, w in enumerate(windows)])
+    gains["M_bar"] = Mb.tolist()
+    windows = _raise_on_coupled(run, kind, gains, windows)
+    if kind == "tdc" and {"Kp", "Kd"} <= auto:
+        windows = _faster_where_raised(run, gains, windows, base)
+    return windows
 
 
 def _nftsm_surface(run: RunModel, gains: dict[str, Any], fixed_at: Any) -> dict[str, Any]:

@@ -69,7 +69,9 @@ def _check_summary(summary, result, threshold, rtol):
 @pytest.mark.parametrize("controller", ["astmftsm", "nftsm", "tdc"])
 def test_batch_equals_runs_alone(short, controller):
     """parallel=False: bit-identical to simulate_fast of each variation alone, and equal to
-    round-off to the reference simulate; summaries equal the metrics of the full results."""
+    round-off to the reference simulate; summaries equal the metrics of the full results
+    (0.5 s runs: the equalities do not depend on the horizon)."""
+    short = replace(short, duration=0.5)
     full = simulate_batch(short, controller, VARIATIONS, record=True, parallel=False,
                           progress=False)
     summaries = simulate_batch(short, controller, VARIATIONS, parallel=False, progress=False)

@@ -170,12 +170,24 @@ def assert_same_metrics(page: dict[str, Any], file: dict[str, Any]) -> None:
 
 
 # ---------------------------------------------------------------------- the paper case
+def _short_paper(tmp_path: Path) -> Path:
+    """The paper case cut to 8 s (the move and 3 s after it; every run of the page test is
+    one of these), its arm path absolute."""
+    src = PAPER.read_text()
+    assert src.count("duration = 20.0") == 1
+    path = tmp_path / "paper_8s.toml"
+    path.write_text(src.replace("duration = 20.0", "duration = 8.0", 1)
+                    .replace('"../urdf/', f'"{ROOT}/urdf/'))
+    return path
+
+
 def test_paper_page(chromium: str, tmp_path: Path) -> None:
     """Change gains through the page: the plots and metrics become those of `cdm-arm run`
-    with the same gains, within 1 s; a stale run is cancelled; two tabs are independent;
-    a refused value is a message and the server goes on."""
+    with the same gains; a stale run is cancelled; two tabs are independent; a refused value
+    is a message and the server goes on."""
     port = free_port()
-    with start_tune(PAPER, ["astmftsm", "tdc"], port=port) as tune, browser(chromium) as b:
+    paper = _short_paper(tmp_path)
+    with start_tune(paper, ["astmftsm", "tdc"], port=port) as tune, browser(chromium) as b:
         assert tune.url == f"http://127.0.0.1:{port}"
         tab, page = open_tab(b, tune)
         text = body(tab)
@@ -185,11 +197,11 @@ def test_paper_page(chromium: str, tmp_path: Path) -> None:
         m_bar = page.settings.controller_knobs("astmftsm")[0]
         assert m_bar.label == "M_bar" and "stable window of M̄" in m_bar.hint
 
-        # Latency: one change to warm the path, then five measured in the browser, each
-        # from an idle page (as a user changes a value after looking at the last run).
+        # Latency: one change to warm the path, then two measured in the browser, each from
+        # an idle page (as a user changes a value after looking at the last run); more
+        # repetitions and the bound are benchmarks/tune_latency.py's.
         change(tab, "k3", 6, 1)
-        latencies = [change(tab, "k3", v, k, tune)
-                     for k, v in ((2, 7), (3, 5), (4, 7.5), (5, 5.5), (6, 6.5))]
+        latencies = [change(tab, "k3", v, k, tune) for k, v in ((2, 5.5), (3, 6.5))]
         shown = float(re.search(r"change to updated plots (\d+\.\d+) s", body(tab)).group(1))
         print(f"paper case, change to updated plots in the browser: "
               f"{', '.join(f'{x:.3f}' for x in latencies)} s; the page says {shown:.3f} s")
@@ -199,11 +211,11 @@ def test_paper_page(chromium: str, tmp_path: Path) -> None:
         assert 0 < shown <= max(latencies)
 
         # The run shown is `cdm-arm run` of the file with k3 = 6.5 (edited here as text).
-        src = PAPER.read_text()
+        src = paper.read_text()
         block = src.index("[controllers.astmftsm]")
         edited = src[:block] + src[block:].replace("k3 = 8.0", "k3 = 6.5", 1)
         assert edited.count("k3 = 6.5") == 1 and "[controllers.astmftsm_robust]" in edited
-        (tmp_path / "k3.toml").write_text(edited.replace('"../urdf/', f'"{ROOT}/urdf/'))
+        (tmp_path / "k3.toml").write_text(edited)
         code = cli.main(["run", str(tmp_path / "k3.toml"), "--controller", "astmftsm",
                          "--out", str(tmp_path / "cli"), "--no-plots", "--quiet"])
         assert code == 0

@@ -32,7 +32,12 @@ pytest.importorskip("playwright")
 from cdm_arm import cli  # noqa: E402
 from cdm_arm.experiment.scenario import load_scenario  # noqa: E402
 from viewer.plots import TimeGrid  # noqa: E402
-from viewer.screenshot import CHROMIUM_ARGS, MARK_INPUT, find_chromium  # noqa: E402
+from viewer.screenshot import (  # noqa: E402
+    CHROMIUM_ARGS,
+    MARK_INPUT,
+    cap_frames_script,
+    find_chromium,
+)
 from viewer.tune import TuneServer, start_tune  # noqa: E402
 from viewer.tune_settings import TuneError, TuneSettings  # noqa: E402
 from viewer.tune_worker import Job, WarmPool  # noqa: E402
@@ -97,6 +102,9 @@ def open_tab(b: Any, tune: TuneServer) -> tuple[Any, Any]:
     # 30 s ran out on a machine at load 20 (a failure guard, not a speed bound).
     tab.set_default_timeout(TIMEOUT_MS)
     tab.add_init_script(MARK_INPUT)
+    # Software WebGL at 60 frames per second takes a whole core of a 2-core machine; the
+    # checks need frames drawn, not many (latencies measured here then include up to 0.1 s).
+    tab.add_init_script(cap_frames_script(10))
     tab.goto(tune.url, wait_until="domcontentloaded", timeout=TIMEOUT_MS)
     tab.get_by_text("change a field").first.wait_for(timeout=TIMEOUT_MS)
     wait_until(lambda: set(tune.pages) - before, "the server built no page for the tab")

@@ -478,7 +478,7 @@ def test_many_tabs_and_a_disconnect(run_dir: Path, chromium: str) -> None:
     browser tab keeps receiving the clock; a new client can connect after."""
     from playwright.sync_api import sync_playwright
 
-    from viewer.screenshot import CHROMIUM_ARGS
+    from viewer.screenshot import CHROMIUM_ARGS, cap_frames_script
 
     def connect(page) -> None:  # the GUI is there: the client is connected to the server
         page.goto(app.url, wait_until="domcontentloaded", timeout=120_000)
@@ -496,6 +496,7 @@ def test_many_tabs_and_a_disconnect(run_dir: Path, chromium: str) -> None:
             browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             try:
                 tab = browser.new_page(viewport={"width": 640, "height": 480})
+                tab.add_init_script(cap_frames_script(10))  # software WebGL: spare a core
                 connect(tab)
                 clients = [WireClient(app.url) for _ in range(3)]
                 wait_until(lambda: all(c.received > 0 for c in clients),

@@ -24,9 +24,9 @@ import numpy as np
 
 from viewer.data import ViewerError
 
-__all__ = ["CHROMIUM_ARGS", "find_chromium", "browser_page", "open_viewer_page",
-           "canvas_png", "png_pixels", "canvas_variance", "colourful_pixels", "viewer_session",
-           "save_screenshot", "take_screenshot", "main"]
+__all__ = ["CHROMIUM_ARGS", "cap_frames_script", "find_chromium", "browser_page",
+           "open_viewer_page", "canvas_png", "png_pixels", "canvas_variance",
+           "colourful_pixels", "viewer_session", "save_screenshot", "take_screenshot", "main"]
 
 #: Flags for headless Chromium with software WebGL (no GPU) and no background traffic.
 CHROMIUM_ARGS = ["--headless=new", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -78,6 +78,12 @@ _CAP_FRAMES = """(() => {
 })();"""
 
 
+def cap_frames_script(max_fps: float) -> str:
+    """An init script (``page.add_init_script``) that caps a page's animation frames at
+    ``max_fps`` (see :func:`browser_page`)."""
+    return _CAP_FRAMES % (1000.0 / max_fps)
+
+
 def find_chromium(explicit: str | None = None) -> str | None:
     """Path of a Chromium executable: ``explicit``, ``$CDM_ARM_CHROMIUM``, Debian's
     ``/usr/bin/chromium``, or one on PATH; ``None`` if there is none."""
@@ -109,7 +115,7 @@ def browser_page(width: int = 1600, height: int = 1000, chromium: str | None = N
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
             if max_fps is not None:
-                page.add_init_script(_CAP_FRAMES % (1000.0 / max_fps))
+                page.add_init_script(cap_frames_script(max_fps))
             yield page
         finally:
             browser.close()

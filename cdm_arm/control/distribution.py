@@ -26,12 +26,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from ..errors import ModelError
 from ..model.routing import CableRouting
 
-__all__ = ["TensionDistribution", "Distributed", "cable_groups"]
+__all__ = ["TensionDistribution", "Distributed", "cable_groups", "distribute"]
 
 
 def cable_groups(routing: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -152,3 +153,82 @@ class TensionDistribution:
             t[g.cables] = tg
             saturated |= sat
         return Distributed(t, self._BT @ t, self._RT @ t, saturated)
+
+    def packed(self) -> tuple[np.ndarray, ...]:
+        """The groups as arrays for the compiled :func:`distribute`: (kind (G,): 0 closed,
+        1 n+1; cables (G, c_max) and joints (G, n_max), padded with -1; the inverse or pinv
+        of R_gᵀ (G, c_max, n_max); h (G, c_max); hᵀh (G,); t_min, t_max, pretension (c,))."""
+        G = len(self._groups)
+        cm = max(g.cables.size for g in self._groups)
+        nm = max(g.joints.size for g in self._groups)
+        kind, hh = np.zeros(G, np.int64), np.ones(G)
+        cables, joints = np.full((G, cm), -1, np.int64), np.full((G, nm), -1, np.int64)
+        mat, h = np.zeros((G, cm, nm)), np.zeros((G, cm))
+        for i, g in enumerate(self._groups):
+            cg, ng = g.cables.size, g.joints.size
+            cables[i, :cg], joints[i, :ng] = g.cables, g.joints
+            if g.h is None:
+                mat[i, :cg, :ng] = g.inverse
+            else:
+                kind[i], mat[i, :cg, :ng], h[i, :cg], hh[i] = 1, g.pinv, g.h, g.hh
+        r = self.routing
+        return (kind, cables, joints, mat, h, hh, np.array(r.tension_min, float),
+                np.array(r.tension_max, float), np.array(r.pretension, float))
+
+
+@nb.njit(cache=True)
+def distribute(tau, D, t, tp):
+    """:meth:`TensionDistribution.__call__`'s tensions t (c,) for τ (n,) on the packed groups
+    ``D`` (:meth:`TensionDistribution.packed`), compiled (the same steps; ``tp`` scratch of
+    c_max). Returns whether τ was not feasible within the bounds (saturated)."""
+    kind, cables, joints, mat, hs, hhs, lo, hi, pre = D
+    saturated = False
+    for g in range(kind.shape[0]):
+        for a in range(cables.shape[1]):
+            i = cables[g, a]
+            if i < 0:
+                break
+            acc = 0.0
+            for b in range(joints.shape[1]):
+                jj = joints[g, b]
+                if jj < 0:
+                    break
+                acc += mat[g, a, b] * tau[jj]
+            tp[a] = acc
+        if kind[g] == 0:
+            for a in range(cables.shape[1]):
+                i = cables[g, a]
+                if i < 0:
+                    break
+                t[i] = tp[a]
+                saturated = saturated or tp[a] < lo[i] or tp[a] > hi[i]
+            continue
+        lam_lo, lam_hi, fixed_bad, target = -np.inf, np.inf, False, 0.0
+        for a in range(cables.shape[1]):
+            i = cables[g, a]
+            if i < 0:
+                break
+            h = hs[g, a]
+            if h > 0.0:
+                lam_lo = max(lam_lo, (lo[i] - tp[a]) / h)
+                lam_hi = min(lam_hi, (hi[i] - tp[a]) / h)
+            elif h < 0.0:
+                lam_lo = max(lam_lo, (hi[i] - tp[a]) / h)
+                lam_hi = min(lam_hi, (lo[i] - tp[a]) / h)
+            else:
+                fixed_bad = fixed_bad or tp[a] < lo[i] or tp[a] > hi[i]
+            target += h * (pre[i] - tp[a])
+        target /= hhs[g]
+        ok = lam_lo <= lam_hi and not fixed_bad
+        if ok:
+            lam = min(max(target, lam_lo), lam_hi)
+        else:
+            lam = 0.5 * (lam_lo + lam_hi) if np.isfinite(lam_lo + lam_hi) else target
+            saturated = True
+        for a in range(cables.shape[1]):
+            i = cables[g, a]
+            if i < 0:
+                break
+            v = tp[a] + lam * hs[g, a]
+            t[i] = v if ok else min(max(v, lo[i]), hi[i])
+    return saturated

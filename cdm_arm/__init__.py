@@ -7,7 +7,8 @@ The public API, all importable from ``cdm_arm`` itself (``__all__``):
 * the plant: :class:`FlexiblePlant`, :class:`PlantState`;
 * routed cables (issue 26, docs/cables.md): :class:`CableRouting`, :class:`CablePlant`,
   :class:`TensionDistribution`, :func:`simulate_cables` (its result's ``cables``, a
-  :class:`CableRecord`);
+  :class:`CableRecord`), :func:`simulate_cables_fast` (the same loop compiled, imported on
+  first use);
 * the closed loop: :func:`simulate` (Python), :func:`simulate_fast` (the fused engine, imported
   on first use), :class:`SimulationResult`, :class:`Faults`;
 * scenario files: :func:`load_scenario`, :func:`run_scenario`, :class:`Scenario`;
@@ -70,7 +71,7 @@ __all__ = [
     "ScenarioError",
     "SimulationDiverged", "SimulationResult", "TensionDistribution", "Transmission",
     "Variation", "__version__", "load_arm", "load_scenario", "run_scenario", "simulate",
-    "simulate_batch", "simulate_cables", "simulate_fast",
+    "simulate_batch", "simulate_cables", "simulate_cables_fast", "simulate_fast",
 ]
 
 
@@ -88,4 +89,8 @@ def __getattr__(name: str) -> Any:
         from .engine import simulate_fast
 
         return simulate_fast
+    if name == "simulate_cables_fast":
+        from .engine.cables import simulate_cables_fast
+
+        return simulate_cables_fast
     raise AttributeError(f"module 'cdm_arm' has no attribute {name!r}")

@@ -436,12 +436,18 @@ def short_scenario(tmp_path: Path, extra: str = "") -> Path:
 
 
 def test_run_scenario_runs_a_routed_arm_and_its_files_keep_the_cables(tmp_path: Path) -> None:
+    import warnings
+
     from cdm_arm import run_scenario
     from cdm_arm.engine import ReferenceEngineNotice
     from cdm_arm.simulation.result import SimulationResult
 
-    with pytest.warns(ReferenceEngineNotice, match="cable loop"):
+    with warnings.catch_warnings():  # the compiled engine runs it: no notice
+        warnings.simplefilter("error", ReferenceEngineNotice)
         r = run_scenario(short_scenario(tmp_path), "tdc", progress=False)
+    assert r.meta["integrator"]["engine"] == "compiled"
+    slow = run_scenario(short_scenario(tmp_path), "tdc", progress=False, engine="reference")
+    assert "engine" not in slow.meta["integrator"] and np.abs(slow.q - r.q).max() < 1e-11
     assert r.cables is not None and r.cables.tensions.shape == (201, 4)
     m = r.metrics()
     assert m["cables"]["cable_names"] == ["c1", "c2", "c3", "c4"] and not m["cables"]["any_slack"]

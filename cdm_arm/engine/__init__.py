@@ -25,6 +25,8 @@ One job per module:
 ``core``           :class:`Engine`: builds the workspace, runs the loop
 ``results``        violation, divergence, results and metrics of the elements
 ``run``            :func:`simulate_fast` and the one-time compilation
+``cable_loop``     routed cable arms: the compiled loop of ``simulate_cables``
+``cables``         :func:`simulate_cables_fast`: that loop's arrays, run and result
 =================  ==========================================================================
 
 The workspace layout, the C calls by address, the LU and the plant's Rosenbrock stages and
@@ -37,9 +39,10 @@ elementary functions are not LAPACK's / NumPy's bit for bit): ``tests/test_fast.
 
 from __future__ import annotations
 
+from .cables import simulate_cables_fast
 from .core import Element, Engine
 from .run import ReferenceEngineNotice, simulate_fast, warmup
 from .sampling import sample_envelope, sample_reference
 
 __all__ = ["Element", "Engine", "ReferenceEngineNotice", "sample_envelope", "sample_reference",
-           "simulate_fast", "warmup"]
+           "simulate_cables_fast", "simulate_fast", "warmup"]

@@ -162,21 +162,31 @@ class _Run:
         """Reference, envelope and disturbance at every sample time (as the loop calls them)."""
         self.REF = np.ascontiguousarray(sample_reference(reference, self.T))
         self.ENV = np.ascontiguousarray(sample_envelope(envelope, self.T))
-        self.DTAB = np.array([np.asarray(disturbance(float(t)), dtype=float)
-                              for t in self.T]).reshape(self.N, self.n)
+        rows = [np.asarray(disturbance(float(t)), dtype=float) for t in self.T]
+        for t, row in zip(self.T, rows, strict=True):
+            if row.shape != (self.n,) or not np.all(np.isfinite(row)):
+                raise ScenarioError(f"the disturbance at t = {t:.6g} s should be {self.n} "
+                                    f"finite numbers [N·m], got {row.tolist()!r:.80}",
+                                    key="disturbance", value=float(t))
+        self.DTAB = np.array(rows)
 
     def loop(self) -> float:
-        """Run to the end or the stop in chunks of :data:`CHUNK` samples; the wall time [s]."""
+        """Run to the end or the stop in chunks of :data:`CHUNK` samples; the wall time [s]
+        (the kernel compiled, or loaded from numba's cache, by an empty call before)."""
+        self._call(0, 0)
         wall0 = time.perf_counter()
         k = 0
         while 0 <= k < self.N:
-            k = _cable_run(k, min(self.N, k + CHUNK), self.K, self.x, self.T, self.REF,
-                           self.ENV, self.DTAB, self.lawfn, self.LP, self.LX, self.dt,
-                           self.uses_env, self.P, self.D, self.nat, self.TAB,
-                           float(self.plant.tableau.gamma), self.ECP, DIVERGENCE_LIMIT, self.W,
-                           self.ST, self.SG, self.LS, self.LF, self.HOLD, self.SCR, self.TP,
-                           self.REC, self.TENS, self.CMD, self.SLACK, self.SAT, self.MOTOR)
+            k = self._call(k, min(self.N, k + CHUNK))
         return time.perf_counter() - wall0
+
+    def _call(self, k0: int, k1: int) -> int:
+        return int(_cable_run(k0, k1, self.K, self.x, self.T, self.REF, self.ENV, self.DTAB,
+                              self.lawfn, self.LP, self.LX, self.dt, self.uses_env, self.P,
+                              self.D, self.nat, self.TAB, float(self.plant.tableau.gamma),
+                              self.ECP, DIVERGENCE_LIMIT, self.W, self.ST, self.SG, self.LS,
+                              self.LF, self.HOLD, self.SCR, self.TP, self.REC, self.TENS,
+                              self.CMD, self.SLACK, self.SAT, self.MOTOR))
 
     def divergence(self) -> SimulationDiverged | None:
         """The error that stopped the run, or None."""

@@ -14,14 +14,15 @@ from ..model.arm import load_arm
 from ..signals.disturbance import Disturbance
 from ..simulation.cable_loop import simulate_cables
 from ..simulation.result import SimulationResult
-from .scenario import Scenario, load_scenario
+from .scenario import ENGINES, Scenario, load_scenario
 
 __all__ = ["run_cable_scenario"]
 
 
 def run_cable_scenario(scenario: Scenario | str | Path, controller: str,
                        routing_file: str | Path | None = None, duration: float | None = None,
-                       disturbance: Disturbance | Any = None) -> SimulationResult:
+                       disturbance: Disturbance | Any = None,
+                       engine: str = "fast") -> SimulationResult:
     """Run ``controller`` of ``scenario`` through a routing.
 
     Args:
@@ -31,10 +32,15 @@ def run_cable_scenario(scenario: Scenario | str | Path, controller: str,
             transmission, which must then be a routing file).
         duration: Simulated time [s] (default the scenario's).
         disturbance: τ_d(t) (default the scenario's).
+        engine: ``"fast"`` (:func:`~cdm_arm.engine.cables.simulate_cables_fast`, compiled)
+            or ``"reference"`` (:func:`~cdm_arm.simulation.cable_loop.simulate_cables`).
 
     Raises:
-        ScenarioError: a bad routing file, or an arm without a routing.
+        ScenarioError: a bad routing file or engine, or an arm without a routing.
     """
+    if engine not in ENGINES:
+        raise ScenarioError(f"unknown engine {engine!r}; choose one of {list(ENGINES)}",
+                            key="engine", value=engine)
     if isinstance(scenario, str | Path):
         scenario = load_scenario(scenario)
     inputs = scenario.simulation_inputs(controller)
@@ -48,7 +54,10 @@ def run_cable_scenario(scenario: Scenario | str | Path, controller: str,
         raise ScenarioError("the arm's transmission is not a cable routing file and no "
                             "routing file was given", source=scenario.source,
                             key="transmission")
-    return simulate_cables(
+    from ..engine.cables import simulate_cables_fast
+
+    loop = simulate_cables_fast if engine == "fast" else simulate_cables
+    return loop(
         arm, inputs["controller"], inputs["reference"], inputs["envelope"],
         scenario.duration if duration is None else duration, inputs["dt"],
         inputs["disturbance"] if disturbance is None else disturbance, inputs["q0"],

@@ -488,27 +488,21 @@ def _routed(arm: Arm) -> bool:
 
 
 def _cable_runner(scenario: Scenario, inputs: dict[str, Any], engine: str) -> Any:
-    """The run of a routed arm: :func:`~cdm_arm.simulation.cable_loop.simulate_cables` with
-    the inputs it takes (no faults: refused; the fused engine has no routed plant: a
-    :class:`~cdm_arm.engine.ReferenceEngineNotice` says so)."""
-    import warnings
-
-    from ..engine import ReferenceEngineNotice
+    """The run of a routed arm: :func:`~cdm_arm.engine.cables.simulate_cables_fast` (engine
+    ``"fast"``) or :func:`~cdm_arm.simulation.cable_loop.simulate_cables` (``"reference"``)
+    with the inputs they take (no faults: refused)."""
+    from ..engine.cables import simulate_cables_fast
     from ..simulation.cable_loop import simulate_cables
 
     if inputs["faults"].active:
         raise ScenarioError("faults are not modelled on a routed cable arm (docs/cables.md)",
                             source=scenario.source, key="faults")
-    if engine == "fast":
-        warnings.warn(ReferenceEngineNotice(
-            f"{scenario.name}: the arm's transmission is a cable routing "
-            f"({inputs['arm'].routing.source}); the fused engine has no routed plant, so it "
-            "runs in the Python cable loop (simulate_cables)"), stacklevel=3)
+    loop = simulate_cables_fast if engine == "fast" else simulate_cables
 
     def run(**kw: Any) -> SimulationResult:
         for key in ("plant", "faults", "progress"):
             kw.pop(key, None)
-        return simulate_cables(**kw)
+        return loop(**kw)
 
     return run
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..control.base import Controller, Observation
 from ..control.distribution import TensionDistribution
-from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged, StepSizeTooSmall
 from ..model.arm import Arm
 from ..model.routing import CableRouting
 from ..plant.cables import CablePlant
@@ -133,6 +133,9 @@ def simulate_cables(
             if k < K:
                 try:
                     state, info = plant.step_info(state, applied.motor_torque, dt, tau_d)
+                except StepSizeTooSmall as exc:
+                    raise StepSizeTooSmall(exc.variable, exc.joint, exc.t, exc.h,
+                                           exc.min_step, step=k + 1) from None
                 except SimulationDiverged as exc:
                     raise SimulationDiverged(exc.variable, exc.joint, exc.t, exc.value,
                                              step=k + 1) from None

@@ -12,8 +12,15 @@ import math
 import numba as nb
 
 from ..control.distribution import distribute
-from ..plant.kernels.cables import _G_CARRY, _G_HMIN, _G_T, _G_VALUE, _K_ACC, _K_IDX, \
-    _K_REJ, _period, _tensions
+from ..plant.kernels.cables import (
+    _G_T,
+    _G_VALUE,
+    _K_ACC,
+    _K_IDX,
+    _K_REJ,
+    _period,
+    _tensions,
+)
 from ..plant.kernels.pointers import _addr, _call_applied, _call_law
 
 # Loop status (int): next sample, last sample kept, violation sample and joint, divergence
@@ -119,6 +126,3 @@ def _cable_run(k0, k1, K, x, T, REF, ENV, DTAB, lawfn, LP, LX, dt, uses_env, P, 
                 return -1
     LS[_L_NEXT] = k1
     return k1
-
-
-__all__ = ["_cable_run", "_G_CARRY", "_G_HMIN"]

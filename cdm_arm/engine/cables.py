@@ -14,8 +14,13 @@ import numpy as np
 from ..control.base import Controller
 from ..control.distribution import TensionDistribution
 from ..control.law import CompiledController, law_addresses
-from ..errors import DIVERGENCE_LIMIT, EnvelopeViolation, ScenarioError, SimulationDiverged, \
-    StepSizeTooSmall
+from ..errors import (
+    DIVERGENCE_LIMIT,
+    EnvelopeViolation,
+    ScenarioError,
+    SimulationDiverged,
+    StepSizeTooSmall,
+)
 from ..model.arm import Arm
 from ..model.routing import CableRouting
 from ..plant import native as _native

@@ -160,6 +160,54 @@ def test_bad_disturbance_and_plain_controller() -> None:
     assert "engine" not in r.meta["integrator"] and r.cables is not None
 
 
+def test_faults_on_the_identity_routing_are_the_per_joint_loops() -> None:
+    """Noise, a torque limit, dropped and delayed samples on today's transmission written as
+    a routing (one closed cable per joint): both cable loops give what the per-joint loop
+    gives with the same faults (RODAS4 error-controlled there too), to round-off, so the
+    faults mean on a routed arm what they mean per joint."""
+    from cdm_arm import FlexiblePlant
+    from cdm_arm.model.routing import CableRouting
+    from cdm_arm.simulation.closed_loop import Faults, simulate
+
+    sc = load_scenario(BENCH / "paper_2dof.toml")
+    faults = Faults(noise_std=2e-4, seed=3, torque_limit=[4.0, 1.5],
+                    dropped_samples=tuple(range(100, 110)), delayed_samples=(150, 151, 200))
+    i = sc.simulation_inputs("astmftsm")
+    plant = FlexiblePlant(i["arm"], "rodas4", None, jacobian_reuse=1)
+    per_joint = simulate(**{**i, "duration": 0.3, "plant": plant, "faults": faults},
+                         progress=False)
+    assert np.abs(per_joint.tau_m).max(axis=0) == pytest.approx([4.0, 1.5])  # binding
+    identity = CableRouting.from_transmission(i["arm"].transmission)
+    for f in (simulate_cables_fast, simulate_cables):
+        i = sc.simulation_inputs("astmftsm")
+        r = f(i["arm"], i["controller"], i["reference"], i["envelope"], 0.3, DT,
+              i["disturbance"], i["q0"], routing=identity, faults=faults)
+        assert np.max(np.abs(r.q - per_joint.q)) < 1e-12
+        assert np.allclose(r.tau_m, per_joint.tau_m, rtol=0, atol=1e-9)
+        assert r.meta["faults"] == per_joint.meta["faults"]
+
+
+def test_faults_on_a_routed_arm_compiled_is_python() -> None:
+    """All four faults on the n+1 arm through slack: the compiled loop is the Python loop;
+    a dropped sample holds the last tensions, the limit bounds the joint torque."""
+    from cdm_arm.simulation.closed_loop import Faults
+
+    arm = load_arm(URDF / "cable_arm_2dof.urdf",
+                   transmission=URDF / "cable_arm_2dof_n1.cables.toml")
+    ref = Quintic(np.zeros(2), np.zeros(2), 0.0, 0.1)
+    dist = lambda t: np.array([0.0, 40.0 * np.sin(2 * np.pi * 10 * t)])  # noqa: E731
+    faults = Faults(noise_std=1e-4, seed=7, torque_limit=25.0,
+                    dropped_samples=(30, 31, 32, 60), delayed_samples=(40, 41, 70))
+    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist, faults=faults)
+            for f in (simulate_cables_fast, simulate_cables)]
+    assert_same(*runs)
+    r = runs[0]
+    assert r.cables.slack.any() and np.abs(r.tau_m).max() <= 25.0 + 1e-9
+    for k in (30, 31, 32, 60):
+        assert np.array_equal(r.cables.commanded[k], r.cables.commanded[k - 1])
+    assert not np.array_equal(r.cables.commanded[33], r.cables.commanded[32])
+
+
 ROUTINGS = [("2n", URDF / "cable_arm_2dof_2n.cables.toml"),
             ("n1", URDF / "cable_arm_2dof_n1.cables.toml")]
 

@@ -38,19 +38,22 @@ _NLOOPF = 4
 
 @nb.njit(cache=True)
 def _cable_run(k0, k1, K, x, T, REF, ENV, DTAB, lawfn, LP, LX, dt, uses_env, P, D, nat,
-               TAB, gamma, ECP, limit, W, ST, SG, LS, LF, HOLD, SCR, TP, REC, TENS, CMD, SLACK,
-               SAT, MOTOR):
+               TAB, gamma, ECP, limit, W, ST, SG, LS, LF, HOLD, SCR, TP, FAULTS, REC, TENS,
+               CMD, SLACK, SAT, MOTOR):
     """Samples k0 .. k1-1 of simulate_cables' loop (each but the last followed by its period
     of the plant). The held command (tensions, motor and joint torques) lives in HOLD rows
     0-2, its saturation in LS[_L_SAT]; SCR rows: measured q, q̇, the command, the law's
-    diagnostics (2 rows); TP scratch of the distribution. Returns k1, or -1 where the run
-    stopped early (LS says why)."""
+    diagnostics (2 rows); TP scratch of the distribution. FAULTS: (noise (N, n) or (1, n),
+    delayed, dropped (N,), the joint-torque limit (n,), the previous measurement (2, n)).
+    Returns k1, or -1 where the run stopped early (LS says why)."""
     n = REF.shape[2]
     c, m = P[1].shape
     qm, dqm, tau, diag = SCR[0], SCR[1], SCR[2], SCR[3:5]
     s_buf = W[17]
     ht, hu, hj = HOLD[0, :c], HOLD[1, :m], HOLD[2, :n]
     law, applied = lawfn[0], lawfn[1]
+    noise, delayed, dropped, tlim, prev = FAULTS
+    noisy = noise.shape[0] == REF.shape[0]
     for k in range(k0, k1):
         t = T[k]
         qr, lo, hi = REF[k, 0], ENV[k, 0], ENV[k, 1]
@@ -82,8 +85,14 @@ def _cable_run(k0, k1, K, x, T, REF, ENV, DTAB, lawfn, LP, LX, dt, uses_env, P, 
                 LS[_L_LAST] = k
                 return -1
         for j in range(n):
-            qm[j] = x[j]
+            qm[j] = x[j] + noise[k, j] if noisy else x[j]
             dqm[j] = x[n + m + j]
+        for j in range(n):  # a delayed sample: the law sees the previous measurement
+            if delayed[k]:
+                qm[j], prev[0, j] = prev[0, j], qm[j]
+                dqm[j], prev[1, j] = prev[1, j], dqm[j]
+            else:
+                prev[0, j], prev[1, j] = qm[j], dqm[j]
         a_p, a_x = _addr(LP), _addr(LX)
         _call_law(law, t, dt, n, LP.shape[0], LX.shape[0], _addr(qm), _addr(dqm),
                   _addr(REF[k]), _addr(ENV[k]), a_p, a_x, _addr(tau), _addr(diag))
@@ -93,18 +102,20 @@ def _cable_run(k0, k1, K, x, T, REF, ENV, DTAB, lawfn, LP, LX, dt, uses_env, P, 
                 LF[_LF_DT], LF[_LF_DV] = t, tau[j]
                 LS[_L_LAST] = max(k - 1, 0)
                 return -1
-        sat = distribute(tau, D, ht, TP)
-        LS[_L_SAT] = 1 if sat else 0
-        for i in range(m):
-            acc = 0.0
-            for r in range(c):
-                acc += P[1][r, i] * ht[r]
-            hu[i] = acc
-        for j in range(n):
-            acc = 0.0
-            for r in range(c):
-                acc += P[0][r, j] * ht[r]
-            hj[j] = acc
+        if not dropped[k]:  # else the drives hold the last tensions
+            for j in range(n):
+                tau[j] = min(max(tau[j], -tlim[j]), tlim[j])
+            LS[_L_SAT] = 1 if distribute(tau, D, ht, TP) else 0
+            for i in range(m):
+                acc = 0.0
+                for r in range(c):
+                    acc += P[1][r, i] * ht[r]
+                hu[i] = acc
+            for j in range(n):
+                acc = 0.0
+                for r in range(c):
+                    acc += P[0][r, j] * ht[r]
+                hj[j] = acc
         _call_applied(applied, n, LP.shape[0], LX.shape[0], a_p, a_x, _addr(hj))
         for j in range(n):
             REC[_C_TAU, k, j] = hj[j]
@@ -113,7 +124,7 @@ def _cable_run(k0, k1, K, x, T, REF, ENV, DTAB, lawfn, LP, LX, dt, uses_env, P, 
             REC[_C_K1, k, j] = diag[1, j]
         CMD[k, :] = ht
         MOTOR[k, :] = hu
-        SAT[k] = sat
+        SAT[k] = LS[_L_SAT] != 0
         LS[_L_LAST] = k
         if k < K:
             kind = _period(x, hu, DTAB[k], dt, t, P, W, nat, TAB, gamma, ECP, ST, SG, limit)

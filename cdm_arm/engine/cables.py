@@ -29,9 +29,9 @@ from ..plant.kernels.cables import _G_CARRY, _work
 from ..signals.disturbance import Disturbance, NoDisturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
-from ..simulation.cable_loop import simulate_cables
+from ..simulation.cable_loop import check_cable_faults, fault_inputs, simulate_cables
 from ..simulation.cable_record import CableRecord
-from ..simulation.closed_loop import check_feasible, check_run_inputs
+from ..simulation.closed_loop import Faults, check_feasible, check_run_inputs
 from ..simulation.result import SimulationResult
 from .cable_loop import (
     _C_DQ,
@@ -81,6 +81,7 @@ def simulate_cables_fast(
     meta: dict[str, Any] | None = None,
     routing: CableRouting | None = None,
     record_every: int = 1,
+    faults: Faults | None = None,
 ) -> SimulationResult:
     """:func:`~cdm_arm.simulation.cable_loop.simulate_cables` compiled: same arguments, checks,
     :class:`SimulationResult` (equal to the integrators' round-off: the same algorithm) and
@@ -90,7 +91,7 @@ def simulate_cables_fast(
     Pinocchio shim, runs in ``simulate_cables`` instead, with a
     :class:`~cdm_arm.engine.ReferenceEngineNotice`."""
     args = (arm, controller, reference, envelope, duration, dt, disturbance, q0, plant, meta,
-            routing, record_every)
+            routing, record_every, faults)
     lib = _native.load()
     if not isinstance(controller, CompiledController) or lib is None:
         why = (_native.status() if lib is None
@@ -100,6 +101,7 @@ def simulate_cables_fast(
                       stacklevel=2)
         return simulate_cables(*args)
     check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
+    faults = check_cable_faults(arm, faults)
     routing = routing or (plant.routing if plant is not None else arm.routing)
     if routing is None:
         raise ScenarioError("the arm has no cable routing (a routing file as its "
@@ -112,8 +114,10 @@ def simulate_cables_fast(
     q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
     check_feasible(arm, reference, envelope, q0, duration, dt)
     run = _Run(plant, dist, controller, lib, q0, duration, dt)
-    run.sample(reference, envelope, disturbance)
+    run.sample(reference, envelope, disturbance, faults)
     wall = run.loop()
+    if faults.active:
+        meta = {**(meta or {}), "faults": faults.describe()}
     return run.result(routing, controller, envelope, meta, record_every, wall)
 
 
@@ -163,8 +167,18 @@ class _Run:
         self.T = np.arange(N) * dt
         self.uses_env = bool(ctrl.uses_envelope)
 
-    def sample(self, reference: Quintic, envelope: Envelope, disturbance: Any) -> None:
-        """Reference, envelope and disturbance at every sample time (as the loop calls them)."""
+    def sample(self, reference: Quintic, envelope: Envelope, disturbance: Any,
+               faults: Faults) -> None:
+        """Reference, envelope, disturbance and faults at every sample time (as the loop
+        calls or draws them)."""
+        n, N = self.n, self.N
+        noise, limit, dropped, delayed = fault_inputs(faults, n, N)
+        flags = [np.zeros(N, np.int8), np.zeros(N, np.int8)]
+        for flag, samples in zip(flags, (delayed, dropped), strict=True):
+            flag[[i for i in samples if 0 <= i < N]] = 1
+        self.FAULTS = (np.zeros((1, n)) if noise is None else np.ascontiguousarray(noise),
+                       *flags, np.full(n, np.inf) if limit is None else np.array(limit, float),
+                       np.stack([self.x[:n], self.x[n + self.m:2 * n + self.m]]))
         self.REF = np.ascontiguousarray(sample_reference(reference, self.T))
         self.ENV = np.ascontiguousarray(sample_envelope(envelope, self.T))
         rows = [np.asarray(disturbance(float(t)), dtype=float) for t in self.T]
@@ -190,7 +204,8 @@ class _Run:
                               self.lawfn, self.LP, self.LX, self.dt, self.uses_env, self.P,
                               self.D, self.nat, self.TAB, float(self.plant.tableau.gamma),
                               self.ECP, DIVERGENCE_LIMIT, self.W, self.ST, self.SG, self.LS,
-                              self.LF, self.HOLD, self.SCR, self.TP, self.REC, self.TENS,
+                              self.LF, self.HOLD, self.SCR, self.TP, self.FAULTS, self.REC,
+                              self.TENS,
                               self.CMD, self.SLACK, self.SAT, self.MOTOR))
 
     def divergence(self) -> SimulationDiverged | None:

@@ -490,17 +490,20 @@ def _routed(arm: Arm) -> bool:
 def _cable_runner(scenario: Scenario, inputs: dict[str, Any], engine: str) -> Any:
     """The run of a routed arm: :func:`~cdm_arm.engine.cables.simulate_cables_fast` (engine
     ``"fast"``) or :func:`~cdm_arm.simulation.cable_loop.simulate_cables` (``"reference"``)
-    with the inputs they take (no faults: refused)."""
+    with the inputs they take (faults: noise, torque limit, dropped and delayed samples;
+    a payload change or stiffness drop is refused before the run)."""
     from ..engine.cables import simulate_cables_fast
-    from ..simulation.cable_loop import simulate_cables
+    from ..simulation.cable_loop import check_cable_faults, simulate_cables
 
-    if inputs["faults"].active:
-        raise ScenarioError("faults are not modelled on a routed cable arm (docs/cables.md)",
-                            source=scenario.source, key="faults")
+    try:
+        check_cable_faults(inputs["arm"], inputs["faults"])
+    except ScenarioError as exc:
+        raise ScenarioError(exc.reason, source=scenario.source, key=exc.key,
+                            value=exc.value) from None
     loop = simulate_cables_fast if engine == "fast" else simulate_cables
 
     def run(**kw: Any) -> SimulationResult:
-        for key in ("plant", "faults", "progress"):
+        for key in ("plant", "progress"):
             kw.pop(key, None)
         return loop(**kw)
 

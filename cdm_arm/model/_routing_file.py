@@ -174,9 +174,11 @@ def routing_doc_lines() -> list[str]:
         "cannot make every joint torque with positive tensions on its open cables (rank R < "
         "n, or no null vector of Rᵀ positive on them) is refused with the reason; so is a "
         "group of cables the tension distribution cannot handle (more than n+1 on n joints). "
-        "Runs go through `simulate_cables` (`benchmarks/cables.py`); the per-joint loops "
-        "refuse a routed arm, except one closed cable per joint with R = B = I, which is "
-        "today's transmission and runs today's plant. Examples: "
+        "Runs go through the compiled cable loop `simulate_cables_fast` (the default "
+        "engine; `simulate_cables`, the Python loop, with `--engine reference`); `[faults]` "
+        "apply except a payload change or stiffness drop. The per-joint loops refuse a "
+        "routed arm, except one closed cable per joint with R = B = I, which is today's "
+        "transmission and runs today's plant. Examples: "
         "`urdf/cable_arm_2dof_2n.cables.toml`, `urdf/cable_arm_2dof_n1.cables.toml`, "
         "`urdf/cable_arm_3dof_n1.transmission.toml`.",
         "", "| cable field | unit | required | meaning |", "|---|---|---|---|",

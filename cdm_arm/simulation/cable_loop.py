@@ -13,7 +13,13 @@ The start (SPEC section 1's, through the cables): the arm at rest at q0, the cab
 the distribution of g(q0) (gravity balanced, the pretension in the null space), the motors
 holding them; the law is reset with g(q0) as its held command.
 
-The per-joint loop's faults (noise, torque limits, dropped samples) are not offered here.
+Faults (:class:`~.closed_loop.Faults`), as the per-joint loop injects them: encoder noise on
+the measured q (drawn as :func:`~.closed_loop.simulate` draws it), delayed samples (the law
+sees the previous measurement), dropped samples (the drives hold the previous tensions; the
+law runs and is told the held joint torque) and ``torque_limit``, which bounds the law's
+joint-torque command τ before the distribution (the cables' own limits are the tension
+bounds). A payload change or stiffness drop mid-run is refused on a routed arm
+(:func:`check_cable_faults`).
 """
 
 from __future__ import annotations
@@ -34,10 +40,37 @@ from ..signals.disturbance import Disturbance, NoDisturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
 from .cable_record import CableRecord
-from .closed_loop import check_feasible, check_run_inputs
+from .closed_loop import Faults, check_faults, check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables"]
+__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs"]
+
+
+def check_cable_faults(arm: Arm, faults: Faults | None) -> Faults:
+    """``faults`` (default none) checked for the arm; a payload change or stiffness drop is
+    refused (:class:`ScenarioError`): a routed plant does not switch mid-run."""
+    if faults is None:
+        return Faults()
+    check_faults(arm, faults)
+    for name in ("payload_change", "stiffness_drop"):
+        if getattr(faults, name) is not None:
+            raise ScenarioError(f"{name.replace('_', ' ')} is not modelled on a routed cable "
+                                "arm (docs/cables.md); noise, torque_limit, dropped and "
+                                "delayed samples are", key=f"faults.{name}",
+                                value=getattr(faults, name))
+    return faults
+
+
+def fault_inputs(faults: Faults, n: int, N: int) -> tuple[np.ndarray | None, np.ndarray | None,
+                                                         set[int], set[int]]:
+    """(noise (N, n) or None, joint-torque limit (n,) or None, dropped, delayed samples):
+    drawn and shaped as :func:`~.closed_loop.simulate` does."""
+    std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
+    noise = (np.random.default_rng(faults.seed).normal(size=(N, n)) * std
+             if np.any(std > 0) else None)
+    limit = (None if faults.torque_limit is None
+             else np.broadcast_to(np.asarray(faults.torque_limit, dtype=float), (n,)))
+    return noise, limit, set(faults.dropped_samples), set(faults.delayed_samples)
 
 
 def simulate_cables(
@@ -53,11 +86,12 @@ def simulate_cables(
     meta: dict[str, Any] | None = None,
     routing: CableRouting | None = None,
     record_every: int = 1,
+    faults: Faults | None = None,
 ) -> SimulationResult:
     """Run the closed loop through the routing for ``duration`` [s] at period ``dt`` [s].
 
-    Args: as :func:`~.closed_loop.simulate` (no faults, no progress bar; ``record_every``
-        decimates at the end), and
+    Args: as :func:`~.closed_loop.simulate` (no progress bar; ``record_every`` decimates at
+        the end; ``faults`` as the module docstring says), and
         plant: The plant (default ``CablePlant(arm, routing)``).
         routing: The cable routing (default ``arm.routing``, the arm's routing file).
 
@@ -71,6 +105,7 @@ def simulate_cables(
         holds the joint torque Rᵀ t the commanded tensions make).
     """
     check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
+    faults = check_cable_faults(arm, faults)
     routing = routing or (plant.routing if plant is not None else arm.routing)
     if routing is None:
         raise ScenarioError("the arm has no cable routing (a routing file as its "
@@ -84,6 +119,7 @@ def simulate_cables(
     check_feasible(arm, reference, envelope, q0, duration, dt)
     K = int(round(duration / dt))
     N = K + 1
+    noise, limit, dropped, delayed = fault_inputs(faults, n, N)
     c, m = routing.n_cables, routing.n_motors
     buf = {name: np.zeros((N, n)) for name in TRAJECTORY_ARRAYS if name != "t"}
     tens, cmd = np.zeros((N, c)), np.zeros((N, c))
@@ -93,6 +129,7 @@ def simulate_cables(
     state = plant.equilibrium_state(q0, hold.tensions)
     controller.reset(q0, hold.joint_torque)
     applied = hold
+    measured_prev = (state.q.copy(), state.dq.copy())
     violation, diverged, last, k = None, None, N - 1, 0
     substeps = [0, 0, 0]
     wall0 = time.perf_counter()
@@ -116,13 +153,19 @@ def simulate_cables(
                         applied.saturated
                     last = k
                     break
-            tau = controller.compute(Observation(t, state.q, state.dq, ref, env))
+            measured = (state.q if noise is None else state.q + noise[k], state.dq)
+            if k in delayed:
+                measured, measured_prev = measured_prev, measured
+            else:
+                measured_prev = measured
+            tau = controller.compute(Observation(t, measured[0], measured[1], ref, env))
             if not np.all(np.isfinite(tau)):
                 j = int(np.flatnonzero(~np.isfinite(tau))[0])
                 raise SimulationDiverged("tau_m", arm.joint_names[j], float(t), float(tau[j]),
                                          step=k)
-            applied = dist(tau)
-            controller.applied(applied.joint_torque)
+            if k not in dropped:
+                applied = dist(tau if limit is None else np.clip(tau, -limit, limit))
+            controller.applied(applied.joint_torque)  # what the cables made (or held)
             tau_d = disturbance(t)
             buf["tau_m"][k], buf["tau_d"][k] = applied.joint_torque, tau_d
             cmd[k], motor[k], sat[k] = applied.tensions, applied.motor_torque, applied.saturated
@@ -150,6 +193,8 @@ def simulate_cables(
             "integrator": {**plant.describe(), "substeps_total": substeps[0],
                            "substeps_max_per_period": substeps[1], "rejected": substeps[2]},
             **(meta or {})}
+    if faults.active:
+        info["faults"] = faults.describe()
     record = CableRecord(routing.cable_names, tens, cmd, slack, sat, motor,
                          np.array(routing.tension_min), np.array(routing.tension_max),
                          np.array(routing.open), np.array(routing.routing))

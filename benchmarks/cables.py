@@ -5,8 +5,10 @@ each at the scenario's disturbance, at 20 N·m cos 5t on every joint (within the
 bounds of the 2n arm, beyond those of the n+1 arms) and at 40 N·m cos 5t (beyond all); and
 the UR5 of ``benchmarks/ur5_envelope.toml`` per joint and with a wrist cable differential
 (``benchmarks/ur5_differential.toml``: two coupled closed cables).
-Prints the markdown table of docs/cables.md.
-Run: `.venv/bin/python benchmarks/cables.py [--duration S]` (default the scenarios' 20 s).
+Prints the markdown table of docs/cables.md. Routed arms run in the compiled cable loop
+(``--engine reference``: the Python loop ``simulate_cables``).
+Run: `.venv/bin/python benchmarks/cables.py [--duration S] [--engine fast|reference]`
+(default the scenarios' 20 s, the compiled loop).
 """
 
 from __future__ import annotations
@@ -54,6 +56,8 @@ def row(label: str, dist: str, ctrl: str, metrics: dict, cables: dict | None,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=None, help="simulated time [s]")
+    ap.add_argument("--engine", choices=("fast", "reference"), default="fast",
+                    help="the routed arms' loop (default: compiled)")
     args = ap.parse_args()
     print("| arm | disturbance | controller | envelope kept | max abs e [rad] | min tension "
           "[N] | peak / bound | any slack (longest cable) | saturated [s] | wall [s] |")
@@ -74,7 +78,8 @@ def main() -> None:
                     print(row(label, dist_label, ctrl, res.metrics(), None,
                               time.perf_counter() - t0), flush=True)
                     continue
-                m = run_cable_scenario(sc, ctrl, routing, duration, dist).metrics()
+                m = run_cable_scenario(sc, ctrl, routing, duration, dist,
+                                       engine=args.engine).metrics()
                 print(row(label, dist_label, ctrl, m, m["cables"], time.perf_counter() - t0),
                       flush=True)
 

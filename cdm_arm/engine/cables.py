@@ -115,9 +115,15 @@ def simulate_cables_fast(
     check_feasible(arm, reference, envelope, q0, duration, dt)
     run = _Run(plant, dist, controller, lib, q0, duration, dt)
     run.sample(reference, envelope, disturbance, faults)
-    wall = run.loop()
     if faults.active:
         meta = {**(meta or {}), "faults": faults.describe()}
+    try:
+        wall = run.loop()
+    except KeyboardInterrupt as exc:  # between chunks: the samples done go with it
+        exc.partial_result = run.result(  # type: ignore[attr-defined]
+            routing, controller, envelope, {**(meta or {}), "interrupted": True},
+            record_every, time.perf_counter() - run.wall0)
+        raise
     return run.result(routing, controller, envelope, meta, record_every, wall)
 
 
@@ -150,7 +156,7 @@ class _Run:
         self.ST, self.SG = np.zeros(4, np.int64), np.zeros(4)
         self.SG[_G_CARRY] = 0.0
         self.LS, self.LF = np.zeros(_NLOOP, np.int64), np.zeros(_NLOOPF)
-        self.LS[[_L_VK, _L_VJ]] = -1
+        self.LS[[_L_VK, _L_VJ, _L_LAST]] = -1  # no sample kept yet
         self.lawfn = np.array(law_addresses(ctrl), dtype=np.int64)
         self.LP = np.ascontiguousarray(ctrl.P, dtype=float)
         hold = dist(plant.arm.gravity(q0))
@@ -166,6 +172,7 @@ class _Run:
         self.SLACK, self.SAT = np.zeros((N, c), bool), np.zeros(N, bool)
         self.T = np.arange(N) * dt
         self.uses_env = bool(ctrl.uses_envelope)
+        self.wall0 = time.perf_counter()
 
     def sample(self, reference: Quintic, envelope: Envelope, disturbance: Any,
                faults: Faults) -> None:
@@ -193,11 +200,11 @@ class _Run:
         """Run to the end or the stop in chunks of :data:`CHUNK` samples; the wall time [s]
         (the kernel compiled, or loaded from numba's cache, by an empty call before)."""
         self._call(0, 0)
-        wall0 = time.perf_counter()
+        self.wall0 = time.perf_counter()
         k = 0
         while 0 <= k < self.N:
             k = self._call(k, min(self.N, k + CHUNK))
-        return time.perf_counter() - wall0
+        return time.perf_counter() - self.wall0
 
     def _call(self, k0: int, k1: int) -> int:
         return int(_cable_run(k0, k1, self.K, self.x, self.T, self.REF, self.ENV, self.DTAB,

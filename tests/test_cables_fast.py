@@ -31,9 +31,9 @@ DT = 1e-3
 #: (label, scenario, routing file or None for the scenario's own, controller, duration [s])
 ARMS = [
     ("2n", "paper_2dof", "cable_arm_2dof_2n.cables.toml", "astmftsm", 0.15),
-    ("n+1", "paper_2dof", "cable_arm_2dof_n1.cables.toml", "nftsm", 0.15),
+    ("n+1", "paper_2dof", "cable_arm_2dof_n1.cables.toml", "tdc", 0.15),
     ("3-dof n+1", "cables_3dof_n1", None, "tdc", 0.1),
-    ("ur5 differential", "ur5_differential", None, "astmftsm_robust", 0.03),
+    ("ur5 differential", "ur5_differential", None, "tdc", 0.03),
 ]
 
 

@@ -26,12 +26,12 @@ from ..model.routing import CableRouting
 from ..plant import native as _native
 from ..plant.cables import CablePlant
 from ..plant.kernels.cables import _G_CARRY, _work
-from ..signals.disturbance import Disturbance, NoDisturbance
+from ..signals.disturbance import Disturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
-from ..simulation.cable_loop import check_cable_faults, fault_inputs, simulate_cables
+from ..simulation.cable_loop import CableRunInputs, fault_inputs, simulate_cables
 from ..simulation.cable_record import CableRecord
-from ..simulation.closed_loop import Faults, check_feasible, check_run_inputs
+from ..simulation.closed_loop import Faults
 from ..simulation.result import SimulationResult
 from .cable_loop import (
     _C_DQ,
@@ -100,19 +100,11 @@ def simulate_cables_fast(
                                             "arm in the Python cable loop (simulate_cables)"),
                       stacklevel=2)
         return simulate_cables(*args)
-    check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
-    faults = check_cable_faults(arm, faults)
-    routing = routing or (plant.routing if plant is not None else arm.routing)
-    if routing is None:
-        raise ScenarioError("the arm has no cable routing (a routing file as its "
-                            "transmission) and none was given", key="routing")
-    n = arm.n_joints
-    envelope = envelope or Envelope.unconstrained(n)
-    disturbance = disturbance or NoDisturbance(n)
-    plant = plant or CablePlant(arm, routing)
-    dist = TensionDistribution(routing)
-    q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
-    check_feasible(arm, reference, envelope, q0, duration, dt)
+    inputs = CableRunInputs.checked(arm, controller, reference, envelope, duration, dt,
+                                    disturbance, q0, plant, routing, record_every, faults)
+    faults, routing, envelope = inputs.faults, inputs.routing, inputs.envelope
+    plant, dist, q0 = inputs.plant, inputs.distribution, inputs.q0
+    disturbance = inputs.disturbance
     run = _Run(plant, dist, controller, lib, q0, duration, dt)
     run.sample(reference, envelope, disturbance, faults)
     if faults.active:

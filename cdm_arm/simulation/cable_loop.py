@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,7 +44,7 @@ from .cable_record import CableRecord
 from .closed_loop import Faults, check_faults, check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs"]
+__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs", "CableRunInputs"]
 
 
 def check_cable_faults(arm: Arm, faults: Faults | None) -> Faults:
@@ -59,6 +60,39 @@ def check_cable_faults(arm: Arm, faults: Faults | None) -> Faults:
                                 "delayed samples are", key=f"faults.{name}",
                                 value=getattr(faults, name))
     return faults
+
+
+@dataclass(frozen=True)
+class CableRunInputs:
+    """A routed run's inputs checked and completed with their defaults (both cable loops
+    start from :meth:`checked`)."""
+
+    envelope: Envelope
+    disturbance: Any
+    plant: CablePlant
+    distribution: TensionDistribution
+    q0: np.ndarray
+    faults: Faults
+    routing: CableRouting
+
+    @classmethod
+    def checked(cls, arm: Arm, controller: Controller, reference: Quintic,
+                envelope: Envelope | None, duration: float, dt: float, disturbance: Any,
+                q0: np.ndarray | None, plant: CablePlant | None, routing: CableRouting | None,
+                record_every: int, faults: Faults | None) -> CableRunInputs:
+        """Raises :class:`ScenarioError` on bad inputs, before anything runs."""
+        check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
+        faults = check_cable_faults(arm, faults)
+        routing = routing or (plant.routing if plant is not None else arm.routing)
+        if routing is None:
+            raise ScenarioError("the arm has no cable routing (a routing file as its "
+                                "transmission) and none was given", key="routing")
+        n = arm.n_joints
+        envelope = envelope or Envelope.unconstrained(n)
+        q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
+        check_feasible(arm, reference, envelope, q0, duration, dt)
+        return cls(envelope, disturbance or NoDisturbance(n), plant or CablePlant(arm, routing),
+                   TensionDistribution(routing), q0, faults, routing)
 
 
 def fault_inputs(faults: Faults, n: int, N: int) -> tuple[np.ndarray | None, np.ndarray | None,
@@ -104,19 +138,12 @@ def simulate_cables(
         The :class:`SimulationResult`, its ``cables`` the :class:`CableRecord` (``tau_m``
         holds the joint torque Rᵀ t the commanded tensions make).
     """
-    check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
-    faults = check_cable_faults(arm, faults)
-    routing = routing or (plant.routing if plant is not None else arm.routing)
-    if routing is None:
-        raise ScenarioError("the arm has no cable routing (a routing file as its "
-                            "transmission) and none was given", key="routing")
+    run = CableRunInputs.checked(arm, controller, reference, envelope, duration, dt,
+                                 disturbance, q0, plant, routing, record_every, faults)
+    envelope, disturbance, plant, dist, q0, faults, routing = (
+        run.envelope, run.disturbance, run.plant, run.distribution, run.q0, run.faults,
+        run.routing)
     n = arm.n_joints
-    envelope = envelope or Envelope.unconstrained(n)
-    disturbance = disturbance or NoDisturbance(n)
-    plant = plant or CablePlant(arm, routing)
-    dist = TensionDistribution(routing)
-    q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
-    check_feasible(arm, reference, envelope, q0, duration, dt)
     K = int(round(duration / dt))
     N = K + 1
     noise, limit, dropped, delayed = fault_inputs(faults, n, N)

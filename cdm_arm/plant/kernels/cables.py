@@ -48,24 +48,28 @@ def _work(n, m, c, s):
     # 24 the cables crossing
 
 
+@nb.njit(cache=True, inline="always")
+def _stretch(v, P, j, q_at, th_at):
+    """(B v_θ − R v_q)_j of cable j, v_q at v[q_at:], v_θ at v[th_at:] (a state or its
+    derivative: δ, δ̇ or δ̈)."""
+    R, Bm = P[0], P[1]
+    bth = 0.0
+    for i in range(Bm.shape[1]):
+        bth += Bm[j, i] * v[th_at + i]
+    rq = 0.0
+    for i in range(R.shape[1]):
+        rq += R[j, i] * v[q_at + i]
+    return bth - rq
+
+
 @nb.njit(cache=True)
 def _tension_argument(x, P, out):
     """s = k ∘ (B θ − R q) + d ∘ (B θ̇ − R q̇) + t_0 [N] per cable."""
-    R, Bm, k, d, t0 = P[0], P[1], P[2], P[3], P[4]
-    c, n = R.shape
-    m = Bm.shape[1]
-    for j in range(c):
-        bth = 0.0
-        bw = 0.0
-        for i in range(m):
-            bth += Bm[j, i] * x[n + i]
-            bw += Bm[j, i] * x[2 * n + m + i]
-        rq = 0.0
-        rv = 0.0
-        for i in range(n):
-            rq += R[j, i] * x[i]
-            rv += R[j, i] * x[n + m + i]
-        out[j] = k[j] * (bth - rq) + d[j] * (bw - rv) + t0[j]
+    k, d, t0 = P[2], P[3], P[4]
+    n, m = P[0].shape[1], P[1].shape[1]
+    for j in range(k.shape[0]):
+        out[j] = (k[j] * _stretch(x, P, j, 0, n) + d[j] * _stretch(x, P, j, n + m, 2 * n + m)
+                  + t0[j])
 
 
 @nb.njit(cache=True)
@@ -264,21 +268,10 @@ def _error_norm(x, xn, err, ECP):
 def _mode(s, f0, P, taut):
     """The open cables taut for a sub-step starting at s: s > KINK_TOL, or on the kink
     heading up (ṡ > 0 from the taut law's derivative) (CablePlant._mode)."""
-    R, Bm, k, d = P[0], P[1], P[2], P[3]
-    c, n = R.shape
-    m = Bm.shape[1]
-    for j in range(c):
-        bw = 0.0
-        bdd = 0.0
-        for i in range(m):
-            bw += Bm[j, i] * f0[n + i]
-            bdd += Bm[j, i] * f0[2 * n + m + i]
-        rv = 0.0
-        rdd = 0.0
-        for i in range(n):
-            rv += R[j, i] * f0[i]
-            rdd += R[j, i] * f0[n + m + i]
-        ds = k[j] * (bw - rv) + d[j] * (bdd - rdd)
+    k, d = P[2], P[3]
+    n, m = P[0].shape[1], P[1].shape[1]
+    for j in range(k.shape[0]):
+        ds = k[j] * _stretch(f0, P, j, 0, n) + d[j] * _stretch(f0, P, j, n + m, 2 * n + m)
         up = ds > 0.0 if abs(s[j]) <= KINK_TOL else s[j] > 0.0
         taut[j] = 1.0 if up else 0.0
 

@@ -464,23 +464,17 @@ def test_run_scenario_runs_a_routed_arm_and_its_files_keep_the_cables(tmp_path: 
         assert not any(k.startswith("cable_") for k in z.files)
 
 
-def test_faults_on_a_routed_arm_run_and_a_mid_run_arm_change_is_refused(
-        tmp_path: Path) -> None:
+def test_faults_on_a_routed_arm_run_in_both_engines(tmp_path: Path) -> None:
     from cdm_arm import run_scenario
 
     faults = ("\n[faults]\nnoise_std = 1e-4\nseed = 1\ntorque_limit = 30.0\n"
-              "dropped_samples = [50, 51, 52]\ndelayed_samples = [80, 90]\n")
+              "dropped_samples = [50, 51, 52]\ndelayed_samples = [80, 90]\n"
+              "payload_change = [0.1, 2.0]\nstiffness_drop = [0.15, 0.5]\n")
     runs = [run_scenario(short_scenario(tmp_path, faults), "tdc", progress=False, engine=e)
             for e in ("fast", "reference")]
     assert runs[0].meta["faults"]["dropped_samples"] == [50, 51, 52]
+    assert list(runs[0].meta["faults"]["payload_change"]) == [0.1, 2.0]
     assert np.abs(runs[0].q - runs[1].q).max() < 1e-11
-    for name, value in (("payload_change", "[0.1, 0.5]"), ("stiffness_drop", "[0.1, 0.5]")):
-        path = short_scenario(tmp_path, f"\n[faults]\n{name} = {value}\n")
-        for engine in ("fast", "reference"):
-            with pytest.raises(ScenarioError, match=f"{name.replace('_', ' ')} is not "
-                               "modelled on a routed") as info:
-                run_scenario(path, "tdc", progress=False, engine=engine)
-            assert info.value.key == f"faults.{name}" and info.value.source == path
 
 
 # ---------------------------------------------------------------------- property: distribution

@@ -161,17 +161,19 @@ def test_bad_disturbance_and_plain_controller() -> None:
 
 
 def test_faults_on_the_identity_routing_are_the_per_joint_loops() -> None:
-    """Noise, a torque limit, dropped and delayed samples on today's transmission written as
-    a routing (one closed cable per joint): both cable loops give what the per-joint loop
-    gives with the same faults (RODAS4 error-controlled there too), to round-off, so the
-    faults mean on a routed arm what they mean per joint."""
+    """Noise, a torque limit, dropped and delayed samples, a payload change and a stiffness
+    drop on today's transmission written as a routing (one closed cable per joint): both
+    cable loops give what the per-joint loop gives with the same faults (RODAS4
+    error-controlled there too), to round-off, so the faults mean on a routed arm what they
+    mean per joint."""
     from cdm_arm import FlexiblePlant
     from cdm_arm.model.routing import CableRouting
     from cdm_arm.simulation.closed_loop import Faults, simulate
 
     sc = load_scenario(BENCH / "paper_2dof.toml")
     faults = Faults(noise_std=2e-4, seed=3, torque_limit=[4.0, 1.5],
-                    dropped_samples=tuple(range(100, 110)), delayed_samples=(150, 151, 200))
+                    dropped_samples=tuple(range(100, 110)), delayed_samples=(150, 151, 200),
+                    payload_change=(0.2, 1.0), stiffness_drop=(0.12, 0.5))
     i = sc.simulation_inputs("astmftsm")
     plant = FlexiblePlant(i["arm"], "rodas4", None, jacobian_reuse=1)
     per_joint = simulate(**{**i, "duration": 0.3, "plant": plant, "faults": faults},
@@ -188,8 +190,9 @@ def test_faults_on_the_identity_routing_are_the_per_joint_loops() -> None:
 
 
 def test_faults_on_a_routed_arm_compiled_is_python() -> None:
-    """All four faults on the n+1 arm through slack: the compiled loop is the Python loop;
-    a dropped sample holds the last tensions, the limit bounds the joint torque."""
+    """Every fault on the n+1 arm through slack (a stiffness drop at 0.05 s, a payload at a
+    time between two samples): the compiled loop is the Python loop; a dropped sample holds
+    the last tensions, the limit bounds the joint torque."""
     from cdm_arm.simulation.closed_loop import Faults
 
     arm = load_arm(URDF / "cable_arm_2dof.urdf",
@@ -197,7 +200,8 @@ def test_faults_on_a_routed_arm_compiled_is_python() -> None:
     ref = Quintic(np.zeros(2), np.zeros(2), 0.0, 0.1)
     dist = lambda t: np.array([0.0, 40.0 * np.sin(2 * np.pi * 10 * t)])  # noqa: E731
     faults = Faults(noise_std=1e-4, seed=7, torque_limit=25.0,
-                    dropped_samples=(30, 31, 32, 60), delayed_samples=(40, 41, 70))
+                    dropped_samples=(30, 31, 32, 60), delayed_samples=(40, 41, 70),
+                    stiffness_drop=(0.05, 0.3), payload_change=(0.0701, 0.5))
     runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist, faults=faults)
             for f in (simulate_cables_fast, simulate_cables)]
     assert_same(*runs)

@@ -29,7 +29,7 @@ from ..plant.kernels.cables import _G_CARRY, _work
 from ..signals.disturbance import Disturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
-from ..simulation.cable_loop import CableRunInputs, fault_inputs, simulate_cables
+from ..simulation.cable_loop import CableRunInputs, arm_schedule, fault_inputs, simulate_cables
 from ..simulation.cable_record import CableRecord
 from ..simulation.closed_loop import Faults
 from ..simulation.result import SimulationResult
@@ -130,15 +130,9 @@ class _Run:
         K = self.K = int(round(duration / dt))
         N = self.N = K + 1
         tab = plant.tableau
-        self.P = (np.array(r.routing, float), np.array(r.motor_map, float), *(
-            np.array(a, float) for a in (r.stiffness, r.damping, r.tension_offset, r.open,
-                                         r.motor_inertia, r.motor_damping,
-                                         r.viscous_friction, r.coulomb_friction,
-                                         r.coulomb_velocity)))
+        self.lib, self._models = lib, []  # the native models live with the run
+        self.P, self.nat = self._plant(plant.arm, r)
         self.D = dist.packed()
-        self._nmodel = lib.model(plant._model)  # kept alive with the run
-        self.nat = np.array([lib.aba_address, lib.derivatives_address, self._nmodel.handle,
-                             self._nmodel.new_data()], dtype=np.int64)
         self.TAB = (np.array(tab.a), np.array(tab.c), np.array(tab.m), np.array(tab.m_hat),
                     np.array([tab.new_evaluation(i) for i in range(tab.stages)], np.int64))
         ctl = plant.control
@@ -166,12 +160,28 @@ class _Run:
         self.uses_env = bool(ctrl.uses_envelope)
         self.wall0 = time.perf_counter()
 
+    def _plant(self, arm: Arm, r: CableRouting) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """The kernels' plant parameters P and native-call row of an arm on a routing."""
+        P = (np.array(r.routing, float), np.array(r.motor_map, float), *(
+            np.array(a, float) for a in (r.stiffness, r.damping, r.tension_offset, r.open,
+                                         r.motor_inertia, r.motor_damping,
+                                         r.viscous_friction, r.coulomb_friction,
+                                         r.coulomb_velocity)))
+        model = self.lib.model(arm.model)
+        self._models.append(model)
+        return P, np.array([self.lib.aba_address, self.lib.derivatives_address, model.handle,
+                            model.new_data()], dtype=np.int64)
+
     def sample(self, reference: Quintic, envelope: Envelope, disturbance: Any,
                faults: Faults) -> None:
         """Reference, envelope, disturbance and faults at every sample time (as the loop
         calls or draws them)."""
-        n, N = self.n, self.N
+        n, N, dt = self.n, self.N, self.dt
         noise, limit, dropped, delayed = fault_inputs(faults, n, N)
+        # the arm changes: (first sample on the new plant, its P and native-call row)
+        self.switches = [
+            (int(np.searchsorted(self.T, t_ev - 1e-12 * dt)), *self._plant(a, r))
+            for t_ev, a, r in arm_schedule(self.plant.arm, self.plant.routing, faults)]
         flags = [np.zeros(N, np.int8), np.zeros(N, np.int8)]
         for flag, samples in zip(flags, (delayed, dropped), strict=True):
             flag[[i for i in samples if 0 <= i < N]] = 1
@@ -194,8 +204,13 @@ class _Run:
         self._call(0, 0)
         self.wall0 = time.perf_counter()
         k = 0
+        switches = list(self.switches)
         while 0 <= k < self.N:
-            k = self._call(k, min(self.N, k + CHUNK))
+            while switches and switches[0][0] <= k:  # a fresh plant from sample k on
+                _k, self.P, self.nat = switches.pop(0)
+                self.SG[_G_CARRY] = 0.0
+            end = min(self.N, k + CHUNK, *(sw[0] for sw in switches[:1]))
+            k = self._call(k, end)
         return time.perf_counter() - self.wall0
 
     def _call(self, k0: int, k1: int) -> int:

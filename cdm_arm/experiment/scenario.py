@@ -455,7 +455,7 @@ def run_scenario(scenario: Scenario | str | Path, controller: str,
     scenario.warn_unstable_gains([controller])
     report = scenario.gain_report(controller)
     if _routed(inputs["arm"]):
-        run = _cable_runner(scenario, inputs, engine)
+        run = _cable_runner(engine)
     elif engine == "fast":
         from ..engine import simulate_fast as run
     else:
@@ -487,19 +487,13 @@ def _routed(arm: Arm) -> bool:
     return arm.routing is not None and not arm.routing.is_identity_closed
 
 
-def _cable_runner(scenario: Scenario, inputs: dict[str, Any], engine: str) -> Any:
+def _cable_runner(engine: str) -> Any:
     """The run of a routed arm: :func:`~cdm_arm.engine.cables.simulate_cables_fast` (engine
     ``"fast"``) or :func:`~cdm_arm.simulation.cable_loop.simulate_cables` (``"reference"``)
-    with the inputs they take (faults: noise, torque limit, dropped and delayed samples;
-    a payload change or stiffness drop is refused before the run)."""
+    with the inputs they take (faults included: docs/cables.md)."""
     from ..engine.cables import simulate_cables_fast
-    from ..simulation.cable_loop import check_cable_faults, simulate_cables
+    from ..simulation.cable_loop import simulate_cables
 
-    try:
-        check_cable_faults(inputs["arm"], inputs["faults"])
-    except ScenarioError as exc:
-        raise ScenarioError(exc.reason, source=scenario.source, key=exc.key,
-                            value=exc.value) from None
     loop = simulate_cables_fast if engine == "fast" else simulate_cables
 
     def run(**kw: Any) -> SimulationResult:

@@ -16,17 +16,18 @@ holding them; the law is reset with g(q0) as its held command.
 Faults (:class:`~.closed_loop.Faults`), as the per-joint loop injects them: encoder noise on
 the measured q (drawn as :func:`~.closed_loop.simulate` draws it), delayed samples (the law
 sees the previous measurement), dropped samples (the drives hold the previous tensions; the
-law runs and is told the held joint torque) and ``torque_limit``, which bounds the law's
+law runs and is told the held joint torque), ``torque_limit``, which bounds the law's
 joint-torque command τ before the distribution (the cables' own limits are the tension
-bounds). A payload change or stiffness drop mid-run is refused on a routed arm
-(:func:`check_cable_faults`).
+bounds), and the arm changes (:func:`arm_schedule`): a payload at the end effector, every
+cable's stiffness k scaled, from the sample at their time on (the plant switches there and
+its next period starts with a whole-period first sub-step, as a fresh plant does).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,22 +45,36 @@ from .cable_record import CableRecord
 from .closed_loop import Faults, check_faults, check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs", "CableRunInputs"]
+__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs", "CableRunInputs",
+           "arm_schedule"]
 
 
 def check_cable_faults(arm: Arm, faults: Faults | None) -> Faults:
-    """``faults`` (default none) checked for the arm; a payload change or stiffness drop is
-    refused (:class:`ScenarioError`): a routed plant does not switch mid-run."""
+    """``faults`` (default none) checked for the arm (:func:`~.closed_loop.check_faults`)."""
     if faults is None:
         return Faults()
     check_faults(arm, faults)
-    for name in ("payload_change", "stiffness_drop"):
-        if getattr(faults, name) is not None:
-            raise ScenarioError(f"{name.replace('_', ' ')} is not modelled on a routed cable "
-                                "arm (docs/cables.md); noise, torque_limit, dropped and "
-                                "delayed samples are", key=f"faults.{name}",
-                                value=getattr(faults, name))
     return faults
+
+
+def arm_schedule(arm: Arm, routing: CableRouting, faults: Faults
+                 ) -> list[tuple[float, Arm, CableRouting]]:
+    """The (arm, routing) pairs a routed plant switches to, in time order: ``[(t [s], arm,
+    routing), ...]``; a payload change and a stiffness drop (every cable's k times the
+    factor) compose when both happen (:meth:`Faults.arm_schedule`'s rule)."""
+    events = []
+    if faults.payload_change is not None:
+        events.append((float(faults.payload_change[0]), "payload"))
+    if faults.stiffness_drop is not None:
+        events.append((float(faults.stiffness_drop[0]), "stiffness"))
+    out, a, r = [], arm, routing
+    for t_event, kind in sorted(events):
+        if kind == "payload":
+            a = a.with_payload(faults.payload_change[1])  # type: ignore[index]
+        else:
+            r = replace(r, stiffness=r.stiffness * faults.stiffness_drop[1])  # type: ignore[index]
+        out.append((t_event, a, r))
+    return out
 
 
 @dataclass(frozen=True)
@@ -157,12 +172,16 @@ def simulate_cables(
     controller.reset(q0, hold.joint_torque)
     applied = hold
     measured_prev = (state.q.copy(), state.dq.copy())
+    switches = [(t_ev, CablePlant(a, r, plant.tableau.name, plant.control))
+                for t_ev, a, r in arm_schedule(arm, routing, faults)]
     violation, diverged, last, k = None, None, N - 1, 0
     substeps = [0, 0, 0]
     wall0 = time.perf_counter()
     try:
         for k in range(N):
             t = t_arr[k]
+            while switches and t >= switches[0][0] - 1e-12 * dt:
+                plant = switches.pop(0)[1]
             ref, env = reference(t), envelope(t)
             e = state.q - ref.q
             buf["q"][k], buf["dq"][k] = state.q, state.dq

@@ -52,6 +52,10 @@ BENCHES = (
           "costs, the Pinocchio floor, and the aggregate real-time factor of a batch on a "
           "process pool (quick mode: a batch of 20 copies of the paper case).",
           quick=("--sizes", "1,20", "--variations", "copies"), full=()),
+    Bench("cables_speed", "Real-time factors of routed cable arms (the paper's 2n and n+1 "
+          "rebuilds, with and without slack): the Python cable loop against the compiled one "
+          "(quick mode: 2 s of the paper's case, tdc only).",
+          quick=("--duration", "2", "--controllers", "tdc")),
 )
 
 

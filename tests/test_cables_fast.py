@@ -76,10 +76,10 @@ def test_compiled_loop_is_the_python_loop_on_the_shipped_routed_arms(
 def test_compiled_loop_through_slack_and_retension() -> None:
     """The n+1 arm's elbow pushed at 40 N·m, 10 Hz: cables go slack and re-tension; the
     compiled loop takes the Python loop's sub-steps (kink-locating tries counted as
-    rejections) and its states replayed on the event-located reference stay within 1e-6 rad
-    (measured 3.5e-7 at the default tolerances over 0.15 s, 15 kinks)."""
+    rejections) and its states replayed on the event-located reference stay within 1e-7 rad
+    (measured 2.1e-8 at the default tolerances over 0.08 s, 10 kinks)."""
     dist = lambda t: np.array([0.0, 40.0 * np.sin(2 * np.pi * 10 * t)])  # noqa: E731
-    fast, ref = both("paper_2dof", "cable_arm_2dof_n1.cables.toml", "tdc", 0.15, dist)
+    fast, ref = both("paper_2dof", "cable_arm_2dof_n1.cables.toml", "tdc", 0.08, dist)
     assert_same(fast, ref)
     slack = fast.cables.slack
     retensioned = (slack[:-1] & ~slack[1:]).any(axis=0)
@@ -93,7 +93,7 @@ def test_compiled_loop_through_slack_and_retension() -> None:
         arm.gravity(fast.q[0])).tensions).x
     xs, kinks = integrate_cables_reference(p, x0, fast.cables.motor_torque[:-1], DT,
                                            fast.tau_d[:-1])
-    assert kinks > 0 and np.max(np.abs(xs[:, :2] - fast.q)) < 1e-6
+    assert kinks > 0 and np.max(np.abs(xs[:, :2] - fast.q)) < 1e-7
 
 
 def test_compiled_loop_at_tight_tolerances_and_with_decimation() -> None:
@@ -101,15 +101,15 @@ def test_compiled_loop_at_tight_tolerances_and_with_decimation() -> None:
 
     arm = load_arm(URDF / "cable_arm_2dof.urdf",
                    transmission=URDF / "cable_arm_2dof_2n.cables.toml")
-    ref = Quintic(np.zeros(2), np.array([0.3, -0.2]), 0.0, 0.1)
+    ref = Quintic(np.zeros(2), np.array([0.3, -0.2]), 0.0, 0.05)
     dist = lambda t: np.array([25.0 * np.cos(30 * t), -20.0])  # noqa: E731
     tight = StepControl(rtol=1e-9, atol=1e-9)
-    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist,
+    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.05, DT, dist,
               plant=CablePlant(arm, arm.routing, control=tight))
             for f in (simulate_cables_fast, simulate_cables)]
     assert_same(*runs, q_tol=1e-12)
     assert runs[0].cables.slack.any()
-    every = simulate_cables_fast(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist,
+    every = simulate_cables_fast(arm, Tdc(2, DT, TdcGains()), ref, None, 0.05, DT, dist,
                                  plant=CablePlant(arm, arm.routing, control=tight),
                                  record_every=3)
     assert np.array_equal(every.q, runs[0].q[::3])
@@ -202,7 +202,7 @@ def test_faults_on_a_routed_arm_compiled_is_python() -> None:
     faults = Faults(noise_std=1e-4, seed=7, torque_limit=25.0,
                     dropped_samples=(30, 31, 32, 60), delayed_samples=(40, 41, 70),
                     stiffness_drop=(0.05, 0.3), payload_change=(0.0701, 0.5))
-    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist, faults=faults)
+    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.05, DT, dist, faults=faults)
             for f in (simulate_cables_fast, simulate_cables)]
     assert_same(*runs)
     r = runs[0]

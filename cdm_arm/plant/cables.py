@@ -22,7 +22,9 @@ shortened to the crossing located by regula falsi (Illinois) on s_j(h), until it
 at the step's end; the error estimate is then what guards it.
 
 The tight reference is :func:`integrate_cables_reference`: SciPy ``solve_ivp`` (DOP853)
-with a terminal event on every open cable's s, restarted at each kink.
+with a terminal event on every open cable's s, restarted at each kink. The compiled engine's
+plant (:mod:`cdm_arm.plant.kernels.cables`) is :meth:`CablePlant.step_info` line for line;
+this class stays its readable definition.
 """
 
 from __future__ import annotations

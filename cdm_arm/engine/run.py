@@ -33,7 +33,8 @@ __all__ = ["simulate_fast", "warmup", "kernels_cached", "ReferenceEngineNotice"]
 
 
 class ReferenceEngineNotice(UserWarning):
-    """A controller without a compiled law ran in the reference engine."""
+    """A run went to the reference engine: a controller without a compiled law, or a routed
+    cable arm on a machine without the native Pinocchio shim."""
 
 
 def simulate_fast(

@@ -202,7 +202,7 @@ def test_faults_on_a_routed_arm_compiled_is_python() -> None:
     faults = Faults(noise_std=1e-4, seed=7, torque_limit=25.0,
                     dropped_samples=(30, 31, 32, 60), delayed_samples=(40, 41, 70),
                     stiffness_drop=(0.05, 0.3), payload_change=(0.0701, 0.5))
-    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.05, DT, dist, faults=faults)
+    runs = [f(arm, Tdc(2, DT, TdcGains()), ref, None, 0.1, DT, dist, faults=faults)
             for f in (simulate_cables_fast, simulate_cables)]
     assert_same(*runs)
     r = runs[0]

@@ -436,12 +436,18 @@ def short_scenario(tmp_path: Path, extra: str = "") -> Path:
 
 
 def test_run_scenario_runs_a_routed_arm_and_its_files_keep_the_cables(tmp_path: Path) -> None:
+    import warnings
+
     from cdm_arm import run_scenario
     from cdm_arm.engine import ReferenceEngineNotice
     from cdm_arm.simulation.result import SimulationResult
 
-    with pytest.warns(ReferenceEngineNotice, match="cable loop"):
+    with warnings.catch_warnings():  # the compiled engine runs it: no notice
+        warnings.simplefilter("error", ReferenceEngineNotice)
         r = run_scenario(short_scenario(tmp_path), "tdc", progress=False)
+    assert r.meta["integrator"]["engine"] == "compiled"
+    slow = run_scenario(short_scenario(tmp_path), "tdc", progress=False, engine="reference")
+    assert "engine" not in slow.meta["integrator"] and np.abs(slow.q - r.q).max() < 1e-11
     assert r.cables is not None and r.cables.tensions.shape == (201, 4)
     m = r.metrics()
     assert m["cables"]["cable_names"] == ["c1", "c2", "c3", "c4"] and not m["cables"]["any_slack"]
@@ -458,12 +464,17 @@ def test_run_scenario_runs_a_routed_arm_and_its_files_keep_the_cables(tmp_path: 
         assert not any(k.startswith("cable_") for k in z.files)
 
 
-def test_faults_on_a_routed_arm_are_refused(tmp_path: Path) -> None:
+def test_faults_on_a_routed_arm_run_in_both_engines(tmp_path: Path) -> None:
     from cdm_arm import run_scenario
 
-    path = short_scenario(tmp_path, "\n[faults]\nnoise_std = 1e-4\nseed = 1\n")
-    with pytest.raises(ScenarioError, match="faults are not modelled on a routed"):
-        run_scenario(path, "tdc", progress=False, engine="reference")
+    faults = ("\n[faults]\nnoise_std = 1e-4\nseed = 1\ntorque_limit = 30.0\n"
+              "dropped_samples = [50, 51, 52]\ndelayed_samples = [80, 90]\n"
+              "payload_change = [0.1, 2.0]\nstiffness_drop = [0.15, 0.5]\n")
+    runs = [run_scenario(short_scenario(tmp_path, faults), "tdc", progress=False, engine=e)
+            for e in ("fast", "reference")]
+    assert runs[0].meta["faults"]["dropped_samples"] == [50, 51, 52]
+    assert list(runs[0].meta["faults"]["payload_change"]) == [0.1, 2.0]
+    assert np.abs(runs[0].q - runs[1].q).max() < 1e-11
 
 
 # ---------------------------------------------------------------------- property: distribution

@@ -13,20 +13,28 @@ The start (SPEC section 1's, through the cables): the arm at rest at q0, the cab
 the distribution of g(q0) (gravity balanced, the pretension in the null space), the motors
 holding them; the law is reset with g(q0) as its held command.
 
-The per-joint loop's faults (noise, torque limits, dropped samples) are not offered here.
+Faults (:class:`~.closed_loop.Faults`), as the per-joint loop injects them: encoder noise on
+the measured q (drawn as :func:`~.closed_loop.simulate` draws it), delayed samples (the law
+sees the previous measurement), dropped samples (the drives hold the previous tensions; the
+law runs and is told the held joint torque), ``torque_limit``, which bounds the law's
+joint-torque command τ before the distribution (the cables' own limits are the tension
+bounds), and the arm changes (:func:`arm_schedule`): a payload at the end effector, every
+cable's stiffness k scaled, from the sample at their time on (the plant switches there and
+its next period starts with a whole-period first sub-step, as a fresh plant does).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from ..control.base import Controller, Observation
 from ..control.distribution import TensionDistribution
-from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged
+from ..errors import EnvelopeViolation, ScenarioError, SimulationDiverged, StepSizeTooSmall
 from ..model.arm import Arm
 from ..model.routing import CableRouting
 from ..plant.cables import CablePlant
@@ -34,10 +42,84 @@ from ..signals.disturbance import Disturbance, NoDisturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
 from .cable_record import CableRecord
-from .closed_loop import check_feasible, check_run_inputs
+from .closed_loop import Faults, check_faults, check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables"]
+__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs", "CableRunInputs",
+           "arm_schedule"]
+
+
+def check_cable_faults(arm: Arm, faults: Faults | None) -> Faults:
+    """``faults`` (default none) checked for the arm (:func:`~.closed_loop.check_faults`)."""
+    if faults is None:
+        return Faults()
+    check_faults(arm, faults)
+    return faults
+
+
+def arm_schedule(arm: Arm, routing: CableRouting, faults: Faults
+                 ) -> list[tuple[float, Arm, CableRouting]]:
+    """The (arm, routing) pairs a routed plant switches to, in time order: ``[(t [s], arm,
+    routing), ...]``; a payload change and a stiffness drop (every cable's k times the
+    factor) compose when both happen (:meth:`Faults.arm_schedule`'s rule)."""
+    events = []
+    if faults.payload_change is not None:
+        events.append((float(faults.payload_change[0]), "payload"))
+    if faults.stiffness_drop is not None:
+        events.append((float(faults.stiffness_drop[0]), "stiffness"))
+    out, a, r = [], arm, routing
+    for t_event, kind in sorted(events):
+        if kind == "payload":
+            a = a.with_payload(faults.payload_change[1])  # type: ignore[index]
+        else:
+            r = replace(r, stiffness=r.stiffness * faults.stiffness_drop[1])  # type: ignore[index]
+        out.append((t_event, a, r))
+    return out
+
+
+@dataclass(frozen=True)
+class CableRunInputs:
+    """A routed run's inputs checked and completed with their defaults (both cable loops
+    start from :meth:`checked`)."""
+
+    envelope: Envelope
+    disturbance: Any
+    plant: CablePlant
+    distribution: TensionDistribution
+    q0: np.ndarray
+    faults: Faults
+    routing: CableRouting
+
+    @classmethod
+    def checked(cls, arm: Arm, controller: Controller, reference: Quintic,
+                envelope: Envelope | None, duration: float, dt: float, disturbance: Any,
+                q0: np.ndarray | None, plant: CablePlant | None, routing: CableRouting | None,
+                record_every: int, faults: Faults | None) -> CableRunInputs:
+        """Raises :class:`ScenarioError` on bad inputs, before anything runs."""
+        check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
+        faults = check_cable_faults(arm, faults)
+        routing = routing or (plant.routing if plant is not None else arm.routing)
+        if routing is None:
+            raise ScenarioError("the arm has no cable routing (a routing file as its "
+                                "transmission) and none was given", key="routing")
+        n = arm.n_joints
+        envelope = envelope or Envelope.unconstrained(n)
+        q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
+        check_feasible(arm, reference, envelope, q0, duration, dt)
+        return cls(envelope, disturbance or NoDisturbance(n), plant or CablePlant(arm, routing),
+                   TensionDistribution(routing), q0, faults, routing)
+
+
+def fault_inputs(faults: Faults, n: int, N: int) -> tuple[np.ndarray | None, np.ndarray | None,
+                                                         set[int], set[int]]:
+    """(noise (N, n) or None, joint-torque limit (n,) or None, dropped, delayed samples):
+    drawn and shaped as :func:`~.closed_loop.simulate` does."""
+    std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
+    noise = (np.random.default_rng(faults.seed).normal(size=(N, n)) * std
+             if np.any(std > 0) else None)
+    limit = (None if faults.torque_limit is None
+             else np.broadcast_to(np.asarray(faults.torque_limit, dtype=float), (n,)))
+    return noise, limit, set(faults.dropped_samples), set(faults.delayed_samples)
 
 
 def simulate_cables(
@@ -53,11 +135,12 @@ def simulate_cables(
     meta: dict[str, Any] | None = None,
     routing: CableRouting | None = None,
     record_every: int = 1,
+    faults: Faults | None = None,
 ) -> SimulationResult:
     """Run the closed loop through the routing for ``duration`` [s] at period ``dt`` [s].
 
-    Args: as :func:`~.closed_loop.simulate` (no faults, no progress bar; ``record_every``
-        decimates at the end), and
+    Args: as :func:`~.closed_loop.simulate` (no progress bar; ``record_every`` decimates at
+        the end; ``faults`` as the module docstring says), and
         plant: The plant (default ``CablePlant(arm, routing)``).
         routing: The cable routing (default ``arm.routing``, the arm's routing file).
 
@@ -70,20 +153,15 @@ def simulate_cables(
         The :class:`SimulationResult`, its ``cables`` the :class:`CableRecord` (``tau_m``
         holds the joint torque Rᵀ t the commanded tensions make).
     """
-    check_run_inputs(arm, controller, duration, dt, record_every, routed=True)
-    routing = routing or (plant.routing if plant is not None else arm.routing)
-    if routing is None:
-        raise ScenarioError("the arm has no cable routing (a routing file as its "
-                            "transmission) and none was given", key="routing")
+    run = CableRunInputs.checked(arm, controller, reference, envelope, duration, dt,
+                                 disturbance, q0, plant, routing, record_every, faults)
+    envelope, disturbance, plant, dist, q0, faults, routing = (
+        run.envelope, run.disturbance, run.plant, run.distribution, run.q0, run.faults,
+        run.routing)
     n = arm.n_joints
-    envelope = envelope or Envelope.unconstrained(n)
-    disturbance = disturbance or NoDisturbance(n)
-    plant = plant or CablePlant(arm, routing)
-    dist = TensionDistribution(routing)
-    q0 = reference(0.0).q.copy() if q0 is None else arm.check_q(q0, "q0")
-    check_feasible(arm, reference, envelope, q0, duration, dt)
     K = int(round(duration / dt))
     N = K + 1
+    noise, limit, dropped, delayed = fault_inputs(faults, n, N)
     c, m = routing.n_cables, routing.n_motors
     buf = {name: np.zeros((N, n)) for name in TRAJECTORY_ARRAYS if name != "t"}
     tens, cmd = np.zeros((N, c)), np.zeros((N, c))
@@ -93,12 +171,17 @@ def simulate_cables(
     state = plant.equilibrium_state(q0, hold.tensions)
     controller.reset(q0, hold.joint_torque)
     applied = hold
+    measured_prev = (state.q.copy(), state.dq.copy())
+    switches = [(t_ev, CablePlant(a, r, plant.tableau.name, plant.control))
+                for t_ev, a, r in arm_schedule(arm, routing, faults)]
     violation, diverged, last, k = None, None, N - 1, 0
     substeps = [0, 0, 0]
     wall0 = time.perf_counter()
     try:
         for k in range(N):
             t = t_arr[k]
+            while switches and t >= switches[0][0] - 1e-12 * dt:
+                plant = switches.pop(0)[1]
             ref, env = reference(t), envelope(t)
             e = state.q - ref.q
             buf["q"][k], buf["dq"][k] = state.q, state.dq
@@ -116,13 +199,19 @@ def simulate_cables(
                         applied.saturated
                     last = k
                     break
-            tau = controller.compute(Observation(t, state.q, state.dq, ref, env))
+            measured = (state.q if noise is None else state.q + noise[k], state.dq)
+            if k in delayed:
+                measured, measured_prev = measured_prev, measured
+            else:
+                measured_prev = measured
+            tau = controller.compute(Observation(t, measured[0], measured[1], ref, env))
             if not np.all(np.isfinite(tau)):
                 j = int(np.flatnonzero(~np.isfinite(tau))[0])
                 raise SimulationDiverged("tau_m", arm.joint_names[j], float(t), float(tau[j]),
                                          step=k)
-            applied = dist(tau)
-            controller.applied(applied.joint_torque)
+            if k not in dropped:
+                applied = dist(tau if limit is None else np.clip(tau, -limit, limit))
+            controller.applied(applied.joint_torque)  # what the cables made (or held)
             tau_d = disturbance(t)
             buf["tau_m"][k], buf["tau_d"][k] = applied.joint_torque, tau_d
             cmd[k], motor[k], sat[k] = applied.tensions, applied.motor_torque, applied.saturated
@@ -133,6 +222,9 @@ def simulate_cables(
             if k < K:
                 try:
                     state, info = plant.step_info(state, applied.motor_torque, dt, tau_d)
+                except StepSizeTooSmall as exc:
+                    raise StepSizeTooSmall(exc.variable, exc.joint, exc.t, exc.h,
+                                           exc.min_step, step=k + 1) from None
                 except SimulationDiverged as exc:
                     raise SimulationDiverged(exc.variable, exc.joint, exc.t, exc.value,
                                              step=k + 1) from None
@@ -147,6 +239,8 @@ def simulate_cables(
             "integrator": {**plant.describe(), "substeps_total": substeps[0],
                            "substeps_max_per_period": substeps[1], "rejected": substeps[2]},
             **(meta or {})}
+    if faults.active:
+        info["faults"] = faults.describe()
     record = CableRecord(routing.cable_names, tens, cmd, slack, sat, motor,
                          np.array(routing.tension_min), np.array(routing.tension_max),
                          np.array(routing.open), np.array(routing.routing))

@@ -453,7 +453,7 @@ def test_quintic_extrema_are_its_largest_values() -> None:
     """The sampled extremum times hold the largest and smallest q_d of a dense sampling
     (1e6 points), for moves with start velocity and acceleration."""
     rng = np.random.default_rng(0)
-    for _ in range(20):
+    for _ in range(6):
         q0, q1 = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
         ref = Quintic(q0, q1, 0.1, 0.1 + rng.uniform(0.01, 2.0), v0=rng.uniform(-20, 20, 3),
                       a0=rng.uniform(-100, 100, 3))

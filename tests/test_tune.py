@@ -57,7 +57,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_until(cond: Callable[[], bool], message: str, timeout: float = 120.0) -> None:
+def wait_until(cond: Callable[[], bool], message: str, timeout: float = 600.0) -> None:
+    """Poll ``cond`` until it holds. ``timeout`` is a failure guard, not a speed bound: the
+    window analysis runs in a worker at nice 10 (viewer.tune.ANALYSIS_NICE), which a loaded
+    machine starves (a full-suite run under two other jobs waited past 120 s)."""
     deadline = time.monotonic() + timeout
     while not cond():
         assert time.monotonic() < deadline, message

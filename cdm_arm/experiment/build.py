@@ -247,6 +247,30 @@ class ScenarioBuilders:
             raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
                                 key=f"integrator.{exc.field}", value=exc.value) from None
 
+    def build_cable_plant(self, arm: Arm) -> Any:
+        """The :class:`~cdm_arm.plant.cables.CablePlant` of a routed ``arm`` (its ``routing``)
+        with this scenario's [integrator]: ``rtol``, ``atol`` and ``method`` (default the
+        cable plant's, RODAS4). The cable plant is error-controlled and kink-locating with an
+        exact Jacobian every sub-step, so ``substeps`` and ``jacobian_reuse`` are refused
+        rather than ignored."""
+        from ..plant.cables import CablePlant
+
+        t = self.data.get("integrator", {})
+        for key in ("substeps", "jacobian_reuse"):
+            if key in t:
+                raise ScenarioError(
+                    f"a routed arm's cable plant is error-controlled and kink-locating, "
+                    f"with an exact Jacobian every sub-step: {key} does not apply to it "
+                    "(rtol, atol and method do)", source=self.source,
+                    key=f"integrator.{key}", value=t[key])
+        control = self.integrator_settings()["control"]
+        try:
+            return CablePlant(arm, arm.routing, control=control,
+                              **({"method": t["method"]} if "method" in t else {}))
+        except ModelError as exc:
+            raise ScenarioError(str(exc).split(": ", 1)[-1], source=self.source,
+                                key=f"integrator.{exc.field}", value=exc.value) from None
+
     def initial_position(self, n: int, revolute: np.ndarray | None = None
                          ) -> np.ndarray | None:
         if "q0" not in self.data:

@@ -61,5 +61,6 @@ def run_cable_scenario(scenario: Scenario | str | Path, controller: str,
         arm, inputs["controller"], inputs["reference"], inputs["envelope"],
         scenario.duration if duration is None else duration, inputs["dt"],
         inputs["disturbance"] if disturbance is None else disturbance, inputs["q0"],
+        plant=scenario.build_cable_plant(arm),
         meta={"scenario": scenario.name, "reference_settles_at": scenario.settles_at(),
               "convergence_threshold": scenario.convergence_threshold})

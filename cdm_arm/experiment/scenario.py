@@ -253,6 +253,8 @@ class Scenario(ScenarioBuilders, ScenarioGains):
         for name in self.data.get("controllers", {}):
             self.build_controller(name, n)
         self.build_plant(arm)
+        if _routed(arm):
+            self.build_cable_plant(arm)
         faults = self.build_faults()
         for key in ("noise_std", "torque_limit"):
             value = getattr(faults, key)
@@ -455,6 +457,7 @@ def run_scenario(scenario: Scenario | str | Path, controller: str,
     scenario.warn_unstable_gains([controller])
     report = scenario.gain_report(controller)
     if _routed(inputs["arm"]):
+        inputs["plant"] = scenario.build_cable_plant(inputs["arm"])
         run = _cable_runner(engine)
     elif engine == "fast":
         from ..engine import simulate_fast as run
@@ -490,15 +493,15 @@ def _routed(arm: Arm) -> bool:
 def _cable_runner(engine: str) -> Any:
     """The run of a routed arm: :func:`~cdm_arm.engine.cables.simulate_cables_fast` (engine
     ``"fast"``) or :func:`~cdm_arm.simulation.cable_loop.simulate_cables` (``"reference"``)
-    with the inputs they take (faults included: docs/cables.md)."""
+    with the inputs they take (faults included: docs/cables.md; ``plant`` the scenario's
+    :meth:`~.build.ScenarioBuilders.build_cable_plant`)."""
     from ..engine.cables import simulate_cables_fast
     from ..simulation.cable_loop import simulate_cables
 
     loop = simulate_cables_fast if engine == "fast" else simulate_cables
 
     def run(**kw: Any) -> SimulationResult:
-        for key in ("plant", "progress"):
-            kw.pop(key, None)
+        kw.pop("progress", None)
         return loop(**kw)
 
     return run

@@ -13,7 +13,9 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
+
+import numpy as np
 
 from .control import CONTROLLERS, is_path_spec
 from .errors import (
@@ -112,16 +114,59 @@ def _run_one(scenario: Scenario, controller: str, out: OutDir, plots: bool,
     early = (result.violation.t if result.violation is not None
              else result.t[-1] if code == EXIT_DIVERGED else None)
     if early is not None and early < EARLY_FAILURE_S:
-        print(f"cdm-arm: {controller}: failed at t = {early:.3f} s, within "
-              f"{EARLY_FAILURE_S * 1e3:.0f} ms of the start: the gains are the likely cause; "
-              f"`cdm-arm check {scenario.source or 'SCENARIO'}` shows each joint's stable "
-              f"window of M_bar, and removing M_bar (and k1_init, k3, rho1_max, Kp, Kd) from "
-              f"[controllers.{controller}], or setting them to \"auto\", gives automatic "
-              "gains", file=sys.stderr)
+        print(f"cdm-arm: {controller}: {_early_failure(result, scenario, controller, early)}",
+              file=sys.stderr)
     result.save(out, scenario.convergence_threshold)
     if plots and len(result.t) > 1:
         plot_run(result, out)
     return result, code
+
+
+def _early_failure(result: SimulationResult, scenario: Scenario, controller: str,
+                   early: float) -> str:
+    """Why a run that failed at ``early`` [s], within EARLY_FAILURE_S of the start, likely
+    did: the cables, when the tension distribution of a routed run saturated before it (the
+    torque asked was beyond the tension bounds, whatever the gains), else the gains."""
+    head = f"failed at t = {early:.3f} s, within {EARLY_FAILURE_S * 1e3:.0f} ms of the start: "
+    cables = result.cables
+    if cables is not None:
+        before = result.t <= early + 0.5 * result.dt
+        saturated = int(np.count_nonzero(cables.saturated[before]))
+        if saturated:
+            return head + (
+                f"the cables could not make the commanded joint torque (the tension "
+                f"distribution saturated on {saturated} of the {int(before.sum())} recorded "
+                "samples before it): the disturbance or the move asks for more than the "
+                "tension bounds allow; the report's cable table and metrics.json's `cables` "
+                "give the tensions, slack and saturation")
+    return head + (
+        f"the gains are the likely cause; `cdm-arm check {scenario.source or 'SCENARIO'}` "
+        f"shows each joint's stable window of M_bar, and removing M_bar (and k1_init, k3, "
+        f"rho1_max, Kp, Kd) from [controllers.{controller}], or setting them to \"auto\", "
+        "gives automatic gains")
+
+
+def _cables_summary(c: dict[str, Any]) -> str:
+    """The summary line's part on a routed run's tensions (metrics.json's ``cables``)."""
+    names = c["cable_names"]
+
+    def listed(values: list[float], unit: str) -> str:
+        return ", ".join(f"{n} {v:.3g}{unit}" for n, v in zip(names, values, strict=True)
+                         if v > 0)
+
+    parts = []
+    if c["any_slack"]:
+        parts.append("slack " + listed(c["slack_time_s"], " s"))
+    below = [0.0 if s > 0 else b
+             for s, b in zip(c["slack_time_s"], c["below_min_time_s"], strict=True)]
+    if any(b > 0 for b in below):
+        parts.append("below t_min " + listed(below, " s"))
+    if any(p > 1.0 for p in c["peak_over_max"]):
+        parts.append("over t_max " + listed([p if p > 1.0 else 0.0
+                                             for p in c["peak_over_max"]], "x"))
+    if c["saturated_time_s"] > 0:
+        parts.append(f"distribution saturated {c['saturated_time_s']:.3g} s")
+    return "cables: " + (", ".join(parts) if parts else "tensions within their bounds")
 
 
 def _summary(result: SimulationResult, threshold: float) -> str:
@@ -135,7 +180,8 @@ def _summary(result: SimulationResult, threshold: float) -> str:
         f"ENVELOPE VIOLATED at t = {m['envelope_violation']['t']:.4f} s on joint "
         f"'{m['envelope_violation']['joint']}'")
     rtf = m["real_time_factor"]
-    return (f"{result.controller}: {status}; RMS error [{rms}] rad; "
+    cables = f"{_cables_summary(m['cables'])}; " if "cables" in m else ""
+    return (f"{result.controller}: {status}; RMS error [{rms}] rad; {cables}"
             f"{m['wall_time_s']:.2f} s wall" + (f" ({rtf:.2f}x real time)" if rtf else ""))
 
 

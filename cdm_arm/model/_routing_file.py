@@ -151,7 +151,11 @@ FIELD_DOC: dict[str, str] = {
     "kind": "`\"open\"` (tension only: t = max(0, k δ + d δ̇ + t_0), slack below) or "
             "`\"closed\"` (bilateral, today's model).",
     "pretension": "The tension the distribution aims at, within the bounds (default: "
-                  "tension_min on open cables, 0 on closed).",
+                  "tension_min on open cables, 0 on closed): it takes the tensions nearest "
+                  "the pretensions that make τ, so choose them with the load in mind (the "
+                  "gravity hold of `TensionDistribution(arm.routing)(arm.gravity(q))` well "
+                  "above every tension_min: a cable commanded at its bound dips below it as "
+                  "the tension lags the command).",
     "tension_min": "Lower tension bound (open: >= 0, default 0; closed: default -inf).",
     "tension_max": "Upper tension bound, > tension_min (default inf).",
     "tension_offset": "t_0, the tension at zero stretch δ = B θ − R q (default 0).",
@@ -169,17 +173,21 @@ def routing_doc_lines() -> list[str]:
         "`[cables.<name>]` tables (below) and optional `[joints.<joint>]` tables of link "
         "friction (`viscous_friction`, `coulomb_friction`, `coulomb_velocity`; default 0, 0, "
         "0.01). A transmission file with `[cables]` tables is read as one, as the URDF's "
-        "sidecar or by the `transmission` key. Stretch δ = B θ − R q, tension t = k δ + d δ̇ "
+        "sidecar (named `<urdf stem>.transmission.toml` whatever it holds: a "
+        "`<stem>.cables.toml` beside the URDF is not looked for) or by the `transmission` "
+        "key. Stretch δ = B θ − R q, tension t = k δ + d δ̇ "
         "+ t_0 (open cables: max(0, ·)), joint torque Rᵀ t, motor load Bᵀ t. A routing that "
         "cannot make every joint torque with positive tensions on its open cables (rank R < "
         "n, or no null vector of Rᵀ positive on them) is refused with the reason; so is a "
         "group of cables the tension distribution cannot handle (more than n+1 on n joints). "
         "Runs go through the compiled cable loop `simulate_cables_fast` (the default "
-        "engine; `simulate_cables`, the Python loop, with `--engine reference`); `[faults]` "
-        "apply (`torque_limit` bounds the joint-torque command before the tension "
-        "distribution, `stiffness_drop` scales every cable's k). The per-joint loops refuse a "
-        "routed arm, except one closed cable per joint with R = B = I, which is today's "
-        "transmission and runs today's plant. Examples: "
+        "engine; `simulate_cables`, the Python loop, with `--engine reference`); `[integrator]` "
+        "applies (`rtol`, `atol`, `method`, default `\"rodas4\"` here; `substeps` and "
+        "`jacobian_reuse` are refused: the plant locates every kink with an exact Jacobian "
+        "each sub-step); `[faults]` apply (`torque_limit` bounds the joint-torque command "
+        "before the tension distribution, `stiffness_drop` scales every cable's k). The "
+        "per-joint loops refuse a routed arm, except one closed cable per joint with R = B = "
+        "I, which is today's transmission and runs today's plant. Examples: "
         "`urdf/cable_arm_2dof_2n.cables.toml`, `urdf/cable_arm_2dof_n1.cables.toml`, "
         "`urdf/cable_arm_3dof_n1.transmission.toml`.",
         "", "| cable field | unit | required | meaning |", "|---|---|---|---|",

@@ -79,7 +79,7 @@ def simulate_fast(
     check_feasible(arm, reference, envelope, q0, duration, dt)
     _ensure_compiled(arm, controller, dt, announce=progress is None or bool(progress))
     plant = plant or FlexiblePlant(arm)
-    method, substeps, control = plant.tableau.name, plant.substeps, plant.control
+    method, substeps, control = plant.method, plant.substeps, plant.control
     reuse = plant.jacobian_reuse
     K = int(round(duration / dt))
     dtab = None

@@ -46,6 +46,13 @@ from .kernels.layout import (
     _JW,
     _KS,
     _LU,
+    _MSD,
+    _MSG,
+    _MSI,
+    _MSM,
+    _MSU,
+    _MSV,
+    _MSW,
     _NAT,
     _NEWEVAL,
     _NFN,
@@ -77,11 +84,12 @@ from .kernels.layout import (
     _XN,
     F_NAMES,
     I_NAMES,
+    MS_NODES,
     allocate,
     f_shapes,
     i_shapes,
 )
-from .kernels.period import _period
+from .kernels.adams import _M_HAVE, _M_NODES, _M_ON, _NMSI, _NMSV, _ms_period
 from .kernels.pointers import _v1, _v2, _v3
 from .kernels.rosenbrock import _after_step, _pin_inputs
 
@@ -126,6 +134,9 @@ def _begin(wf, wi, off, x0, t0, dt, fresh):
     if fresh:
         JAGE[0, _J_AGE] = 0
         JW[0, _J_CARRY] = 0.0
+        MSI = _v2(wi, off, _MSI, 1, _NMSI)
+        MSI[0, _M_NODES] = 0
+        MSI[0, _M_HAVE] = 0
     for r in range(4 * n):
         X[0, r] = x0[r]
     hdr[0] = dt
@@ -183,6 +194,10 @@ def _periods(wf, wi, off, taus, tds, xs):
     nat, fn = _v2(wi, off, _NAT, 1, 7), _v1(wi, off, _NFN, 3)
     ne = _v1(wi, off, _NEWEVAL, s)
     JW, JAGE = _v2(wf, off, _JW, 1, 1), _v2(wi, off, _JAGE, 1, 2)
+    MSG, MSU = _v3(wf, off, _MSG, 1, MS_NODES, m), _v3(wf, off, _MSU, 1, MS_NODES, n)
+    MSD, MSW = _v3(wf, off, _MSD, 1, MS_NODES, n), _v2(wf, off, _MSW, 3, MS_NODES)
+    MSV, MSI = _v3(wf, off, _MSV, 1, _NMSV, m), _v2(wi, off, _MSI, 1, _NMSI)
+    MSM = _v1(wi, off, _MSM, 1)
     limit = 1e10
     for k in range(taus.shape[0]):
         for j in range(n):
@@ -190,9 +205,10 @@ def _periods(wf, wi, off, taus, tds, xs):
             TD[0, j] = tds[k, j]
         _pin_inputs(X[0], PP[0], TD[0], TAUM[0], PIN[0, 0], PIN[1, 0], PIN[2, 0], n)
         t = t0 + k * dt
-        _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN,
-                PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL,
-                SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t, dt, k, limit, n, ih_all)
+        _ms_period(MSG, MSU, MSD, MSW, MSV, MSI, MSM, ec, substeps, active, stepm, X, XN, XI,
+                   KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE,
+                   TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma,
+                   t, dt, k, limit, n, ih_all)
         _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t + dt, k, limit, n)
         if active[0] == 0:
             return k
@@ -241,8 +257,11 @@ class CompiledStepper:
         g["JAGE"][0, _J_MAX] = plant.jacobian_reuse
         f["HDR"][[0, 2]] = [0.0, float(tab.gamma)]
         g["IHDR"][:4] = [n, s, int(plant.substeps is None), plant.substeps or 0]
+        if plant.multistep is not None:
+            f["MSW"][:] = plant.multistep.weights()
         self.X, self.SUBC = f["X"], g["SUBC"]
         self._xs1 = np.empty((2, 4 * n))
+        self._ms_dt = math.nan
         self._t_end = math.nan
 
     def step(self, t0: float, x0: np.ndarray, tau_m: np.ndarray, tau_d: np.ndarray,
@@ -250,6 +269,7 @@ class CompiledStepper:
         """The state after one period (a new read-only array). Raises the plant's divergence
         errors."""
         fresh = t0 != self._t_end
+        self._select(x0, dt, fresh)
         xs = self._xs1
         self._t_end = math.nan
         if _k_step(self.wf, self.wi, self.off, x0, tau_m, tau_d, t0, dt, fresh, xs) < 1:
@@ -264,6 +284,7 @@ class CompiledStepper:
         """States after each period, shape ``(K + 1, 4n)`` (row 0 = x0), and the sub-steps
         (accepted, most in one period, rejected). Raises the plant's divergence errors."""
         fresh = t0 != self._t_end
+        self._select(x0, dt, fresh)
         xs = np.empty((len(taus) + 1, x0.size))
         xs[0] = x0
         self._t_end = math.nan
@@ -278,6 +299,15 @@ class CompiledStepper:
             t_end += dt
         self._t_end = t_end
         return xs, counts
+
+    def _select(self, x0: np.ndarray, dt: float, fresh: bool) -> None:
+        """Whether the multistep method runs from x0 with period dt (chosen at a fresh start
+        or a new dt: :meth:`~cdm_arm.plant.multistep.MultistepMethod.selects`)."""
+        ms = self.plant.multistep
+        if ms is not None and (fresh or dt != self._ms_dt):
+            self.g["MSI"][0, [_M_ON, _M_NODES, _M_HAVE]] = [
+                int(ms.selects(self.plant, x0, dt)), 0, 0]  # a new dt: a new history
+            self._ms_dt = dt
 
     def _divergence(self) -> SimulationDiverged:
         st, stf = self.g["STAT"][0], self.f["STATF"][0]

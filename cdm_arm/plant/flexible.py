@@ -53,6 +53,7 @@ from ..errors import DIVERGENCE_LIMIT, ModelError, SimulationDiverged, StepSizeT
 from ..model.arm import Arm
 from .stage_system import CableDrive, Linearisation, StageSystem, dense_jacobian
 from .step_control import Rollout, StepControl, StepInfo, _StepMemory
+from .multistep import MULTISTEP
 from .tableaus import TABLEAUS
 
 __all__ = ["MAX_SUBSTEPS", "FlexiblePlant", "PlantState", "DIVERGENCE_LIMIT", "DEFAULT_METHOD",
@@ -141,7 +142,7 @@ class FlexiblePlant:
     Args:
         arm: The arm (its Pinocchio model and :attr:`Arm.transmission`).
         method: Rosenbrock tableau name (:data:`TABLEAUS`): ``"ros34pw2"`` (default),
-            ``"ros3pw"``, ``"rodas4"``, ``"rodas3"`` or ``"ros4"``.
+            ``"ros3pw"``, ``"rodas4"``, ``"rodas3"``, ``"ros4"``; ``"abm6"`` (:mod:`.multistep`).
         substeps: Fixed-step mode: that many equal Rosenbrock steps per call of :meth:`step`
             (default 1). ``None``: error-controlled sub-steps (``control``).
         control: Tolerances and step-size rules of the error-controlled mode (default
@@ -165,11 +166,9 @@ class FlexiblePlant:
                              field="backend", value=backend)
         self.backend = backend
         self._stepper: object = None  # the compiled plant, built on first use
-        if method not in TABLEAUS:
-            raise ModelError(
-                f"unknown integration method {method!r}; choose one of {sorted(TABLEAUS)}",
-                field="method", value=method,
-            )
+        if method not in TABLEAUS and method not in MULTISTEP:
+            raise ModelError(f"unknown integration method {method!r}; choose one of "
+                             f"{sorted([*TABLEAUS, *MULTISTEP])}", field="method", value=method)
         if substeps is not None and (
             not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1
         ):
@@ -185,9 +184,10 @@ class FlexiblePlant:
             raise ModelError(f"control should be a StepControl, got {type(control).__name__}",
                              field="control")
         self.control = control or StepControl()
-        self.jacobian_reuse = self._check_reuse(method, jacobian_reuse)
+        self.method, self.multistep = method, MULTISTEP.get(method)
+        self.tableau = TABLEAUS[self.multistep.fallback if self.multistep else method]
+        self.jacobian_reuse = self._check_reuse(self.tableau.name, jacobian_reuse)
         self.arm = arm
-        self.tableau = TABLEAUS[method]
         self.substeps = substeps
         self.n = arm.n_joints
         self._model = arm.model
@@ -350,8 +350,8 @@ class FlexiblePlant:
 
     def describe(self) -> dict[str, object]:
         """The integrator settings, for a run's metadata."""
-        out: dict[str, object] = {"method": self.tableau.name,
-                                  "jacobian_reuse": self.jacobian_reuse}
+        out: dict[str, object] = {"method": self.method, "jacobian_reuse": self.jacobian_reuse,
+                                  **({"fallback": self.tableau.name} if self.multistep else {})}
         if self.substeps is None:
             out.update(mode="error-controlled", rtol=self.control.rtol, atol=self.control.atol)
         else:

@@ -337,7 +337,7 @@ def simulate(
     controller.reset(q0, tau_hold)
 
     # Faults: the plant may switch at given times; noise and sample faults are precomputed.
-    switches = [(t_event, FlexiblePlant(a, plant.tableau.name, plant.substeps, plant.control,
+    switches = [(t_event, FlexiblePlant(a, plant.method, plant.substeps, plant.control,
                                         jacobian_reuse=plant.jacobian_reuse))
                 for t_event, a in faults.arm_schedule(arm)]
     noise_std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))

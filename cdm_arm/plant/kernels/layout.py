@@ -31,16 +31,17 @@ _NSCR = 5
 
 F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
            "ACCA", "DFR", "PREV", "PIN", "LP", "LX", "DIST", "DTAB", "LIMIT", "NOISE", "REC",
-           "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR", "HB", "DONE", "TMH", "ECP", "JW")
+           "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR", "HB", "DONE", "TMH", "ECP", "JW",
+           "MSG", "MSU", "MSD", "MSW", "MSV")
 I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LSZ", "NIDX", "DELAYED", "DROPPED",
            "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN", "LAWFN", "STEPM", "REJL", "SUBC",
-           "JAGE")
+           "JAGE", "MSI", "MSM")
 (_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
  _LP, _LX, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF, _TA, _TC, _TM, _OUT,
- _SCR, _HB, _DONE, _TMH, _ECP, _JW) = range(len(F_NAMES))
+ _SCR, _HB, _DONE, _TMH, _ECP, _JW, _MSG, _MSU, _MSD, _MSW, _MSV) = range(len(F_NAMES))
 _NF = len(F_NAMES)
 (_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LSZ, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
- _NEWEVAL, _ACCSEL, _NAT, _NFN, _LAWFN, _STEPM, _REJL, _SUBC, _JAGE) = range(
+ _NEWEVAL, _ACCSEL, _NAT, _NFN, _LAWFN, _STEPM, _REJL, _SUBC, _JAGE, _MSI, _MSM) = range(
     _NF, _NF + len(I_NAMES))
 # Columns of NAT (per element, for the native calls): C++ model, C++ data, addresses of the
 # inputs q, v, tau (PIN rows), of the derivatives' output (OUT row) and of q̈ in it.
@@ -71,6 +72,10 @@ _NECP = 7
 # sub-step of the next period (0: the whole period).
 (_J_CARRY,) = range(1)
 (_J_AGE, _J_MAX) = range(2)
+# The multistep method (kernels/adams.py): per element its history of MS_NODES nodes (MSG f,
+# MSU / MSD the inputs), scratch MSV, counters MSI (adams._M_*), the fallback's mask MSM; MSW
+# the method's weights (MultistepMethod.weights).
+MS_NODES = 6
 # LAWFN: addresses of the controller's compiled law and of its `applied` (control.law).
 (_L_LAW, _L_APPLIED) = range(2)
 
@@ -92,6 +97,8 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
         "TA": (s, s), "TC": (s, s), "TM": (s,), "OUT": (B, n + 3 * n * n),
         "SCR": (_NSCR, n),  # scratch rows of the sample kernel (no allocation per sample)
         "HB": (B,), "DONE": (B,), "TMH": (s,), "ECP": (_NECP,), "JW": (B, 1),
+        "MSG": (B, MS_NODES, m), "MSU": (B, MS_NODES, n), "MSD": (B, MS_NODES, n),
+        "MSW": (3, MS_NODES), "MSV": (B, 8, m),
     }
 
 
@@ -101,7 +108,7 @@ def i_shapes(B: int, n: int, N: int, s: int) -> dict[str, tuple[int, ...]]:
             "STRD": (B, 2), "LSZ": (B, 2), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
             "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,),
             "NAT": (B, 7), "NFN": (3,), "LAWFN": (2,), "STEPM": (B,), "REJL": (B,),
-            "SUBC": (B, 4), "JAGE": (B, 2)}
+            "SUBC": (B, 4), "JAGE": (B, 2), "MSI": (B, 5), "MSM": (B,)}
 
 
 def allocate(fsh: dict[str, tuple[int, ...]], ish: dict[str, tuple[int, ...]]

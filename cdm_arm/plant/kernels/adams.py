@@ -1,0 +1,267 @@
+"""The multistep method's control period (:mod:`cdm_arm.plant.multistep`, the definition and
+the algebra): one Adams PECE step per period for the elements that run it and whose history
+is full, the fallback Rosenbrock period (:func:`.period._period`) for the others and for the
+steps the error estimate rejects.
+
+Per element: MSG (p, 4n) the history f(x_j) newest first (node 0 = the current state), MSU and
+MSD (p, n) the inputs τ_m, τ_d each was evaluated with, MSV (4, 4n) scratch, and MSI the
+counters (``_M_*``: nodes held, node of the current state held, runs the method, steps
+accepted, steps rejected); MSW the weights (:meth:`MultistepMethod.weights`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+from .layout import (
+    _C_ACC,
+    _C_MAX,
+    _H_RESUME,
+    _J_AGE,
+    _N_DATA,
+    _N_MODEL,
+    _N_OUT,
+    _N_Q,
+    _N_TAU,
+    _N_V,
+    _P_DM,
+    _P_DS,
+    _P_FC,
+    _P_FV,
+    _P_J,
+    _P_KS,
+    _P_VS,
+    _S_DKIND,
+)
+from .period import _period
+from .pointers import _c_call6, _view
+from .rosenbrock import _f_value, _jacobian_aged, _pin_inputs
+
+(_M_NODES, _M_HAVE, _M_ON, _M_ACC, _M_REJ) = range(5)
+_NMSI = 5
+_NMSV = 8  # scratch rows of MSV
+
+
+@nb.njit(cache=True, inline="always")
+def _slope(x, pp, dv, n):
+    """D_v = d_s + f_r'(q̇) at x (as in the Rosenbrock's first stage)."""
+    for j in range(n):
+        th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
+        dv[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th) / pp[_P_VS, j])
+
+
+@nb.njit(cache=True, inline="always")
+def _jv(v, out, aq, av, mi, s0, s1, pp, dv, tmp, n):
+    """out = J v, J = ∂f/∂x in its blocks (:func:`cdm_arm.plant.stage_system.dense_jacobian`):
+    Pinocchio's ∂q̈/∂q, ∂q̈/∂q̇ (aq, av) and M⁻¹ (mi) read with strides s0, s1; D_v in dv."""
+    for j in range(n):
+        vq, vth, vv, vw = v[j], v[n + j], v[2 * n + j], v[3 * n + j]
+        ks, ds = pp[_P_KS, j], pp[_P_DS, j]
+        out[j] = vv
+        out[n + j] = vw
+        out[3 * n + j] = (ks * (vq - vth) + ds * (vv - vw) - pp[_P_DM, j] * vw) / pp[_P_J, j]
+        tmp[j] = ks * (vth - vq) + ds * vw - dv[j] * vv
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            o = i * s0 + j * s1
+            acc += aq[o] * v[j] + av[o] * v[2 * n + j] + mi[o] * tmp[j]
+        out[2 * n + i] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def _push(G, U, D, f, u, d, m, n):
+    """The history one node older; node 0 = (f, u, d)."""
+    for i in range(G.shape[0] - 1, 0, -1):
+        for r in range(m):
+            G[i, r] = G[i - 1, r]
+        for j in range(n):
+            U[i, j] = U[i - 1, j]
+            D[i, j] = D[i - 1, j]
+    for r in range(m):
+        G[0, r] = f[r]
+    for j in range(n):
+        U[0, j] = u[j]
+        D[0, j] = d[j]
+
+
+@nb.njit(cache=True, inline="always")
+def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
+    """out += Σ_j w_j g_j over the nodes j < count: the stored f shifted to the current
+    inputs (item 1 of :mod:`cdm_arm.plant.multistep`; τ_d through the current M⁻¹, mi)."""
+    m = 4 * n
+    wsum = 0.0
+    for j in range(count):
+        wsum += w[j]
+        for r in range(m):
+            out[r] += w[j] * G[j, r]
+    for j in range(n):
+        su, sd = wsum * u[j], wsum * d[j]
+        for i in range(count):
+            su -= w[i] * U[i, j]
+            sd -= w[i] * D[i, j]
+        out[3 * n + j] += su / pp[_P_J, j]
+        tmp[j] = sd
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += mi[i * s0 + j * s1] * tmp[j]
+        out[2 * n + i] -= acc
+
+
+@nb.njit(cache=True, inline="always")
+def _kinks(U, D, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
+    """V[0] = Σ_j β_j e_j, V[1] = Σ_j β*_j+1 e_j: the history's move to the current inputs'
+    trajectory (item 2 of :mod:`cdm_arm.plant.multistep`), e_j from e_0 = 0 backwards over
+    each period by e ← e + h̄ b + h̄ J (e + h̄/2 b + h̄/2 J (e + h̄/3 b)), h̄ = −h (e^(h̄J) e +
+    h̄ φ₁(h̄J) b to second order in h̄J). V[2..7] scratch."""
+    m = 4 * n
+    p = U.shape[0]
+    sp, sc, e, b, w1, w2, tmp = V[0], V[1], V[2], V[3], V[4], V[5], V[6]
+    for r in range(m):
+        sp[r] = 0.0
+        sc[r] = 0.0
+        e[r] = 0.0
+        b[r] = 0.0
+    hb = -h
+    for i in range(1, p):
+        for j in range(n):  # the input difference over period n−i (inputs of node i−1)
+            b[3 * n + j] = (u[j] - U[i - 1, j]) / pp[_P_J, j]
+            tmp[j] = d[j] - D[i - 1, j]
+        for r in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc -= mi[r * s0 + j * s1] * tmp[j]
+            b[2 * n + r] = acc
+        for r in range(m):
+            tmp[r] = e[r] + hb / 3.0 * b[r]
+        _jv(tmp, w1, aq, av, mi, s0, s1, pp, dv, w2, n)
+        for r in range(m):
+            tmp[r] = e[r] + 0.5 * hb * (b[r] + w1[r])
+        _jv(tmp, w2, aq, av, mi, s0, s1, pp, dv, w1, n)
+        for r in range(m):
+            e[r] += hb * (b[r] + w2[r])
+            sp[r] += W[0, i] * e[r]
+        if i < p - 1:
+            for r in range(m):
+                sc[r] += W[1, i + 1] * e[r]
+
+
+@nb.njit(cache=True, inline="always")
+def _node(b, X, F, PP, TAUM, PTRS, MSG, MSU, MSD, MSI, JAGE, nat, fn, n):
+    """f at the current state of element b (Pinocchio's inputs at X prepared by the caller)
+    into its history: ``computeABADerivatives`` when the link derivatives are due, else
+    ``aba`` + ``computeMinverse``."""
+    if JAGE[b, _J_AGE] == 0:
+        _c_call6(fn[1], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
+                 nat[b, _N_TAU], nat[b, _N_OUT])
+        JAGE[b, _J_AGE] = 1
+    else:
+        _c_call6(fn[2], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
+                 nat[b, _N_TAU], nat[b, _N_OUT])
+    f = F[b]
+    _f_value(X[b], _view(PTRS[b, 3], n), PP[b], TAUM[b], f, n)
+
+
+@nb.njit(cache=True, inline="always")
+def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, MSD, MSW,
+           MSV, nat, fn, h, n):
+    """One Adams PECE step of element b over the period h (:mod:`cdm_arm.plant.multistep`):
+    x_c in XN, f_p in F, x_p in XI; returns whether its error estimate accepts it (then x_c
+    is in X and its node in the history)."""
+    m = 4 * n
+    x, u, d, pp = X[b], TAUM[b], TD[b], PP[b]
+    G, U, D, V = MSG[b], MSU[b], MSD[b], MSV[b]
+    p = G.shape[0]
+    s0, s1 = STRD[b, 0], STRD[b, 1]
+    aq, av = _view(PTRS[b, 0], n * n), _view(PTRS[b, 1], n * n)
+    mi = _view(PTRS[b, 2], n * n)
+    dv = DFR[b]
+    _slope(x, pp, dv, n)
+    _kinks(U, D, MSW, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n)
+    pred, corr, tmp = V[2], V[3], V[6]
+    _jv(V[0], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
+    _jv(V[1], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
+    _history(G, U, D, MSW[0], p, u, d, mi, s0, s1, pp, pred, tmp, n)
+    _history(G, U, D, MSW[1, 1:], p - 1, u, d, mi, s0, s1, pp, corr, tmp, n)
+    xp, xc, fp = XI[b], XN[b], F[b]
+    for r in range(m):
+        xp[r] = x[r] + h * pred[r]
+    _pin_inputs(xp, pp, TD[b], u, PIN[0, b], PIN[1, b], PIN[2, b], n)
+    fnum = 1 if JAGE[b, _J_AGE] == 0 else 2
+    _c_call6(fn[fnum], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
+             nat[b, _N_TAU], nat[b, _N_OUT])
+    _jacobian_aged(b, True, JAGE)
+    if fnum == 1:
+        JAGE[b, _J_AGE] = 1
+    _f_value(xp, _view(PTRS[b, 3], n), pp, u, fp, n)
+    c0 = MSW[1, 0]
+    cm, rtol, atol = MSW[2, 0], MSW[2, 1], MSW[2, 2]
+    acc = 0.0
+    for r in range(m):
+        xc[r] = x[r] + h * (c0 * fp[r] + corr[r])
+        ratio = cm * (xc[r] - xp[r]) / (atol + rtol * max(abs(x[r]), abs(xc[r])))
+        acc += ratio * ratio
+    norm = math.sqrt(acc / m)
+    if not (norm <= 1.0):
+        return False
+    dx, fc = V[4], V[5]
+    for r in range(m):
+        dx[r] = xc[r] - xp[r]
+    _slope(xp, pp, dv, n)
+    _jv(dx, fc, aq, av, mi, s0, s1, pp, dv, tmp, n)
+    for r in range(m):
+        fc[r] += fp[r]
+        x[r] = xc[r]
+    _push(G, U, D, fc, u, d, m, n)
+    return True
+
+
+@nb.njit(cache=True)
+def _ms_period(MSG, MSU, MSD, MSW, MSV, MSI, MSM, ec, substeps, active, STEPM, X, XN, XI, KS,
+               F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC,
+               TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t0, dt, k,
+               limit, n, ih):
+    """:func:`~.period._period` (same arguments after MSM, same return) with the multistep
+    method for the elements that run it (MSI[b, _M_ON]): an accepted Adams step ends their
+    period, the others (MSM) take the fallback Rosenbrock period. A resumed period (a signal
+    interrupted its Rosenbrock part) resumes that part alone."""
+    B = X.shape[0]
+    m = 4 * n
+    if ih[_H_RESUME] == 0:
+        for b in range(B):
+            MSM[b] = active[b]
+            if active[b] == 0 or MSI[b, _M_ON] == 0:
+                continue
+            if MSI[b, _M_HAVE] == 0:
+                _node(b, X, F, PP, TAUM, PTRS, MSG, MSU, MSD, MSI, JAGE, nat, fn, n)
+                _push(MSG[b], MSU[b], MSD[b], F[b], TAUM[b], TD[b], m, n)
+                MSI[b, _M_NODES] = min(MSI[b, _M_NODES] + 1, MSG.shape[1])
+                MSI[b, _M_HAVE] = 1
+            if MSI[b, _M_NODES] < MSG.shape[1]:
+                MSI[b, _M_HAVE] = 0
+                continue
+            if _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, MSD,
+                      MSW, MSV, nat, fn, dt, n):
+                MSM[b] = 0
+                MSI[b, _M_ACC] += 1
+                SUBC[b, _C_ACC] += 1
+                SUBC[b, _C_MAX] = max(SUBC[b, _C_MAX], 1)
+            else:
+                MSI[b, _M_REJ] += 1
+                MSI[b, _M_HAVE] = 0
+                _pin_inputs(X[b], PP[b], TD[b], TAUM[b], PIN[0, b], PIN[1, b], PIN[2, b], n)
+    stopped = 0
+    for b in range(B):
+        if MSM[b] != 0:
+            stopped = _period(ec, substeps, MSM, STEPM, X, XN, XI, KS, F, LU, PIV, PP, TAUM,
+                              TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM,
+                              TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma,
+                              t0, dt, k, limit, n, ih)
+            break
+    for b in range(B):  # the fallback's stops (divergence records) on the element itself
+        if STAT[b, _S_DKIND] != 0:
+            active[b] = 0
+    return stopped

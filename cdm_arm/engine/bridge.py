@@ -28,6 +28,7 @@ class PinocchioBridge:
         # A new plant starts with a new integrator memory, as FlexiblePlant does.
         self.JAGE[b, _J_AGE] = 0
         self.JW[b, _J_CARRY] = 0.0
+        self.MSI[b] = 0  # the multistep method off (Engine.reset chooses it at the start)
         self.models[b] = plant._model
         self.datas[b] = plant._data
         self.PP[b] = np.stack([plant._J, plant._dm, plant._ds, plant._ks, plant._Fv,

@@ -205,6 +205,8 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         self.TMH[:] = tab.m_hat
         self.HB[:] = self.h
         self.JAGE[:, _J_MAX] = self.plants[0].jacobian_reuse
+        if self.plants[0].multistep is not None:
+            self.MSW[:] = self.plants[0].multistep.table()
         if self.native is not None:
             self.NFN[:] = [self.native.aba_address, self.native.derivatives_address,
                            self.native.aba_minv_address]
@@ -284,6 +286,9 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         for b, (e, p) in enumerate(zip(self.elements, self.plants, strict=True)):
             st = p.equilibrium_state(self.q0)
             self.X[b] = st.x
+            ms = p.multistep  # chosen at the start state (the native loop runs it)
+            self.MSI[b] = 0
+            self.MSI[b, 2] = int(ms is not None and ms.selects(p, st.x, self.dt))
             self.TAUM[b] = p.holding_torque(self.q0)
             self.PREV[b, 0], self.PREV[b, 1] = st.q, st.dq
             x = self._initial_law_state(e, p, self.q0)

@@ -43,6 +43,14 @@ from ..plant.kernels.layout import (
     _HDR,
     _IHDR,
     _JAGE,
+    _MSD,
+    _MSG,
+    _MSI,
+    _MSM,
+    _MSP,
+    _MSU,
+    _MSV,
+    _MSW,
     _JW,
     _KS,
     _LAB,
@@ -89,7 +97,8 @@ from ..plant.kernels.layout import (
     _XI,
     _XN,
 )
-from ..plant.kernels.period import _period
+from ..plant.kernels.adams import _NMSI, _NMSV, _ms_period
+from ..plant.kernels.layout import MS_NODES
 from ..plant.kernels.pointers import _v1, _v2, _v3, _v4
 from ..plant.kernels.rosenbrock import (
     _after_step,
@@ -279,13 +288,17 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     ACC, LAB = _v3(wf, off, _ACC, B, _NACC, n), _v2(wi, off, _LAB, B, n)
     SCR = _v2(wf, off, _SCR, _NSCR, n)
     JW, JAGE = _v2(wf, off, _JW, B, 1), _v2(wi, off, _JAGE, B, 2)
+    MSG, MSU = _v3(wf, off, _MSG, B, MS_NODES, m), _v3(wf, off, _MSU, B, MS_NODES, n)
+    MSD, MSW = _v3(wf, off, _MSD, B, MS_NODES, n), _v2(wf, off, _MSW, 3, MS_NODES)
+    MSV, MSI = _v3(wf, off, _MSV, B, _NMSV, m), _v2(wi, off, _MSI, B, _NMSI)
+    MSM, MSP = _v1(wi, off, _MSM, B), _v3(wf, off, _MSP, B, MS_NODES, 2 * n)
     uses_env, use_dtab = ih[_H_USEENV] != 0, ih[_H_USEDTAB] != 0
     has_limit, every, K = ih[_H_HASLIM] != 0, ih[_H_RECORD], ih[_H_K]
     for k in range(k0, k1):
-        stopped = _period(ec, substeps, active, stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD,
-                          PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB,
-                          DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k,
-                          limit, n, ih)
+        stopped = _ms_period(MSG, MSU, MSD, MSP, MSW, MSV, MSI, MSM, ec, substeps, active,
+                             stepm, X, XN, XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD,
+                             DFR, ACCA, ACCSEL, JW, JAGE, TA, TC, TM, TMH, HB, DONE, REJL, SUBC,
+                             ECP, STAT, STATF, nat, fn, ne, gamma, T[k], dt, k, limit, n, ih)
         if ih[_H_STOP] != 0:  # a signal: back to Python, period k to be resumed
             return k
         # The divergence check, then the controller of sample k+1.

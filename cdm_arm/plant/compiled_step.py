@@ -50,6 +50,7 @@ from .kernels.layout import (
     _MSG,
     _MSI,
     _MSM,
+    _MSP,
     _MSU,
     _MSV,
     _MSW,
@@ -89,7 +90,7 @@ from .kernels.layout import (
     f_shapes,
     i_shapes,
 )
-from .kernels.adams import _M_HAVE, _M_NODES, _M_ON, _NMSI, _NMSV, _ms_period
+from .kernels.adams import _M_AGE, _M_HAVE, _M_NODES, _M_ON, _NMSI, _NMSV, _ms_period
 from .kernels.pointers import _v1, _v2, _v3
 from .kernels.rosenbrock import _after_step, _pin_inputs
 
@@ -137,6 +138,7 @@ def _begin(wf, wi, off, x0, t0, dt, fresh):
         MSI = _v2(wi, off, _MSI, 1, _NMSI)
         MSI[0, _M_NODES] = 0
         MSI[0, _M_HAVE] = 0
+        MSI[0, _M_AGE] = 0
     for r in range(4 * n):
         X[0, r] = x0[r]
     hdr[0] = dt
@@ -197,7 +199,7 @@ def _periods(wf, wi, off, taus, tds, xs):
     MSG, MSU = _v3(wf, off, _MSG, 1, MS_NODES, m), _v3(wf, off, _MSU, 1, MS_NODES, n)
     MSD, MSW = _v3(wf, off, _MSD, 1, MS_NODES, n), _v2(wf, off, _MSW, 3, MS_NODES)
     MSV, MSI = _v3(wf, off, _MSV, 1, _NMSV, m), _v2(wi, off, _MSI, 1, _NMSI)
-    MSM = _v1(wi, off, _MSM, 1)
+    MSM, MSP = _v1(wi, off, _MSM, 1), _v3(wf, off, _MSP, 1, MS_NODES, 2 * n)
     limit = 1e10
     for k in range(taus.shape[0]):
         for j in range(n):
@@ -205,10 +207,10 @@ def _periods(wf, wi, off, taus, tds, xs):
             TD[0, j] = tds[k, j]
         _pin_inputs(X[0], PP[0], TD[0], TAUM[0], PIN[0, 0], PIN[1, 0], PIN[2, 0], n)
         t = t0 + k * dt
-        _ms_period(MSG, MSU, MSD, MSW, MSV, MSI, MSM, ec, substeps, active, stepm, X, XN, XI,
-                   KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE,
-                   TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma,
-                   t, dt, k, limit, n, ih_all)
+        _ms_period(MSG, MSU, MSD, MSP, MSW, MSV, MSI, MSM, ec, substeps, active, stepm, X, XN,
+                   XI, KS, F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW,
+                   JAGE, TA, TC, TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne,
+                   gamma, t, dt, k, limit, n, ih_all)
         _after_step(active, X, PP, TAUM, TD, PIN, STAT, STATF, t + dt, k, limit, n)
         if active[0] == 0:
             return k
@@ -258,7 +260,7 @@ class CompiledStepper:
         f["HDR"][[0, 2]] = [0.0, float(tab.gamma)]
         g["IHDR"][:4] = [n, s, int(plant.substeps is None), plant.substeps or 0]
         if plant.multistep is not None:
-            f["MSW"][:] = plant.multistep.weights()
+            f["MSW"][:] = plant.multistep.table()
         self.X, self.SUBC = f["X"], g["SUBC"]
         self._xs1 = np.empty((2, 4 * n))
         self._ms_dt = math.nan
@@ -305,8 +307,8 @@ class CompiledStepper:
         or a new dt: :meth:`~cdm_arm.plant.multistep.MultistepMethod.selects`)."""
         ms = self.plant.multistep
         if ms is not None and (fresh or dt != self._ms_dt):
-            self.g["MSI"][0, [_M_ON, _M_NODES, _M_HAVE]] = [
-                int(ms.selects(self.plant, x0, dt)), 0, 0]  # a new dt: a new history
+            self.g["MSI"][0] = 0  # a new start or dt: a new history
+            self.g["MSI"][0, _M_ON] = int(ms.selects(self.plant, x0, dt))
             self._ms_dt = dt
 
     def _divergence(self) -> SimulationDiverged:

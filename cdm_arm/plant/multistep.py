@@ -100,20 +100,23 @@ class MultistepMethod:
         atol: Absolute tolerance of its error estimate [rad], [rad/s].
         stiffness_limit: Largest h |λ|max(∂f/∂x) at the start state (q̇ = 0) for which an
             element runs it [-].
+        reuse: Evaluations the link derivatives ∂q̈/∂q, ∂q̈/∂q̇ of its J serve (M⁻¹ and the
+            cable and friction terms are of each evaluation).
     """
 
     name: str
     order: int
     fallback: str
-    rtol: float = 1e-8
-    atol: float = 1e-8
+    rtol: float = 1e-7
+    atol: float = 1e-7
     stiffness_limit: float = 0.4
+    reuse: int = 50
 
-    def weights(self) -> np.ndarray:
-        """The kernels' table, shape (3, p): β, β*, [C, rtol, atol, 0, …]."""
+    def table(self) -> np.ndarray:
+        """The kernels' table, shape (3, p): β, β*, [C, rtol, atol, reuse, 0, …]."""
         ab, am, c = adams_weights(self.order)
         row = np.zeros(self.order)
-        row[:3] = [c, self.rtol, self.atol]
+        row[:4] = [c, self.rtol, self.atol, self.reuse]
         return np.stack([ab, am, row])
 
     def stiffness(self, plant: FlexiblePlant, x: np.ndarray, dt: float) -> float:
@@ -134,5 +137,5 @@ class MultistepMethod:
 
 #: The multistep methods by name (``FlexiblePlant(arm, "abm6")``, ``[integrator] method``).
 MULTISTEP: dict[str, MultistepMethod] = {
-    "abm6": MultistepMethod("abm6", 6, "ros34pw2"),
+    "abm6": MultistepMethod("abm6", 6, "rodas4"),
 }

@@ -6,7 +6,7 @@ steps the error estimate rejects.
 Per element: MSG (p, 4n) the history f(x_j) newest first (node 0 = the current state), MSU and
 MSD (p, n) the inputs τ_m, τ_d each was evaluated with, MSV (4, 4n) scratch, and MSI the
 counters (``_M_*``: nodes held, node of the current state held, runs the method, steps
-accepted, steps rejected); MSW the weights (:meth:`MultistepMethod.weights`).
+accepted, steps rejected, evaluations its link derivatives have served); MSW the weights (:meth:`MultistepMethod.weights`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from .layout import (
     _C_ACC,
     _C_MAX,
     _H_RESUME,
-    _J_AGE,
     _N_DATA,
     _N_MODEL,
     _N_OUT,
@@ -37,10 +36,10 @@ from .layout import (
 )
 from .period import _period
 from .pointers import _c_call6, _view
-from .rosenbrock import _f_value, _jacobian_aged, _pin_inputs
+from .rosenbrock import _f_value, _pin_inputs
 
-(_M_NODES, _M_HAVE, _M_ON, _M_ACC, _M_REJ) = range(5)
-_NMSI = 5
+(_M_NODES, _M_HAVE, _M_ON, _M_ACC, _M_REJ, _M_AGE) = range(6)
+_NMSI = 6
 _NMSV = 8  # scratch rows of MSV
 
 
@@ -72,19 +71,32 @@ def _jv(v, out, aq, av, mi, s0, s1, pp, dv, tmp, n):
 
 
 @nb.njit(cache=True, inline="always")
-def _push(G, U, D, f, u, d, m, n):
-    """The history one node older; node 0 = (f, u, d)."""
+def _push(G, U, D, P, f, u, d, last, m, n):
+    """The history one node older; node 0 = (f, u, d) with ``last`` (2n: τ_m, τ_d) the inputs
+    of the period that ended at it."""
     for i in range(G.shape[0] - 1, 0, -1):
         for r in range(m):
             G[i, r] = G[i - 1, r]
         for j in range(n):
             U[i, j] = U[i - 1, j]
             D[i, j] = D[i - 1, j]
+        for j in range(2 * n):
+            P[i, j] = P[i - 1, j]
     for r in range(m):
         G[0, r] = f[r]
     for j in range(n):
         U[0, j] = u[j]
         D[0, j] = d[j]
+    for j in range(2 * n):
+        P[0, j] = last[j]
+
+
+@nb.njit(cache=True, inline="always")
+def _inputs(u, d, out, n):
+    """out = [u, d]."""
+    for j in range(n):
+        out[j] = u[j]
+        out[n + j] = d[j]
 
 
 @nb.njit(cache=True, inline="always")
@@ -112,13 +124,13 @@ def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
 
 
 @nb.njit(cache=True, inline="always")
-def _kinks(U, D, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
+def _kinks(P, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
     """V[0] = Σ_j β_j e_j, V[1] = Σ_j β*_j+1 e_j: the history's move to the current inputs'
     trajectory (item 2 of :mod:`cdm_arm.plant.multistep`), e_j from e_0 = 0 backwards over
     each period by e ← e + h̄ b + h̄ J (e + h̄/2 b + h̄/2 J (e + h̄/3 b)), h̄ = −h (e^(h̄J) e +
     h̄ φ₁(h̄J) b to second order in h̄J). V[2..7] scratch."""
     m = 4 * n
-    p = U.shape[0]
+    p = P.shape[0]
     sp, sc, e, b, w1, w2, tmp = V[0], V[1], V[2], V[3], V[4], V[5], V[6]
     for r in range(m):
         sp[r] = 0.0
@@ -127,9 +139,9 @@ def _kinks(U, D, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
         b[r] = 0.0
     hb = -h
     for i in range(1, p):
-        for j in range(n):  # the input difference over period n−i (inputs of node i−1)
-            b[3 * n + j] = (u[j] - U[i - 1, j]) / pp[_P_J, j]
-            tmp[j] = d[j] - D[i - 1, j]
+        for j in range(n):  # the input difference over period n−i (it ended at node i−1)
+            b[3 * n + j] = (u[j] - P[i - 1, j]) / pp[_P_J, j]
+            tmp[j] = d[j] - P[i - 1, n + j]
         for r in range(n):
             acc = 0.0
             for j in range(n):
@@ -150,24 +162,29 @@ def _kinks(U, D, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
 
 
 @nb.njit(cache=True, inline="always")
-def _node(b, X, F, PP, TAUM, PTRS, MSG, MSU, MSD, MSI, JAGE, nat, fn, n):
-    """f at the current state of element b (Pinocchio's inputs at X prepared by the caller)
-    into its history: ``computeABADerivatives`` when the link derivatives are due, else
-    ``aba`` + ``computeMinverse``."""
-    if JAGE[b, _J_AGE] == 0:
-        _c_call6(fn[1], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
-                 nat[b, _N_TAU], nat[b, _N_OUT])
-        JAGE[b, _J_AGE] = 1
-    else:
-        _c_call6(fn[2], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
-                 nat[b, _N_TAU], nat[b, _N_OUT])
-    f = F[b]
-    _f_value(X[b], _view(PTRS[b, 3], n), PP[b], TAUM[b], f, n)
+def _links(b, MSI, MSW, nat, fn):
+    """Pinocchio at the inputs in PIN: ``computeABADerivatives`` when the multistep method's
+    link derivatives are due (they serve MSW[2, 3] evaluations; the fallback keeps its own
+    rule, JAGE), else ``aba`` + ``computeMinverse``."""
+    due = MSI[b, _M_AGE] == 0
+    _c_call6(fn[1] if due else fn[2], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q],
+             nat[b, _N_V], nat[b, _N_TAU], nat[b, _N_OUT])
+    MSI[b, _M_AGE] += 1
+    if MSI[b, _M_AGE] >= MSW[2, 3]:
+        MSI[b, _M_AGE] = 0
 
 
 @nb.njit(cache=True, inline="always")
-def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, MSD, MSW,
-           MSV, nat, fn, h, n):
+def _node(b, X, F, PP, TAUM, PTRS, MSI, MSW, nat, fn, n):
+    """f at the current state of element b into F (Pinocchio's inputs at X prepared by the
+    caller)."""
+    _links(b, MSI, MSW, nat, fn)
+    _f_value(X[b], _view(PTRS[b, 3], n), PP[b], TAUM[b], F[b], n)
+
+
+@nb.njit(cache=True, inline="always")
+def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, MSD, MSP,
+           MSW, MSV, nat, fn, h, n):
     """One Adams PECE step of element b over the period h (:mod:`cdm_arm.plant.multistep`):
     x_c in XN, f_p in F, x_p in XI; returns whether its error estimate accepts it (then x_c
     is in X and its node in the history)."""
@@ -180,7 +197,7 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, 
     mi = _view(PTRS[b, 2], n * n)
     dv = DFR[b]
     _slope(x, pp, dv, n)
-    _kinks(U, D, MSW, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n)
+    _kinks(MSP[b], MSW, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n)
     pred, corr, tmp = V[2], V[3], V[6]
     _jv(V[0], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
     _jv(V[1], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
@@ -190,12 +207,7 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, 
     for r in range(m):
         xp[r] = x[r] + h * pred[r]
     _pin_inputs(xp, pp, TD[b], u, PIN[0, b], PIN[1, b], PIN[2, b], n)
-    fnum = 1 if JAGE[b, _J_AGE] == 0 else 2
-    _c_call6(fn[fnum], nat[b, _N_MODEL], nat[b, _N_DATA], nat[b, _N_Q], nat[b, _N_V],
-             nat[b, _N_TAU], nat[b, _N_OUT])
-    _jacobian_aged(b, True, JAGE)
-    if fnum == 1:
-        JAGE[b, _J_AGE] = 1
+    _links(b, MSI, MSW, nat, fn)
     _f_value(xp, _view(PTRS[b, 3], n), pp, u, fp, n)
     c0 = MSW[1, 0]
     cm, rtol, atol = MSW[2, 0], MSW[2, 1], MSW[2, 2]
@@ -215,19 +227,19 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, 
     for r in range(m):
         fc[r] += fp[r]
         x[r] = xc[r]
-    _push(G, U, D, fc, u, d, m, n)
+    _push(G, U, D, MSP[b], fc, u, d, V[7], m, n)
     return True
 
 
 @nb.njit(cache=True)
-def _ms_period(MSG, MSU, MSD, MSW, MSV, MSI, MSM, ec, substeps, active, STEPM, X, XN, XI, KS,
+def _ms_period(MSG, MSU, MSD, MSP, MSW, MSV, MSI, MSM, ec, substeps, active, STEPM, X, XN, XI, KS,
                F, LU, PIV, PP, TAUM, TD, PIN, PTRS, STRD, DFR, ACCA, ACCSEL, JW, JAGE, TA, TC,
                TM, TMH, HB, DONE, REJL, SUBC, ECP, STAT, STATF, nat, fn, ne, gamma, t0, dt, k,
                limit, n, ih):
     """:func:`~.period._period` (same arguments after MSM, same return) with the multistep
     method for the elements that run it (MSI[b, _M_ON]): an accepted Adams step ends their
-    period, the others (MSM) take the fallback Rosenbrock period. A resumed period (a signal
-    interrupted its Rosenbrock part) resumes that part alone."""
+    period, the others (mask MSM) take the fallback Rosenbrock period. A resumed period (a
+    signal interrupted its Rosenbrock part) resumes that part alone."""
     B = X.shape[0]
     m = 4 * n
     if ih[_H_RESUME] == 0:
@@ -235,16 +247,20 @@ def _ms_period(MSG, MSU, MSD, MSW, MSV, MSI, MSM, ec, substeps, active, STEPM, X
             MSM[b] = active[b]
             if active[b] == 0 or MSI[b, _M_ON] == 0:
                 continue
+            last = MSV[b, 7]  # the inputs of the period that ended here (none at the start)
             if MSI[b, _M_HAVE] == 0:
-                _node(b, X, F, PP, TAUM, PTRS, MSG, MSU, MSD, MSI, JAGE, nat, fn, n)
-                _push(MSG[b], MSU[b], MSD[b], F[b], TAUM[b], TD[b], m, n)
+                if MSI[b, _M_NODES] == 0:
+                    _inputs(TAUM[b], TD[b], last, n)
+                _node(b, X, F, PP, TAUM, PTRS, MSI, MSW, nat, fn, n)
+                _push(MSG[b], MSU[b], MSD[b], MSP[b], F[b], TAUM[b], TD[b], last, m, n)
                 MSI[b, _M_NODES] = min(MSI[b, _M_NODES] + 1, MSG.shape[1])
                 MSI[b, _M_HAVE] = 1
+            _inputs(TAUM[b], TD[b], last, n)  # this period's, for the node it ends at
             if MSI[b, _M_NODES] < MSG.shape[1]:
                 MSI[b, _M_HAVE] = 0
                 continue
-            if _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, JAGE, MSG, MSU, MSD,
-                      MSW, MSV, nat, fn, dt, n):
+            if _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, MSD,
+                      MSP, MSW, MSV, nat, fn, dt, n):
                 MSM[b] = 0
                 MSI[b, _M_ACC] += 1
                 SUBC[b, _C_ACC] += 1

@@ -32,13 +32,14 @@ _NSCR = 5
 F_NAMES = ("HDR", "T", "REF", "ENV", "X", "XN", "XI", "F", "KS", "LU", "PP", "TAUM", "TD",
            "ACCA", "DFR", "PREV", "PIN", "LP", "LX", "DIST", "DTAB", "LIMIT", "NOISE", "REC",
            "ACC", "STATF", "TA", "TC", "TM", "OUT", "SCR", "HB", "DONE", "TMH", "ECP", "JW",
-           "MSG", "MSU", "MSD", "MSW", "MSV")
+           "MSG", "MSU", "MSD", "MSP", "MSW", "MSV")
 I_NAMES = ("IHDR", "ACTIVE", "PIV", "PTRS", "STRD", "LSZ", "NIDX", "DELAYED", "DROPPED",
            "STAT", "LAB", "NEWEVAL", "ACCSEL", "NAT", "NFN", "LAWFN", "STEPM", "REJL", "SUBC",
            "JAGE", "MSI", "MSM")
 (_HDR, _T, _REF, _ENV, _X, _XN, _XI, _F, _KS, _LU, _PP, _TAUM, _TD, _ACCA, _DFR, _PREV, _PIN,
  _LP, _LX, _DIST, _DTAB, _LIMIT, _NOISE, _REC, _ACC, _STATF, _TA, _TC, _TM, _OUT,
- _SCR, _HB, _DONE, _TMH, _ECP, _JW, _MSG, _MSU, _MSD, _MSW, _MSV) = range(len(F_NAMES))
+ _SCR, _HB, _DONE, _TMH, _ECP, _JW, _MSG, _MSU, _MSD, _MSP, _MSW, _MSV) = range(
+    len(F_NAMES))
 _NF = len(F_NAMES)
 (_IHDR, _ACTIVE, _PIV, _PTRS, _STRD, _LSZ, _NIDX, _DELAYED, _DROPPED, _STAT, _LAB,
  _NEWEVAL, _ACCSEL, _NAT, _NFN, _LAWFN, _STEPM, _REJL, _SUBC, _JAGE, _MSI, _MSM) = range(
@@ -73,7 +74,7 @@ _NECP = 7
 (_J_CARRY,) = range(1)
 (_J_AGE, _J_MAX) = range(2)
 # The multistep method (kernels/adams.py): per element its history of MS_NODES nodes (MSG f,
-# MSU / MSD the inputs), scratch MSV, counters MSI (adams._M_*), the fallback's mask MSM; MSW
+# MSU / MSD the inputs f had, MSP those of the period ending at the node), scratch MSV, counters MSI (adams._M_*), the fallback's mask MSM; MSW
 # the method's weights (MultistepMethod.weights).
 MS_NODES = 6
 # LAWFN: addresses of the controller's compiled law and of its `applied` (control.law).
@@ -98,7 +99,7 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
         "SCR": (_NSCR, n),  # scratch rows of the sample kernel (no allocation per sample)
         "HB": (B,), "DONE": (B,), "TMH": (s,), "ECP": (_NECP,), "JW": (B, 1),
         "MSG": (B, MS_NODES, m), "MSU": (B, MS_NODES, n), "MSD": (B, MS_NODES, n),
-        "MSW": (3, MS_NODES), "MSV": (B, 8, m),
+        "MSP": (B, MS_NODES, 2 * n), "MSW": (3, MS_NODES), "MSV": (B, 8, m),
     }
 
 
@@ -108,7 +109,7 @@ def i_shapes(B: int, n: int, N: int, s: int) -> dict[str, tuple[int, ...]]:
             "STRD": (B, 2), "LSZ": (B, 2), "NIDX": (B,), "DELAYED": (N,), "DROPPED": (N,),
             "STAT": (B, _NSTAT), "LAB": (B, n), "NEWEVAL": (s,), "ACCSEL": (B,),
             "NAT": (B, 7), "NFN": (3,), "LAWFN": (2,), "STEPM": (B,), "REJL": (B,),
-            "SUBC": (B, 4), "JAGE": (B, 2), "MSI": (B, 5), "MSM": (B,)}
+            "SUBC": (B, 4), "JAGE": (B, 2), "MSI": (B, 6), "MSM": (B,)}
 
 
 def allocate(fsh: dict[str, tuple[int, ...]], ish: dict[str, tuple[int, ...]]

@@ -76,10 +76,16 @@ class EngineResults:
 
     def integrator(self, b: int) -> dict[str, Any]:
         """The plant's integrator settings and the sub-steps element b took: accepted in
-        total, most in one control period, rejected (error control)."""
+        total, most in one control period, rejected (error control); with the multistep
+        method, whether it ran and its steps accepted and rejected."""
         c = self.SUBC[b]
-        return {**self.plants[b].describe(), "substeps_total": int(c[_C_ACC]),
-                "substeps_max_per_period": int(c[_C_MAX]), "rejected": int(c[_C_REJ])}
+        out = {**self.plants[b].describe(), "substeps_total": int(c[_C_ACC]),
+               "substeps_max_per_period": int(c[_C_MAX]), "rejected": int(c[_C_REJ])}
+        if self.plants[b].multistep is not None:  # its steps: accepted, rejected (fallback)
+            ms = self.MSI[b]
+            out.update(multistep_selected=bool(ms[2]), multistep_steps=int(ms[3]),
+                       multistep_rejected=int(ms[4]))
+        return out
 
     def last(self, b: int) -> int:
         return int(self.STAT[b, _S_LAST])

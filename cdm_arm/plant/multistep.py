@@ -42,6 +42,7 @@ transmission (0.29, 0.31) do.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING
@@ -68,6 +69,11 @@ def _integral_weights(nodes: list[int]) -> list[Fraction]:
                 den *= xj - xi
         weights.append(sum(c / (k + 1) for k, c in enumerate(coef)) / den)
     return weights
+
+
+@functools.cache
+def _weights(order: int) -> tuple[np.ndarray, np.ndarray, float]:
+    return adams_weights(order)
 
 
 def adams_weights(order: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -107,17 +113,31 @@ class MultistepMethod:
     name: str
     order: int
     fallback: str
-    rtol: float = 1e-7
-    atol: float = 1e-7
+    rtol: float = 1e-9
+    atol: float = 1e-9
     stiffness_limit: float = 0.4
     reuse: int = 50
 
     def table(self) -> np.ndarray:
-        """The kernels' table, shape (3, p): β, β*, [C, rtol, atol, reuse, 0, …]."""
-        ab, am, c = adams_weights(self.order)
-        row = np.zeros(self.order)
-        row[:4] = [c, self.rtol, self.atol, self.reuse]
-        return np.stack([ab, am, row])
+        """The kernels' table, shape (9, p): β; β*; [C, rtol, atol, reuse, 0, …]; then for
+        the predictor (rows 3-5) and the corrector (rows 6-8) the coefficients C_r,i =
+        Σ_j≥i w_j a_r(j − i) of the kink sums, a_0 = 1, a_1(k) = k + 1/2, a_2(k) = k²/2 +
+        k/2 + 1/6 (h̄ ∫_0^1 e^((k+s) h̄J) ds to second order), w_j = β_j (j = 1 … p−1) and
+        β*_j+1 (j = 1 … p−2)."""
+        ab, am, c = _weights(self.order)
+        p = self.order
+        out = np.zeros((9, p))
+        out[0], out[1] = ab, am
+        out[2, :4] = [c, self.rtol, self.atol, self.reuse]
+        for base, w in ((3, {j: ab[j] for j in range(1, p)}),
+                        (6, {j: am[j + 1] for j in range(1, p - 1)})):
+            for i in range(1, p):
+                for j, wj in w.items():
+                    if j >= i:
+                        k = j - i
+                        out[base:base + 3, i] += wj * np.array([1.0, k + 0.5,
+                                                                 k * k / 2 + k / 2 + 1 / 6])
+        return out
 
     def stiffness(self, plant: FlexiblePlant, x: np.ndarray, dt: float) -> float:
         """h |λ|max of ∂f/∂x at x with q̇ = 0 (the friction's steepest slope) [-]."""

@@ -124,41 +124,38 @@ def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
 
 
 @nb.njit(cache=True, inline="always")
-def _kinks(P, W, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n):
-    """V[0] = Σ_j β_j e_j, V[1] = Σ_j β*_j+1 e_j: the history's move to the current inputs'
-    trajectory (item 2 of :mod:`cdm_arm.plant.multistep`), e_j from e_0 = 0 backwards over
-    each period by e ← e + h̄ b + h̄ J (e + h̄/2 b + h̄/2 J (e + h̄/3 b)), h̄ = −h (e^(h̄J) e +
-    h̄ φ₁(h̄J) b to second order in h̄J). V[2..7] scratch."""
+def _kink_sum(P, W, row, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
+    """out = Σ_j w_j e_j (item 2 of :mod:`cdm_arm.plant.multistep`): with e_j = Σ_i≤j
+    Φ^(j−i) ψ b_i, Φ^k ψ = h̄ Σ_r (h̄J)^r a_r(k) to r = 2 (h̄ = −h), the sum is h̄ (S_0 +
+    h̄J (S_1 + h̄J S_2)), S_r = Σ_i C_r,i b_i with the coefficients C_r,i in rows row .. row+2
+    of W (:meth:`MultistepMethod.table`); b_i the input difference over the period that
+    ended at node i−1. V[0..2] scratch."""
     m = 4 * n
     p = P.shape[0]
-    sp, sc, e, b, w1, w2, tmp = V[0], V[1], V[2], V[3], V[4], V[5], V[6]
-    for r in range(m):
-        sp[r] = 0.0
-        sc[r] = 0.0
-        e[r] = 0.0
-        b[r] = 0.0
     hb = -h
-    for i in range(1, p):
-        for j in range(n):  # the input difference over period n−i (it ended at node i−1)
-            b[3 * n + j] = (u[j] - P[i - 1, j]) / pp[_P_J, j]
-            tmp[j] = d[j] - P[i - 1, n + j]
-        for r in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc -= mi[r * s0 + j * s1] * tmp[j]
-            b[2 * n + r] = acc
-        for r in range(m):
-            tmp[r] = e[r] + hb / 3.0 * b[r]
-        _jv(tmp, w1, aq, av, mi, s0, s1, pp, dv, w2, n)
-        for r in range(m):
-            tmp[r] = e[r] + 0.5 * hb * (b[r] + w1[r])
-        _jv(tmp, w2, aq, av, mi, s0, s1, pp, dv, w1, n)
-        for r in range(m):
-            e[r] += hb * (b[r] + w2[r])
-            sp[r] += W[0, i] * e[r]
-        if i < p - 1:
+    acc, tmp, w = V[0], V[1], V[2]
+    for r in range(m):
+        out[r] = 0.0
+    for rr in range(2, -1, -1):  # Horner: out ← S_r + h̄ J out
+        if rr < 2:
+            _jv(out, acc, aq, av, mi, s0, s1, pp, dv, w, n)
             for r in range(m):
-                sc[r] += W[1, i + 1] * e[r]
+                out[r] = hb * acc[r]
+        for j in range(n):
+            su, sd = 0.0, 0.0
+            for i in range(1, p):
+                c = W[row + rr, i]
+                su += c * (u[j] - P[i - 1, j])
+                sd += c * (d[j] - P[i - 1, n + j])
+            out[3 * n + j] += su / pp[_P_J, j]
+            tmp[j] = sd
+        for i in range(n):
+            a = 0.0
+            for j in range(n):
+                a += mi[i * s0 + j * s1] * tmp[j]
+            out[2 * n + i] -= a
+    for r in range(m):
+        out[r] *= hb
 
 
 @nb.njit(cache=True, inline="always")
@@ -197,10 +194,11 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, M
     mi = _view(PTRS[b, 2], n * n)
     dv = DFR[b]
     _slope(x, pp, dv, n)
-    _kinks(MSP[b], MSW, u, d, h, aq, av, mi, s0, s1, pp, dv, V, n)
-    pred, corr, tmp = V[2], V[3], V[6]
-    _jv(V[0], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
-    _jv(V[1], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
+    pred, corr, tmp = V[3], V[4], V[6]
+    _kink_sum(MSP[b], MSW, 3, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
+    _jv(V[5], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
+    _kink_sum(MSP[b], MSW, 6, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
+    _jv(V[5], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
     _history(G, U, D, MSW[0], p, u, d, mi, s0, s1, pp, pred, tmp, n)
     _history(G, U, D, MSW[1, 1:], p - 1, u, d, mi, s0, s1, pp, corr, tmp, n)
     xp, xc, fp = XI[b], XN[b], F[b]

@@ -289,7 +289,7 @@ def _k_run(wf, wi, off, k0, k1, fuse_last):
     SCR = _v2(wf, off, _SCR, _NSCR, n)
     JW, JAGE = _v2(wf, off, _JW, B, 1), _v2(wi, off, _JAGE, B, 2)
     MSG, MSU = _v3(wf, off, _MSG, B, MS_NODES, m), _v3(wf, off, _MSU, B, MS_NODES, n)
-    MSD, MSW = _v3(wf, off, _MSD, B, MS_NODES, n), _v2(wf, off, _MSW, 9, MS_NODES)
+    MSD, MSW = _v3(wf, off, _MSD, B, MS_NODES, n), _v2(wf, off, _MSW, 7, MS_NODES)
     MSV, MSI = _v3(wf, off, _MSV, B, _NMSV, m), _v2(wi, off, _MSI, B, _NMSI)
     MSM, MSP = _v1(wi, off, _MSM, B), _v3(wf, off, _MSP, B, MS_NODES, 2 * n)
     uses_env, use_dtab = ih[_H_USEENV] != 0, ih[_H_USEDTAB] != 0

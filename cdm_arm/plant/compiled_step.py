@@ -197,7 +197,7 @@ def _periods(wf, wi, off, taus, tds, xs):
     ne = _v1(wi, off, _NEWEVAL, s)
     JW, JAGE = _v2(wf, off, _JW, 1, 1), _v2(wi, off, _JAGE, 1, 2)
     MSG, MSU = _v3(wf, off, _MSG, 1, MS_NODES, m), _v3(wf, off, _MSU, 1, MS_NODES, n)
-    MSD, MSW = _v3(wf, off, _MSD, 1, MS_NODES, n), _v2(wf, off, _MSW, 9, MS_NODES)
+    MSD, MSW = _v3(wf, off, _MSD, 1, MS_NODES, n), _v2(wf, off, _MSW, 7, MS_NODES)
     MSV, MSI = _v3(wf, off, _MSV, 1, _NMSV, m), _v2(wi, off, _MSI, 1, _NMSI)
     MSM, MSP = _v1(wi, off, _MSM, 1), _v3(wf, off, _MSP, 1, MS_NODES, 2 * n)
     limit = 1e10

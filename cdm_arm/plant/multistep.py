@@ -119,24 +119,22 @@ class MultistepMethod:
     reuse: int = 50
 
     def table(self) -> np.ndarray:
-        """The kernels' table, shape (9, p): β; β*; [C, rtol, atol, reuse, 0, …]; then for
-        the predictor (rows 3-5) and the corrector (rows 6-8) the coefficients C_r,i =
-        Σ_j≥i w_j a_r(j − i) of the kink sums, a_0 = 1, a_1(k) = k + 1/2, a_2(k) = k²/2 +
-        k/2 + 1/6 (h̄ ∫_0^1 e^((k+s) h̄J) ds to second order), w_j = β_j (j = 1 … p−1) and
-        β*_j+1 (j = 1 … p−2)."""
+        """The kernels' table, shape (7, p): β; β*; [C, rtol, atol, reuse, 0, …]; then for
+        the predictor (rows 3, 4) and the corrector (rows 5, 6) the coefficients C_r,i =
+        Σ_j≥i w_j a_r(j − i) of the kink sums, a_0 = 1, a_1(k) = k + 1/2 (h̄ ∫_0^1
+        e^((k+s) h̄J) ds to first order in h̄J), w_j = β_j (j = 1 … p−1) and β*_j+1
+        (j = 1 … p−2)."""
         ab, am, c = _weights(self.order)
         p = self.order
-        out = np.zeros((9, p))
+        out = np.zeros((7, p))
         out[0], out[1] = ab, am
         out[2, :4] = [c, self.rtol, self.atol, self.reuse]
         for base, w in ((3, {j: ab[j] for j in range(1, p)}),
-                        (6, {j: am[j + 1] for j in range(1, p - 1)})):
+                        (5, {j: am[j + 1] for j in range(1, p - 1)})):
             for i in range(1, p):
                 for j, wj in w.items():
                     if j >= i:
-                        k = j - i
-                        out[base:base + 3, i] += wj * np.array([1.0, k + 0.5,
-                                                                 k * k / 2 + k / 2 + 1 / 6])
+                        out[base:base + 2, i] += wj * np.array([1.0, j - i + 0.5])
         return out
 
     def stiffness(self, plant: FlexiblePlant, x: np.ndarray, dt: float) -> float:

@@ -44,10 +44,16 @@ _NMSV = 8  # scratch rows of MSV
 
 
 @nb.njit(cache=True, inline="always")
-def _slope(x, pp, dv, n):
-    """D_v = d_s + f_r'(q̇) at x (as in the Rosenbrock's first stage)."""
+def _pin_slope(x, pp, td, pq, pv, pt, dv, n):
+    """Pinocchio's (q, q̇, τ) at x (:func:`~.rosenbrock._pin_inputs`) and D_v = d_s + f_r'(q̇)
+    (the Rosenbrock's first stage's), one tanh per joint for both."""
     for j in range(n):
-        th = math.tanh(x[2 * n + j] / pp[_P_VS, j])
+        q, v = x[j], x[2 * n + j]
+        th = math.tanh(v / pp[_P_VS, j])
+        tau_s = pp[_P_DS, j] * (x[3 * n + j] - v) + pp[_P_KS, j] * (x[n + j] - q)
+        pq[j] = q
+        pv[j] = v
+        pt[j] = tau_s - (pp[_P_FV, j] * v + pp[_P_FC, j] * th) - td[j]
         dv[j] = pp[_P_DS, j] + (pp[_P_FV, j] + pp[_P_FC, j] * (1.0 - th * th) / pp[_P_VS, j])
 
 
@@ -126,18 +132,18 @@ def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
 @nb.njit(cache=True, inline="always")
 def _kink_sum(P, W, row, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
     """out = Σ_j w_j e_j (item 2 of :mod:`cdm_arm.plant.multistep`): with e_j = Σ_i≤j
-    Φ^(j−i) ψ b_i, Φ^k ψ = h̄ Σ_r (h̄J)^r a_r(k) to r = 2 (h̄ = −h), the sum is h̄ (S_0 +
-    h̄J (S_1 + h̄J S_2)), S_r = Σ_i C_r,i b_i with the coefficients C_r,i in rows row .. row+2
-    of W (:meth:`MultistepMethod.table`); b_i the input difference over the period that
-    ended at node i−1. V[0..2] scratch."""
+    Φ^(j−i) ψ b_i and Φ^k ψ = h̄ (I + (k + 1/2) h̄J) to first order in h̄J (h̄ = −h), the sum
+    is h̄ (S_0 + h̄J S_1), S_r = Σ_i C_r,i b_i, the coefficients C_r,i in rows row, row + 1 of W
+    (:meth:`MultistepMethod.table`), b_i the input difference over the period that ended
+    at node i−1. V[0..2] scratch."""
     m = 4 * n
     p = P.shape[0]
     hb = -h
     acc, tmp, w = V[0], V[1], V[2]
     for r in range(m):
         out[r] = 0.0
-    for rr in range(2, -1, -1):  # Horner: out ← S_r + h̄ J out
-        if rr < 2:
+    for rr in range(1, -1, -1):  # Horner: out ← S_r + h̄ J out
+        if rr == 0:
             _jv(out, acc, aq, av, mi, s0, s1, pp, dv, w, n)
             for r in range(m):
                 out[r] = hb * acc[r]
@@ -192,19 +198,18 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, M
     s0, s1 = STRD[b, 0], STRD[b, 1]
     aq, av = _view(PTRS[b, 0], n * n), _view(PTRS[b, 1], n * n)
     mi = _view(PTRS[b, 2], n * n)
-    dv = DFR[b]
-    _slope(x, pp, dv, n)
+    dv = DFR[b]  # D_v of the last evaluation (this J is an approximation anyway)
     pred, corr, tmp = V[3], V[4], V[6]
     _kink_sum(MSP[b], MSW, 3, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
     _jv(V[5], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
-    _kink_sum(MSP[b], MSW, 6, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
+    _kink_sum(MSP[b], MSW, 5, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
     _jv(V[5], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
     _history(G, U, D, MSW[0], p, u, d, mi, s0, s1, pp, pred, tmp, n)
     _history(G, U, D, MSW[1, 1:], p - 1, u, d, mi, s0, s1, pp, corr, tmp, n)
     xp, xc, fp = XI[b], XN[b], F[b]
     for r in range(m):
         xp[r] = x[r] + h * pred[r]
-    _pin_inputs(xp, pp, TD[b], u, PIN[0, b], PIN[1, b], PIN[2, b], n)
+    _pin_slope(xp, pp, TD[b], PIN[0, b], PIN[1, b], PIN[2, b], dv, n)
     _links(b, MSI, MSW, nat, fn)
     _f_value(xp, _view(PTRS[b, 3], n), pp, u, fp, n)
     c0 = MSW[1, 0]
@@ -220,7 +225,6 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, M
     dx, fc = V[4], V[5]
     for r in range(m):
         dx[r] = xc[r] - xp[r]
-    _slope(xp, pp, dv, n)
     _jv(dx, fc, aq, av, mi, s0, s1, pp, dv, tmp, n)
     for r in range(m):
         fc[r] += fp[r]

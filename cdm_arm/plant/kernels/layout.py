@@ -99,7 +99,7 @@ def f_shapes(B: int, n: int, N: int, s: int, NP: int, NX: int, Nd: int, Bn: int,
         "SCR": (_NSCR, n),  # scratch rows of the sample kernel (no allocation per sample)
         "HB": (B,), "DONE": (B,), "TMH": (s,), "ECP": (_NECP,), "JW": (B, 1),
         "MSG": (B, MS_NODES, m), "MSU": (B, MS_NODES, n), "MSD": (B, MS_NODES, n),
-        "MSP": (B, MS_NODES, 2 * n), "MSW": (9, MS_NODES), "MSV": (B, 8, m),
+        "MSP": (B, MS_NODES, 2 * n), "MSW": (7, MS_NODES), "MSV": (B, 8, m),
     }
 
 

@@ -130,7 +130,7 @@ def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
 
 
 @nb.njit(cache=True, inline="always")
-def _kink_sum(P, W, row, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
+def _kink_sum(P, W, row, top, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
     """out = Σ_j w_j e_j (item 2 of :mod:`cdm_arm.plant.multistep`): with e_j = Σ_i≤j
     Φ^(j−i) ψ b_i and Φ^k ψ = h̄ (I + (k + 1/2) h̄J) to first order in h̄J (h̄ = −h), the sum
     is h̄ (S_0 + h̄J S_1), S_r = Σ_i C_r,i b_i, the coefficients C_r,i in rows row, row + 1 of W
@@ -142,8 +142,8 @@ def _kink_sum(P, W, row, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
     acc, tmp, w = V[0], V[1], V[2]
     for r in range(m):
         out[r] = 0.0
-    for rr in range(1, -1, -1):  # Horner: out ← S_r + h̄ J out
-        if rr == 0:
+    for rr in range(top, -1, -1):  # Horner: out ← S_r + h̄ J out
+        if rr < top:
             _jv(out, acc, aq, av, mi, s0, s1, pp, dv, w, n)
             for r in range(m):
                 out[r] = hb * acc[r]
@@ -200,9 +200,9 @@ def _adams(b, X, XN, XI, F, PP, TAUM, TD, PIN, PTRS, STRD, DFR, MSI, MSG, MSU, M
     mi = _view(PTRS[b, 2], n * n)
     dv = DFR[b]  # D_v of the last evaluation (this J is an approximation anyway)
     pred, corr, tmp = V[3], V[4], V[6]
-    _kink_sum(MSP[b], MSW, 3, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
+    _kink_sum(MSP[b], MSW, 3, 0, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
     _jv(V[5], pred, aq, av, mi, s0, s1, pp, dv, tmp, n)
-    _kink_sum(MSP[b], MSW, 5, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
+    _kink_sum(MSP[b], MSW, 5, 1, u, d, h, aq, av, mi, s0, s1, pp, dv, V[5], V, n)
     _jv(V[5], corr, aq, av, mi, s0, s1, pp, dv, tmp, n)
     _history(G, U, D, MSW[0], p, u, d, mi, s0, s1, pp, pred, tmp, n)
     _history(G, U, D, MSW[1, 1:], p - 1, u, d, mi, s0, s1, pp, corr, tmp, n)

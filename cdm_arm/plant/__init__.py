@@ -4,6 +4,8 @@
 ``flexible``             :class:`FlexiblePlant`: the dynamics (SPEC section 2), fixed and
                          error-controlled steps
 ``tableaus``             the Rosenbrock / W-method tableaus (:data:`TABLEAUS`)
+``multistep``            abm6, Adams PECE of order 6 for arms not stiff at the period
+                         (:data:`MULTISTEP`): one link evaluation per period
 ``step_control``         the step-size control, the memory between periods, step reports
 ``stage_system``         the stage systems (I/(hγ) − J) k = r solved with the motor rows
                          eliminated in closed form (one n × n LU per step)

@@ -19,25 +19,36 @@ would lose the order):
 2. The past states lie on trajectories of the old inputs. The history is moved to the
    trajectory of the current inputs through x_n, to first order in the input differences:
    y_j − x_j = e_j with ė = J e + b(t), e(t_n) = 0, b = B (τ_m − τ_m(t)) − M⁻¹ (τ_d − τ_d(t)),
-   integrated backwards over each period with e^(−hJ) and h φ₁(−hJ) to second order in hJ
-   (``_kinks`` in the kernels), and g_j += J e_j.
+   so e_j = Σ_i≤j e^((j−i)h̄J) h̄ φ₁(h̄J) b_i (h̄ = −h, b_i the difference over the period that
+   ended at node i−1), and g_j += J e_j. Only the weighted sums Σ_j β_j e_j enter; they are
+   taken to first order in hJ for the corrector, to zeroth for the predictor (whose error
+   the corrector multiplies by h β*_0 J): ``_kink_sum`` in the kernels, coefficients in
+   :meth:`MultistepMethod.table`. Without this the UR5 closed loop is 1e-6 rad off.
+
+J is the Jacobian of the last evaluation: M⁻¹ and the cable and friction terms of that point
+(``aba`` + ``computeMinverse`` every step; an M⁻¹ kept for 50 steps costs 1e-7 rad on UR5),
+the link derivatives ∂q̈/∂q, ∂q̈/∂q̇ renewed every ``reuse`` evaluations.
 
 Local error estimate (Milne): C (x_c − x_p), C = C*₇ / (C₇ − C*₇) from the error constants of
 the two formulas; a step is accepted when its RMS over the state in the norm
-``atol + rtol max(|x_n|, |x_c|)`` is at most 1 (:class:`MultistepMethod`'s tolerance, tighter
-than the Rosenbrock's: the estimate is cheap and this method's steps are far more accurate than
-that bound). A rejected step, a period without six nodes (the first five, from the start) and
-every period of an arm the method does not select run the fallback Rosenbrock method
-(:data:`~.tableaus.TABLEAUS`, error-controlled as usual); the node of the state it ends at is
+``atol + rtol max(|x_n|, |x_c|)`` is at most 1 (:class:`MultistepMethod`'s tolerance, 1e-9:
+far below the Rosenbrock's 1e-5, since the estimate is free and the steps it lets through
+are accurate; at 1e-7 a Coulomb reversal or a step of τ_d passes with 1e-7 rad of error). A
+rejected step, a period without six nodes (the first five, from the start) and every period
+of an element the method does not select run the fallback RODAS4 (order 4, error-controlled
+at the plant's tolerances, an exact Jacobian each step: its errors, unlike ROS34PW2's, stay
+small enough not to read as kinks in the history); the node of the state it ends at is
 evaluated at the start of the next period.
 
 Selection: ABM6 in PECE form is stable for |hλ| up to about 0.52 in the left half-plane near
 the imaginary axis (0.70 on the negative real axis; ``benchmarks/multistep_accuracy.py``
 prints the boundary). An element runs it only where h |λ|max(∂f/∂x) <= ``stiffness_limit`` at
 its start state with q̇ = 0 (where the Coulomb friction's slope F_c / v_s is steepest); every
-other element runs the fallback alone, so its results are those of the fallback method.
-The paper's 2-DOF arm (h |λ|max = 23) never runs it; UR5 and Panda with the default
-transmission (0.29, 0.31) do.
+other element runs the fallback alone, so its results are RODAS4's. The paper's 2-DOF arm
+(h |λ|max = 23) never runs it; UR5 and Panda with the default transmission (0.29-0.34) do.
+Only the compiled kernels run it (the fused engine with the native shim, the compiled
+plant); :meth:`FlexiblePlant.step_info`, the reference engine and the engine without the
+native shim run the fallback.
 """
 
 from __future__ import annotations

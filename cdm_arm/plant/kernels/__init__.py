@@ -8,6 +8,7 @@
 ``schur``          the stage systems with the motor rows eliminated (plant.stage_system)
 ``rosenbrock``     the plant's Rosenbrock stages and the divergence check
 ``period``         one control period of the plant for every active element
+``adams``          the multistep method's period (plant.multistep), the Rosenbrock's around it
 =================  ==========================================================================
 
 They import nothing of cdm_arm (numba and llvmlite only).

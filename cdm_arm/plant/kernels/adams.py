@@ -4,9 +4,15 @@ is full, the fallback Rosenbrock period (:func:`.period._period`) for the others
 steps the error estimate rejects.
 
 Per element: MSG (p, 4n) the history f(x_j) newest first (node 0 = the current state), MSU and
-MSD (p, n) the inputs τ_m, τ_d each was evaluated with, MSV (4, 4n) scratch, and MSI the
+MSD (p, n) the inputs τ_m, τ_d each f was evaluated with, MSP (p, 2n) the inputs of the period
+that ended at each node, MSV (8, 4n) scratch (row 7: this period's inputs), and MSI the
 counters (``_M_*``: nodes held, node of the current state held, runs the method, steps
-accepted, steps rejected, evaluations its link derivatives have served); MSW the weights (:meth:`MultistepMethod.weights`).
+accepted, steps rejected, evaluations its link derivatives have served); MSW the table of
+:meth:`~cdm_arm.plant.multistep.MultistepMethod.table`.
+
+Numba caches a compiled function by its own file: the fused loop (``engine/loop.py``) and the
+compiled plant (``compiled_step.py``) keep a copy of these kernels in their cache, so after an
+edit here clear the ``__pycache__`` folders (or touch those two files).
 """
 
 from __future__ import annotations

@@ -74,8 +74,9 @@ _NECP = 7
 (_J_CARRY,) = range(1)
 (_J_AGE, _J_MAX) = range(2)
 # The multistep method (kernels/adams.py): per element its history of MS_NODES nodes (MSG f,
-# MSU / MSD the inputs f had, MSP those of the period ending at the node), scratch MSV, counters MSI (adams._M_*), the fallback's mask MSM; MSW
-# the method's weights (MultistepMethod.weights).
+# MSU / MSD the inputs f had, MSP those of the period ending at the node), scratch MSV,
+# counters MSI (adams._M_*), the fallback's mask MSM; MSW the method's table
+# (MultistepMethod.table).
 MS_NODES = 6
 # LAWFN: addresses of the controller's compiled law and of its `applied` (control.law).
 (_L_LAW, _L_APPLIED) = range(2)

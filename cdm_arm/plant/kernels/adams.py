@@ -104,6 +104,16 @@ def _push(G, U, D, P, f, u, d, last, m, n):
 
 
 @nb.njit(cache=True, inline="always")
+def _minus_minv(mi, s0, s1, t, out, n):
+    """The q̈ rows of out −= M⁻¹ t (a τ_d difference t, M⁻¹ read with strides s0, s1)."""
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += mi[i * s0 + j * s1] * t[j]
+        out[2 * n + i] -= acc
+
+
+@nb.njit(cache=True, inline="always")
 def _inputs(u, d, out, n):
     """out = [u, d]."""
     for j in range(n):
@@ -128,11 +138,7 @@ def _history(G, U, D, w, count, u, d, mi, s0, s1, pp, out, tmp, n):
             sd -= w[i] * D[i, j]
         out[3 * n + j] += su / pp[_P_J, j]
         tmp[j] = sd
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += mi[i * s0 + j * s1] * tmp[j]
-        out[2 * n + i] -= acc
+    _minus_minv(mi, s0, s1, tmp, out, n)
 
 
 @nb.njit(cache=True, inline="always")
@@ -161,11 +167,7 @@ def _kink_sum(P, W, row, top, u, d, h, aq, av, mi, s0, s1, pp, dv, out, V, n):
                 sd += c * (d[j] - P[i - 1, n + j])
             out[3 * n + j] += su / pp[_P_J, j]
             tmp[j] = sd
-        for i in range(n):
-            a = 0.0
-            for j in range(n):
-                a += mi[i * s0 + j * s1] * tmp[j]
-            out[2 * n + i] -= a
+        _minus_minv(mi, s0, s1, tmp, out, n)
     for r in range(m):
         out[r] *= hb
 

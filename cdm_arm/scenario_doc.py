@@ -131,10 +131,7 @@ DOC: dict[str, tuple[str, str, str]] = {
                         "link that has none is density × volume)."),
     # [integrator]
     "integrator.method": ("", '"ros34pw2"', 'Rosenbrock tableau: `"ros34pw2"`, `"ros3pw"` '
-                          '(W-methods), `"rodas4"`, `"rodas3"` or `"ros4"`; or `"abm6"`, '
-                          'Adams PECE of order 6 with one link evaluation per period where '
-                          'the arm is not stiff at the period (RODAS4 elsewhere; '
-                          '`cdm_arm.plant.multistep`).'),
+                          '(W-methods), `"rodas4"`, `"rodas3"`, `"ros4"`; or Adams `"abm6"`.'),
     "integrator.rtol": ("", "1e-5", "Relative tolerance of the error-controlled sub-steps."),
     "integrator.atol": ("rad, rad/s", "1e-5", "Absolute tolerance of the error-controlled "
                         "sub-steps, on positions and velocities."),

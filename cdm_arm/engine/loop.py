@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numba as nb
 
+from ..plant.kernels.adams import _NMSI, _NMSV, _ms_period
 from ..plant.kernels.layout import (
     _ACC,
     _ACCA,
@@ -43,14 +44,6 @@ from ..plant.kernels.layout import (
     _HDR,
     _IHDR,
     _JAGE,
-    _MSD,
-    _MSG,
-    _MSI,
-    _MSM,
-    _MSP,
-    _MSU,
-    _MSV,
-    _MSW,
     _JW,
     _KS,
     _LAB,
@@ -60,6 +53,14 @@ from ..plant.kernels.layout import (
     _LSZ,
     _LU,
     _LX,
+    _MSD,
+    _MSG,
+    _MSI,
+    _MSM,
+    _MSP,
+    _MSU,
+    _MSV,
+    _MSW,
     _NACC,
     _NAT,
     _NEWEVAL,
@@ -96,9 +97,8 @@ from ..plant.kernels.layout import (
     _X,
     _XI,
     _XN,
+    MS_NODES,
 )
-from ..plant.kernels.adams import _NMSI, _NMSV, _ms_period
-from ..plant.kernels.layout import MS_NODES
 from ..plant.kernels.pointers import _v1, _v2, _v3, _v4
 from ..plant.kernels.rosenbrock import (
     _after_step,

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import DIVERGENCE_LIMIT, SimulationDiverged, StepSizeTooSmall
 from . import native as _native
+from .kernels.adams import _M_AGE, _M_HAVE, _M_NODES, _M_ON, _NMSI, _NMSV, _ms_period
 from .kernels.layout import (
     _ACCA,
     _ACCSEL,
@@ -90,7 +91,6 @@ from .kernels.layout import (
     f_shapes,
     i_shapes,
 )
-from .kernels.adams import _M_AGE, _M_HAVE, _M_NODES, _M_ON, _NMSI, _NMSV, _ms_period
 from .kernels.pointers import _v1, _v2, _v3
 from .kernels.rosenbrock import _after_step, _pin_inputs
 

@@ -51,9 +51,9 @@ import pinocchio as pin
 
 from ..errors import DIVERGENCE_LIMIT, ModelError, SimulationDiverged, StepSizeTooSmall
 from ..model.arm import Arm
+from .multistep import MULTISTEP
 from .stage_system import CableDrive, Linearisation, StageSystem, dense_jacobian
 from .step_control import Rollout, StepControl, StepInfo, _StepMemory
-from .multistep import MULTISTEP
 from .tableaus import TABLEAUS
 
 __all__ = ["MAX_SUBSTEPS", "FlexiblePlant", "PlantState", "DIVERGENCE_LIMIT", "DEFAULT_METHOD",

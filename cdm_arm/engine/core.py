@@ -286,9 +286,10 @@ class Engine(PinocchioBridge, PythonCallPeriod, EngineResults):
         for b, (e, p) in enumerate(zip(self.elements, self.plants, strict=True)):
             st = p.equilibrium_state(self.q0)
             self.X[b] = st.x
-            ms = p.multistep  # chosen at the start state (the native loop runs it)
+            ms = p.multistep  # chosen at the start state (only the native loop runs it)
             self.MSI[b] = 0
-            self.MSI[b, 2] = int(ms is not None and ms.selects(p, st.x, self.dt))
+            self.MSI[b, 2] = int(ms is not None and self.native is not None
+                                 and ms.selects(p, st.x, self.dt))
             self.TAUM[b] = p.holding_torque(self.q0)
             self.PREV[b, 0], self.PREV[b, 1] = st.q, st.dq
             x = self._initial_law_state(e, p, self.q0)

@@ -9,6 +9,7 @@
 ``rosenbrock``     the plant's Rosenbrock stages and the divergence check
 ``period``         one control period of the plant for every active element
 ``cables``         the routed, slack-capable plant's kink-locating step (dense stage LU)
+``adams``          the multistep method's period (plant.multistep), the Rosenbrock's around it
 =================  ==========================================================================
 
 They import nothing of cdm_arm (numba and llvmlite only).

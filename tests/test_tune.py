@@ -32,12 +32,7 @@ pytest.importorskip("playwright")
 from cdm_arm import cli  # noqa: E402
 from cdm_arm.experiment.scenario import load_scenario  # noqa: E402
 from viewer.plots import TimeGrid  # noqa: E402
-from viewer.screenshot import (  # noqa: E402
-    CHROMIUM_ARGS,
-    MARK_INPUT,
-    cap_frames_script,
-    find_chromium,
-)
+from viewer.screenshot import CHROMIUM_ARGS, MARK_INPUT, find_chromium  # noqa: E402
 from viewer.tune import TuneServer, start_tune  # noqa: E402
 from viewer.tune_settings import TuneError, TuneSettings  # noqa: E402
 from viewer.tune_worker import Job, WarmPool  # noqa: E402
@@ -57,13 +52,14 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_until(cond: Callable[[], bool], message: str, timeout: float = 600.0) -> None:
+def wait_until(cond: Callable[[], bool], message: str | Callable[[], str],
+               timeout: float = 600.0) -> None:
     """Poll ``cond`` until it holds. ``timeout`` is a failure guard, not a speed bound: the
     window analysis runs in a worker at nice 10 (viewer.tune.ANALYSIS_NICE), which a loaded
     machine starves (a full-suite run under two other jobs waited past 120 s)."""
     deadline = time.monotonic() + timeout
     while not cond():
-        assert time.monotonic() < deadline, message
+        assert time.monotonic() < deadline, message if isinstance(message, str) else message()
         time.sleep(0.02)
 
 
@@ -105,9 +101,9 @@ def open_tab(b: Any, tune: TuneServer) -> tuple[Any, Any]:
     # 30 s ran out on a machine at load 20 (a failure guard, not a speed bound).
     tab.set_default_timeout(TIMEOUT_MS)
     tab.add_init_script(MARK_INPUT)
-    # Software WebGL at 60 frames per second takes a whole core of a 2-core machine; the
-    # checks need frames drawn, not many (latencies measured here then include up to 0.1 s).
-    tab.add_init_script(cap_frames_script(10))
+    # No frame cap here (viewer.screenshot.cap_frames_script), unlike the viewer's tests: with
+    # it, the UR5 test's window text stopped updating in 2 of 3 full-suite runs under xdist
+    # (never alone); the cause is not found.
     tab.goto(tune.url, wait_until="domcontentloaded", timeout=TIMEOUT_MS)
     tab.get_by_text("change a field").first.wait_for(timeout=TIMEOUT_MS)
     wait_until(lambda: set(tune.pages) - before, "the server built no page for the tab")
@@ -328,7 +324,10 @@ def test_ur5_from_failing_to_kept_in_the_browser(chromium: str, tmp_path: Path) 
         wait_until(lambda: "outside its stable window" not in body(tab)
                    and "wrist_3_joint [0.00047, 0.0025]" in body(tab)
                    and "0.0025] ⚠" not in body(tab) and "k1 stable up to" in body(tab),
-                   "the window warning stayed")
+                   lambda: f"the window warning stayed: analysis busy "
+                           f"{tune.analysis.busy()}, ready {tune.analysis.ready()}, page "
+                           f"version {dict(page.version)}; page text: {body(tab)}",
+                   timeout=120.0)
 
         # Bad input: NaN typed in a list field is refused with one line, nothing runs.
         tab.get_by_role("tab", name="scenario").click()

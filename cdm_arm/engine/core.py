@@ -1,8 +1,7 @@
 """The fused engine: B closed loops stepped in lockstep on a leading batch axis, their state in
 one workspace (:mod:`.layout`), advanced by the compiled kernels of :mod:`.loop`; Pinocchio is
 called through the native shim (:mod:`cdm_arm.plant.native`) from compiled code, or from Python
-between the kernels when the shim is unavailable.
-"""
+between the kernels when the shim is unavailable."""
 
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ from ..plant.kernels.cables import _G_CARRY, _work
 from ..signals.disturbance import Disturbance
 from ..signals.envelope import Envelope
 from ..signals.trajectory import Quintic
-from ..simulation.cable_loop import CableRunInputs, arm_schedule, fault_inputs, simulate_cables
+from ..simulation.cable_loop import CableRunInputs, arm_schedule, simulate_cables
 from ..simulation.cable_record import CableRecord
 from ..simulation.closed_loop import Faults
 from ..simulation.result import SimulationResult
@@ -177,7 +177,7 @@ class _Run:
         """Reference, envelope, disturbance and faults at every sample time (as the loop
         calls or draws them)."""
         n, N, dt = self.n, self.N, self.dt
-        noise, limit, dropped, delayed = fault_inputs(faults, n, N)
+        noise, limit, dropped, delayed = faults.sampled(n, N)
         # the arm changes: (first sample on the new plant, its P and native-call row)
         self.switches = [
             (int(np.searchsorted(self.T, t_ev - 1e-12 * dt)), *self._plant(a, r))

@@ -45,7 +45,7 @@ from .cable_record import CableRecord
 from .closed_loop import Faults, check_faults, check_feasible, check_run_inputs
 from .result import TRAJECTORY_ARRAYS, SimulationResult
 
-__all__ = ["simulate_cables", "check_cable_faults", "fault_inputs", "CableRunInputs",
+__all__ = ["simulate_cables", "check_cable_faults", "CableRunInputs",
            "arm_schedule"]
 
 
@@ -62,17 +62,12 @@ def arm_schedule(arm: Arm, routing: CableRouting, faults: Faults
     """The (arm, routing) pairs a routed plant switches to, in time order: ``[(t [s], arm,
     routing), ...]``; a payload change and a stiffness drop (every cable's k times the
     factor) compose when both happen (:meth:`Faults.arm_schedule`'s rule)."""
-    events = []
-    if faults.payload_change is not None:
-        events.append((float(faults.payload_change[0]), "payload"))
-    if faults.stiffness_drop is not None:
-        events.append((float(faults.stiffness_drop[0]), "stiffness"))
     out, a, r = [], arm, routing
-    for t_event, kind in sorted(events):
+    for t_event, kind, value in faults.events():
         if kind == "payload":
-            a = a.with_payload(faults.payload_change[1])  # type: ignore[index]
+            a = a.with_payload(value)
         else:
-            r = replace(r, stiffness=r.stiffness * faults.stiffness_drop[1])  # type: ignore[index]
+            r = replace(r, stiffness=r.stiffness * value)
         out.append((t_event, a, r))
     return out
 
@@ -108,18 +103,6 @@ class CableRunInputs:
         check_feasible(arm, reference, envelope, q0, duration, dt)
         return cls(envelope, disturbance or NoDisturbance(n), plant or CablePlant(arm, routing),
                    TensionDistribution(routing), q0, faults, routing)
-
-
-def fault_inputs(faults: Faults, n: int, N: int) -> tuple[np.ndarray | None, np.ndarray | None,
-                                                         set[int], set[int]]:
-    """(noise (N, n) or None, joint-torque limit (n,) or None, dropped, delayed samples):
-    drawn and shaped as :func:`~.closed_loop.simulate` does."""
-    std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
-    noise = (np.random.default_rng(faults.seed).normal(size=(N, n)) * std
-             if np.any(std > 0) else None)
-    limit = (None if faults.torque_limit is None
-             else np.broadcast_to(np.asarray(faults.torque_limit, dtype=float), (n,)))
-    return noise, limit, set(faults.dropped_samples), set(faults.delayed_samples)
 
 
 def simulate_cables(
@@ -161,7 +144,7 @@ def simulate_cables(
     n = arm.n_joints
     K = int(round(duration / dt))
     N = K + 1
-    noise, limit, dropped, delayed = fault_inputs(faults, n, N)
+    noise, limit, dropped, delayed = faults.sampled(n, N)
     c, m = routing.n_cables, routing.n_motors
     buf = {name: np.zeros((N, n)) for name in TRAJECTORY_ARRAYS if name != "t"}
     tens, cmd = np.zeros((N, c)), np.zeros((N, c))

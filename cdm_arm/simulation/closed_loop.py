@@ -226,25 +226,40 @@ class Faults:
                     value=v,
                 )
 
+    def events(self) -> list[tuple[float, str, float]]:
+        """The plant's switches in time order: ``[(t [s], "payload" | "stiffness", payload
+        [kg] | stiffness factor), ...]``."""
+        events = []
+        if self.payload_change is not None:
+            events.append((float(self.payload_change[0]), "payload", self.payload_change[1]))
+        if self.stiffness_drop is not None:
+            events.append((float(self.stiffness_drop[0]), "stiffness", self.stiffness_drop[1]))
+        return sorted(events, key=lambda e: (e[0], e[1]))
+
     def arm_schedule(self, arm: Arm) -> list[tuple[float, Arm]]:
         """The arms the plant switches to, in time order: ``[(t [s], arm from t on), ...]``
         (payload change and stiffness drop compose when both happen)."""
-        events = []
-        if self.payload_change is not None:
-            events.append((float(self.payload_change[0]), "payload"))
-        if self.stiffness_drop is not None:
-            events.append((float(self.stiffness_drop[0]), "stiffness"))
         schedule, current = [], arm
-        for t_event, kind in sorted(events):
+        for t_event, kind, value in self.events():
             if kind == "payload":
-                current = current.with_payload(self.payload_change[1])  # type: ignore[index]
+                current = current.with_payload(value)
             else:
                 tr = current.transmission
-                factor = self.stiffness_drop[1]  # type: ignore[index]
                 current = current.with_transmission(
-                    tr.replace(cable_stiffness=tr.cable_stiffness * factor))
+                    tr.replace(cable_stiffness=tr.cable_stiffness * value))
             schedule.append((t_event, current))
         return schedule
+
+    def sampled(self, n: int, N: int) -> tuple[np.ndarray | None, np.ndarray | None,
+                                                set[int], set[int]]:
+        """What the loops apply per sample, for ``n`` joints and ``N`` samples: (encoder
+        noise (N, n), seeded, or None; torque limit (n,) or None; dropped, delayed samples)."""
+        std = np.broadcast_to(np.asarray(self.noise_std, dtype=float), (n,))
+        noise = (np.random.default_rng(self.seed).normal(size=(N, n)) * std
+                 if np.any(std > 0) else None)
+        limit = (None if self.torque_limit is None
+                 else np.broadcast_to(np.asarray(self.torque_limit, dtype=float), (n,)))
+        return noise, limit, set(self.dropped_samples), set(self.delayed_samples)
 
     @property
     def active(self) -> bool:
@@ -340,18 +355,7 @@ def simulate(
     switches = [(t_event, FlexiblePlant(a, plant.method, plant.substeps, plant.control,
                                         jacobian_reuse=plant.jacobian_reuse))
                 for t_event, a in faults.arm_schedule(arm)]
-    noise_std = np.broadcast_to(np.asarray(faults.noise_std, dtype=float), (n,))
-    noise = (
-        np.random.default_rng(faults.seed).normal(size=(N, n)) * noise_std
-        if np.any(noise_std > 0)
-        else None
-    )
-    limit = (
-        None
-        if faults.torque_limit is None
-        else np.broadcast_to(np.asarray(faults.torque_limit, dtype=float), (n,))
-    )
-    dropped, delayed = set(faults.dropped_samples), set(faults.delayed_samples)
+    noise, limit, dropped, delayed = faults.sampled(n, N)
 
     bar = None
     if progress is None or progress:

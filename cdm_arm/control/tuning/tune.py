@@ -318,8 +318,18 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     gains = chosen if chosen is not None else best[1]
     if kind == "nftsm" and {"k1", "k2"} <= auto:
         gains = _nftsm_surface(run, gains, fixed_at)
-    windows = (_pick_M_bar(run, kind, gains, base, auto) if "M_bar" in auto
-               else run.windows(kind, gains))
+    windows = run.windows(kind, gains)
+    if "M_bar" in auto:
+        # No window: the middle of the gap between the cases' windows (each end as far,
+        # in ratio, from the M̄ it needs), or, if a case has none, the least unstable M̄.
+        Mb = np.array([pick_in_window(*w.window) if w.window is not None
+                       else math.sqrt(w.ends[0] * w.ends[1]) if w.ends is not None
+                       else _least_unstable(run, kind, gains, i)
+                       for i, w in enumerate(windows)])
+        gains["M_bar"] = Mb.tolist()
+        windows = _raise_on_coupled(run, kind, gains, windows)
+        if kind == "tdc" and {"Kp", "Kd"} <= auto:
+            windows = _faster_where_raised(run, gains, windows, base)
     if kind == "astmftsm_robust" and "k1_max" in auto:
         # No stable k1 at all (the linearised loop is unstable for every k1: e.g. an envelope
         # far tighter than the law can hold), or a derived ceiling below k1(0) (pinned, or
@@ -339,23 +349,6 @@ def tune(kind: str, run: RunModel, given: Mapping[str, Any] | None = None) -> Tu
     radius = run.coupled_radius(kind, gains)
     return Tuning(kind, gains, tuple(k for k in TUNABLE[kind] if k in auto), windows, radius,
                   run.amplitude)
-
-
-def _pick_M_bar(run: RunModel, kind: str, gains: dict[str, Any], base: dict[str, Any],
-               auto: set[str]) -> list[JointWindow]:
-    """Choose M̄ (in ``gains``) for the other gains there; the joints' windows at it."""
-    windows = run.windows(kind, gains)
-    # No window: the middle of the gap between the cases' windows (each end as far, in
-    # ratio, from the M̄ it needs), or, if a case has none, the least unstable M̄.
-    Mb = np.array([pick_in_window(*w.window) if w.window is not None
-                   else math.sqrt(w.ends[0] * w.ends[1]) if w.ends is not None
-                   else _least_unstable(run, kind, gains, i)
-                   for i, w in enumerate(windows)])
-    gains["M_bar"] = Mb.tolist()
-    windows = _raise_on_coupled(run, kind, gains, windows)
-    if kind == "tdc" and {"Kp", "Kd"} <= auto:
-        windows = _faster_where_raised(run, gains, windows, base)
-    return windows
 
 
 def _nftsm_surface(run: RunModel, gains: dict[str, Any], fixed_at: Any) -> dict[str, Any]:

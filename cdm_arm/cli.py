@@ -400,10 +400,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     _WARNINGS.hold()
     code = EXIT_INPUT
-    previous = signal.getsignal(signal.SIGTERM)
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     main_thread = _in_main_thread()
     if main_thread:
-        signal.signal(signal.SIGTERM, _on_signal)
+        for sig, handler in previous.items():
+            if handler is not signal.SIG_IGN:  # a signal ignored by the caller stays ignored
+                signal.signal(sig, _on_signal)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("once", DefaultTransmissionWarning)
@@ -428,7 +430,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # good: a refused input gets its one error line only.
         _WARNINGS.release(print_held=code != EXIT_INPUT)
         if main_thread:
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         try:
             sys.stdout.flush()
         except OSError:

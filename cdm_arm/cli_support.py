@@ -7,10 +7,12 @@ name checks, and the argument types and help formatting of the parser.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shlex
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -82,7 +84,32 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
-def _on_signal(signum: int, frame: object) -> None:
+#: Modules whose Python code runs inside native callbacks (llvmlite's object cache is called
+#: from LLVM through ctypes while numba compiles or loads a kernel): an exception raised
+#: there is lost by ctypes and leaves LLVM in a broken state (a segfault, seen in CI).
+_COMPILER_MODULES = ("numba", "llvmlite")
+
+#: Wait [s] before a signal that arrived inside the compiler is delivered again.
+SIGNAL_RETRY_S = 0.05
+
+
+def _inside_compiler(frame: Any) -> bool:
+    while frame is not None:
+        if frame.f_globals.get("__name__", "").partition(".")[0] in _COMPILER_MODULES:
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    """SIGINT / SIGTERM as :class:`Interrupted`; while numba or llvmlite code is on the
+    stack (a kernel compiling or loading from its cache) the signal is sent again
+    :data:`SIGNAL_RETRY_S` later, until it lands in our own code."""
+    if _inside_compiler(frame):
+        retry = threading.Timer(SIGNAL_RETRY_S, os.kill, (os.getpid(), signum))
+        retry.daemon = True
+        retry.start()
+        return
     raise Interrupted(signum)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from cdm_arm.cli import main
+from cdm_arm.cli_support import Interrupted, _on_signal
 from cdm_arm.errors import ScenarioError
 from cdm_arm.experiment.scenario import load_scenario
 from cdm_arm.outdir import LOCK_NAME, MANIFEST_NAME, OutDir, signals_deferred
@@ -377,6 +378,26 @@ def test_signal_during_mark_partial_waits_for_the_manifest(tmp_path: Path) -> No
                     d.mark_partial("running")
             assert seen == ["partial"]
             assert json.loads((out / "partial.json").read_text())["reason"] == "running"
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def test_signal_inside_the_compiler_is_delivered_once_out_of_it() -> None:
+    """SIGTERM while numba or llvmlite code is on the stack (CI once sent it while llvmlite's
+    object cache ran inside a ctypes callback: the exception was lost there and the process
+    segfaulted) is not raised there: it is sent again, and raised once our code runs."""
+    compiler_code = {"__name__": "llvmlite.binding.executionengine", "os": os,
+                     "signal": signal}
+    previous = signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        # The handler runs inside this "llvmlite" frame, at the call's next bytecode.
+        exec("os.kill(os.getpid(), signal.SIGTERM)\nreached = True", compiler_code)
+        assert compiler_code["reached"]  # not raised inside the compiler
+        with pytest.raises(Interrupted) as info:
+            deadline = time.monotonic() + 120.0  # a guard against a lost signal, not a timing
+            while time.monotonic() < deadline:
+                time.sleep(0.01)  # the re-sent signal raises here
+        assert info.value.signum == signal.SIGTERM
     finally:
         signal.signal(signal.SIGTERM, previous)
 

@@ -1,5 +1,5 @@
 """AST-MFTSM made robust: the paper's law (:mod:`cdm_arm.control.astmftsm`, SPEC section 5)
-with four changes, each switched by a gain so that every one can be ablated (issue 11).
+with five changes, each switched by a gain so that every one can be ablated (issue 11).
 
 The paper's law, for reference (S, α, β1, ξ1, ξ2 as printed, with SPEC's fixes)::
 
@@ -110,11 +110,29 @@ Changes (h = Δt, the control period)
    ``paper_2dof_saturation.toml`` both keep the envelope with the same peak error (0.0065 /
    0.028 rad), but the conditioned integral doubles the RMS error (1.5e-3 / 6.2e-3 against
    6.9e-4 / 3.0e-3 rad).
-5. ``barrier = false`` (also on :class:`~cdm_arm.control.astmftsm.AstMftsm`): η = e, γ = 1,
+5. **Cable-mode guard** [fix] (``guard``, default on, issue 20): the adaptive gain's
+   ceiling is lowered online when the loop shows a growing oscillation. k1 above the arm's
+   critical gain makes the sampled loop unstable at the closed-loop cable mode (30-50 Hz on
+   the paper's arm with soft, weakly damped cables); the nominal model cannot tell which arm
+   that is (an arm with cable damping x 0.37 and 0.26 kg of payload has k1_crit 6.7 against
+   the nominal 66), and (27) raises k1 while ‖S‖ > ε, past k1_crit. The detector reads the
+   law's own command in the units of v (α τ), band-passed: its second difference (which
+   takes out the move and the disturbance, below 5 Hz) through two first-order low-passes at
+   :data:`GUARD_LP_HZ` (which take out the sign terms' chatter near the Nyquist rate); the
+   energy E of that, summed over the joints, is averaged over :data:`GUARD_FAST_S` and
+   :data:`GUARD_SLOW_S`. When the fast average stays above :data:`GUARD_RATIO` times the
+   slow one for :data:`GUARD_HOLD_S` (an amplitude that grows by about 2 /s or faster for
+   that long; stationary noise, a step of the disturbance or the move's start do not), the
+   ceiling becomes :data:`GUARD_BACK` times the k1 in use (never below μ), k1 with it, and
+   the slow average restarts from the fast one. The ceiling only falls. Measured
+   (docs/fair_comparison.md): on the paper case, at printed or automatic gains, and on the
+   disturbance-step benchmark it never acts (the same numbers bit for bit); on the wide
+   sweeps it keeps the arms whose k1_crit is under k1(0).
+6. ``barrier = false`` (also on :class:`~cdm_arm.control.astmftsm.AstMftsm`): η = e, γ = 1,
    η_Ω = 0, the ablation of the error envelope's barrier. The simulation still stops when
    the error leaves the envelope.
 
-With ``k1_max = None``, ``tde_averaged``, ``implicit``, ``conditioned`` off, the law is
+With ``k1_max = None``, ``tde_averaged``, ``implicit``, ``conditioned``, ``guard`` off, the law is
 AST-MFTSM's to round-off (tests). Written once, :func:`astmftsm_robust_law`, compiled; both
 engines run it.
 """
@@ -156,10 +174,13 @@ class AstMftsmRobustGains(AstMftsmGains):
             (Brogliato-Polyakov-Efimov type) scheme, a one-step deadbeat near S = 0 (default
             off).
         conditioned: Conditioned super-twisting integral (default off: see the docstring).
+        guard: The cable-mode guard: k1's ceiling halved when the band-passed command grows
+            (default on; change 5 of the module docstring).
         barrier: The barrier transform of the envelope (off: η = e, γ = 1).
     """
 
     k1_max: Any = 20.0
+    guard: bool = True
     tde_averaged: bool = False
     implicit: bool = True
     implicit_integral: bool = False
@@ -235,13 +256,29 @@ def _explicit_realizable(u, k1, k3, decoupled, S_out):
 #: Parameters after the TDE block: per joint k3, ϖ, α = ϖ/M̃, the adaptation's gains and
 #: k1_max (inf: none), then the switches.
 PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=N, epsilon=N, eta_q=N, mu=N, k1_max=N,
-                decoupled=1, barrier=1, implicit=1, implicit_integral=1, conditioned=1)
+                decoupled=1, barrier=1, implicit=1, implicit_integral=1, conditioned=1,
+                guard=1)
 (K3, VARPI, ALPHA, K1_RATE, EPSILON, ETA_Q, MU, K1_MAX, DECOUPLED, BARRIER, IMPLICIT,
- IMPLICIT_INTEGRAL, CONDITIONED) = PARAMS.slots
+ IMPLICIT_INTEGRAL, CONDITIONED, GUARD) = PARAMS.slots
 #: State after the TDE block: z, k1, then for the conditioning z_k, β1, the k1 used, and the
-#: control period h (read by ``applied``).
-STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1)
-Z, K1, Z_K, BETA1, K1_USED, H = STATE.slots
+#: control period h (read by ``applied``); then the guard's: the last two commands α τ, the
+#: two low-pass stages, the ceiling it sets, and [fast E, slow E, time held, samples seen].
+STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1, g1=N, g2=N, lp1=N, lp2=N, cap=N,
+               gstat=4)
+Z, K1, Z_K, BETA1, K1_USED, H, G1, G2, LP1, LP2, CAP, GSTAT = STATE.slots
+
+#: The guard (change 5): the low-passes' corner [Hz], the fast and slow averages of the
+#: band-passed energy [s], the ratio between them that, held for GUARD_HOLD_S [s], lowers the
+#: ceiling to GUARD_BACK times the k1 in use [choices: the slowest growth it must catch, about
+#: 2 /s, against the fastest stationary wobble it must ignore; 0.3 s of hold missed an arm
+#: that is lost 0.55 s into its run, 0.1 s acted on 68 of 100 arms that keep the envelope
+#: without it].
+GUARD_LP_HZ = 80.0
+GUARD_FAST_S = 0.05
+GUARD_SLOW_S = 0.2
+GUARD_RATIO = 1.5
+GUARD_HOLD_S = 0.2
+GUARD_BACK = 0.5
 
 
 @nb.njit(cache=True)
@@ -309,7 +346,47 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1dot = k1_rate[j] * nrm * sign(nrm - eps[j]) if k1j > mu[j] else mu[j]
         diag[1, j] = k1j
         k1[j] = min(k1j + dt * k1dot, k1_max[j])
+    if P[at(GUARD, n, pb)] != 0.0:
+        cap = joints(X, CAP, n, xb)
+        _guard(dt, tau, alpha, mu, k1_used, X, xb)
+        for j in range(n):
+            k1[j] = min(k1[j], cap[j])
     _record(P, X, tau)
+
+
+@nb.njit(cache=True)
+def _guard(dt, tau, alpha, mu, k1_used, X, xb):
+    """The cable-mode guard (change 5) after one sample: the band-passed energy of α τ, its
+    fast and slow averages, and the ceiling CAP lowered when the fast one stays above
+    GUARD_RATIO times the slow one for GUARD_HOLD_S."""
+    n = tau.shape[0]
+    g1, g2 = joints(X, G1, n, xb), joints(X, G2, n, xb)
+    lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
+    o = at(GSTAT, n, xb)  # fast E, slow E, time held, samples seen
+    a = 1.0 - math.exp(-2.0 * math.pi * GUARD_LP_HZ * dt)
+    energy = 0.0
+    for j in range(n):
+        v = alpha[j] * tau[j]
+        lp1[j] += a * ((v - 2.0 * g1[j] + g2[j]) - lp1[j])
+        lp2[j] += a * (lp1[j] - lp2[j])
+        energy += lp2[j] * lp2[j]
+        g2[j] = g1[j]
+        g1[j] = v
+    X[o + 3] += 1.0
+    if X[o + 3] <= 2.0:  # no second difference yet
+        return
+    if X[o + 3] == 3.0:
+        X[o] = energy
+        X[o + 1] = energy
+        return
+    X[o] += (energy - X[o]) * min(1.0, dt / GUARD_FAST_S)
+    X[o + 1] += (energy - X[o + 1]) * min(1.0, dt / GUARD_SLOW_S)
+    X[o + 2] = X[o + 2] + dt if X[o] > GUARD_RATIO * X[o + 1] else 0.0
+    if X[o + 2] >= GUARD_HOLD_S:
+        for j in range(n):
+            cap[j] = max(min(cap[j], GUARD_BACK * k1_used[j]), mu[j])
+        X[o + 2] = 0.0
+        X[o + 1] = X[o]
 
 
 @nb.njit(cache=True)
@@ -418,9 +495,10 @@ class AstMftsmRobust(TdeController, TwistingState):
                 "mu": a["mu"], "k1_max": self.k1_max, "decoupled": bool(g.decoupled),
                 "barrier": bool(g.barrier), "implicit": bool(g.implicit),
                 "implicit_integral": bool(g.implicit_integral),
-                "conditioned": bool(g.conditioned)}
+                "conditioned": bool(g.conditioned), "guard": bool(g.guard)}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
         # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
         return {"z": 0.0, "k1": self.adaptation["k1_init"], "z_k": 0.0, "beta1": 0.0,
-                "k1_used": 0.0, "h": self.dt}
+                "k1_used": 0.0, "h": self.dt, "g1": 0.0, "g2": 0.0, "lp1": 0.0, "lp2": 0.0,
+                "cap": np.minimum(self.k1_max, np.finfo(float).max), "gstat": np.zeros(4)}

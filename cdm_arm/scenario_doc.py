@@ -187,8 +187,8 @@ GAIN_DOC: dict[str, tuple[str, str]] = {
     "astmftsm_robust.implicit_integral": ("", "The integral implicit too (needs `implicit`): "
                                           "a one-step deadbeat near S = 0, the least chatter, "
                                           "O(h): post-move error 2-3x the paper law's."),
-    "astmftsm_robust.conditioned": ("", "Conditioned super-twisting integral (no wind-up of z "
-                                    "while the torque saturates)."),
+    "astmftsm_robust.conditioned": ("", "Conditioned integral (no wind-up while clipped)."),
+    "astmftsm_robust.guard": ("", "k1's ceiling halved while the band-passed command grows."),
     "nftsm.k1": ("1/s", "Surface gain on e."),
     "nftsm.k2": ("", "Surface gain on sig(e)^α."),
     "nftsm.alpha": ("", "α, the terminal exponent (0 < α < 1)."),

@@ -449,3 +449,97 @@ def test_no_stable_k1_holds_the_ceiling_at_k1_0() -> None:
     t = sc.tuning("astmftsm_robust")
     assert k1_ceiling(sc.run_model(), t.gains, rtol=0.02) == 0.0
     assert t.gains["k1_max"] == 10.0 == t.gains["k1_init"]
+
+
+def _wide_seed_11(tmp_path: Path) -> Path:
+    """benchmarks/robustness_2dof_wide.toml with seed 11 (the sweep on which the robust law
+    once lost three arms), its scenario path absolute."""
+    text = (ROOT / "benchmarks" / "robustness_2dof_wide.toml").read_text(encoding="utf-8")
+    assert "seed = 7\n" in text and 'scenario = "paper_2dof.toml"' in text
+    text = text.replace("seed = 7\n", "seed = 11\n").replace(
+        'scenario = "paper_2dof.toml"', f'scenario = "{PAPER}"')
+    path = tmp_path / "wide11.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_the_guard_keeps_an_arm_whose_critical_k1_is_under_k1_init(tmp_path: Path) -> None:
+    """Run 16 of the wide sweep with seed 11 (cable stiffness x 0.44, damping x 0.37, 0.26 kg
+    of payload): the tuner's own model puts its critical k1 under Table 2's k1(0) = 10, and
+    without the guard the robust law loses the envelope within a second (a 39 Hz torque
+    oscillation growing by about 1.6x per 0.1 s); with it (the default) the ceiling falls
+    under k1_crit and the run keeps the envelope with errors of about a milliradian."""
+    from dataclasses import replace
+
+    from cdm_arm.control.tuning.run_model import RunModel
+    from cdm_arm.runs.sweep import load_sweep
+    from cdm_arm.runs.variation import _variant_arm, variation_inputs
+
+    sweep = load_sweep(_wide_seed_11(tmp_path))
+    sc = sweep.scenario
+    v = sweep.variations("astmftsm_robust")[16]
+    assert v.damping_scale < 0.4 and v.payload > 0.25
+    arm = _variant_arm(sc, v)
+    run = RunModel.of(arm, sc.build_reference(2), sc.build_envelope(2), sc.duration,
+                      sc.control_period, q0=sc.initial_position(2))
+    gains = dict(sc.tuning("astmftsm_robust").gains)
+    assert k1_ceiling(run, gains, rtol=0.02) < 10.0
+
+    def run_with(**gains: object) -> SimulationResult:
+        inp = variation_inputs(sc, "astmftsm_robust", replace(v, gains={**v.gains, **gains}))
+        assert inp["controller"].gains.k1_init == 10.0
+        return simulate_fast(**inp, progress=False)
+
+    guarded, unguarded = run_with(), run_with(guard=False)
+    assert unguarded.violation is not None and unguarded.violation.t < 1.5
+    assert guarded.violation is None and guarded.completed
+    assert np.abs(guarded.e).max() < 5e-3
+    assert guarded.k1[-1, 0] <= 0.5 * 10.0 * (1 + 1e-12)  # the ceiling fell at least once
+
+
+def test_the_guard_does_not_act_on_the_paper_case() -> None:
+    """On the paper case, at the printed gains and with a 20 N·m step of the disturbance, the
+    guard never lowers the ceiling: the runs with and without it are the same bit for bit."""
+    for changes, disturbance in (({}, None), ({"duration": 3.0, "tde": {"averaged": True}},
+                                             _Steps(2, 20.0, 1.0, 2.0))):
+        results = []
+        for guard in (True, False):
+            data = _paper(**changes)
+            data["controllers"]["astmftsm_robust"]["guard"] = guard
+            inp = scenario_from_mapping(data).simulation_inputs("astmftsm_robust")
+            if disturbance is not None:
+                inp["disturbance"] = disturbance
+            results.append(simulate_fast(**inp, progress=False))
+        on, off = results
+        assert on.completed and off.completed
+        assert np.array_equal(on.e, off.e) and np.array_equal(on.k1, off.k1)
+
+
+def _guard_run(signal: np.ndarray, dt: float = 1e-3, k1: float = 10.0) -> float:
+    """The guard alone (astmftsm_robust._guard) fed ``signal`` as the command α τ of one
+    joint, sample by sample; the ceiling it leaves."""
+    from cdm_arm.control.astmftsm_robust import STATE, _guard
+
+    X = STATE.pack(1, z=0.0, k1=k1, z_k=0.0, beta1=0.0, k1_used=k1, h=dt, g1=0.0, g2=0.0,
+                   lp1=0.0, lp2=0.0, cap=20.0, gfast=0.0, gslow=0.0, ghold=0.0, gcount=0.0)
+    one, mu, used = np.ones(1), np.full(1, 0.2), np.full(1, k1)
+    tau = np.zeros(1)
+    for x in signal:
+        tau[0] = x
+        _guard(dt, tau, one, mu, used, False, X, 0)
+    return float(X[STATE.offset("cap", 1)])
+
+
+def test_the_guard_acts_on_growth_at_the_cable_mode_only() -> None:
+    """A 35 Hz oscillation growing at 3 /s halves the ceiling (to half the k1 in use); the
+    same oscillation at a constant amplitude, white noise, a step, and a 4 Hz oscillation
+    whose amplitude varies slowly leave it."""
+    t = np.arange(0.0, 4.0, 1e-3)
+    rng = np.random.default_rng(3)
+    cable = np.sin(2 * np.pi * 35.0 * t)
+    assert _guard_run(1e-3 * np.exp(3.0 * t) * cable) == pytest.approx(5.0)
+    assert _guard_run(cable) == 20.0
+    assert _guard_run(cable + rng.normal(0.0, 1.0, t.size)) == 20.0
+    assert _guard_run(np.where(t > 1.0, 50.0, 0.0)) == 20.0
+    assert _guard_run((1.0 + 0.5 * np.sin(2 * np.pi * 0.5 * t)) * np.sin(2 * np.pi * 4 * t)) \
+        == 20.0

@@ -12,7 +12,7 @@ import pytest
 
 from cdm_arm.control import AstMftsm, AstMftsmGains, make_controller
 from cdm_arm.control.astmftsm import xi_terms
-from cdm_arm.control.astmftsm_robust import _implicit_step, st_solve
+from cdm_arm.control.astmftsm_robust import PARAMS, _implicit_step, st_solve
 from cdm_arm.control.tuning import k1_ceiling
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import ScenarioError
@@ -167,7 +167,8 @@ def test_gains_checked() -> None:
     with pytest.raises(ScenarioError, match="k1_max"):
         make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": -1.0})
     unbounded = make_controller("astmftsm_robust", 2, 1e-3, {"k1_max": math.inf})
-    assert np.all(unbounded.k1_max == math.inf) and np.all(unbounded.P[-7:-5] == math.inf)
+    o = len(unbounded.P) - PARAMS.size(2) + PARAMS.offset("k1_max", 2)
+    assert np.all(unbounded.k1_max == math.inf) and np.all(unbounded.P[o:o + 2] == math.inf)
     with pytest.raises(ScenarioError, match="barrier"):
         make_controller("astmftsm", 2, 1e-3, {"barrier": "no"})
 

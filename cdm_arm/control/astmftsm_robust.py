@@ -262,10 +262,12 @@ PARAMS = Layout(k3=N, varpi=N, alpha=N, k1_rate=N, epsilon=N, eta_q=N, mu=N, k1_
  IMPLICIT_INTEGRAL, CONDITIONED, GUARD) = PARAMS.slots
 #: State after the TDE block: z, k1, then for the conditioning z_k, β1, the k1 used, and the
 #: control period h (read by ``applied``); then the guard's: the last two commands α τ, the
-#: two low-pass stages, the ceiling it sets, and [fast E, slow E, time held, samples seen].
+#: two low-pass stages, the ceiling it sets, the fast and slow energies, the time held, and
+#: the samples seen.
 STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1, g1=N, g2=N, lp1=N, lp2=N, cap=N,
-               gstat=4)
-Z, K1, Z_K, BETA1, K1_USED, H, G1, G2, LP1, LP2, CAP, GSTAT = STATE.slots
+               gfast=N, gslow=N, ghold=N, gcount=1)
+(Z, K1, Z_K, BETA1, K1_USED, H, G1, G2, LP1, LP2, CAP, GFAST, GSLOW, GHOLD,
+ GCOUNT) = STATE.slots
 
 #: The guard (change 5): the low-passes' corner [Hz], the fast and slow averages of the
 #: band-passed energy [s], the ratio between them that, held for GUARD_HOLD_S [s], lowers the
@@ -348,45 +350,49 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1[j] = min(k1j + dt * k1dot, k1_max[j])
     if P[at(GUARD, n, pb)] != 0.0:
         cap = joints(X, CAP, n, xb)
-        _guard(dt, tau, alpha, mu, k1_used, X, xb)
+        _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb)
         for j in range(n):
             k1[j] = min(k1[j], cap[j])
     _record(P, X, tau)
 
 
 @nb.njit(cache=True)
-def _guard(dt, tau, alpha, mu, k1_used, X, xb):
-    """The cable-mode guard (change 5) after one sample: the band-passed energy of α τ, its
-    fast and slow averages, and the ceiling CAP lowered when the fast one stays above
-    GUARD_RATIO times the slow one for GUARD_HOLD_S."""
+def _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb):
+    """The cable-mode guard (change 5) after one sample: the band-passed energy of α τ (per
+    joint if ``decoupled``, else summed over the joints, as ‖S‖), its fast and slow averages,
+    and the ceiling CAP lowered where the fast one stays above GUARD_RATIO times the slow one
+    for GUARD_HOLD_S."""
     n = tau.shape[0]
     g1, g2 = joints(X, G1, n, xb), joints(X, G2, n, xb)
     lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
-    o = at(GSTAT, n, xb)  # fast E, slow E, time held, samples seen
+    fast, slow, hold = joints(X, GFAST, n, xb), joints(X, GSLOW, n, xb), joints(X, GHOLD, n, xb)
     a = 1.0 - math.exp(-2.0 * math.pi * GUARD_LP_HZ * dt)
-    energy = 0.0
+    energy = np.empty(n)
     for j in range(n):
         v = alpha[j] * tau[j]
         lp1[j] += a * ((v - 2.0 * g1[j] + g2[j]) - lp1[j])
         lp2[j] += a * (lp1[j] - lp2[j])
-        energy += lp2[j] * lp2[j]
+        energy[j] = lp2[j] * lp2[j]
         g2[j] = g1[j]
         g1[j] = v
-    X[o + 3] += 1.0
-    if X[o + 3] <= 2.0:  # no second difference yet
+    if not decoupled:
+        energy[:] = np.sum(energy)
+    c = at(GCOUNT, n, xb)
+    X[c] += 1.0
+    if X[c] <= 2.0:  # no second difference yet
         return
-    if X[o + 3] == 3.0:
-        X[o] = energy
-        X[o + 1] = energy
-        return
-    X[o] += (energy - X[o]) * min(1.0, dt / GUARD_FAST_S)
-    X[o + 1] += (energy - X[o + 1]) * min(1.0, dt / GUARD_SLOW_S)
-    X[o + 2] = X[o + 2] + dt if X[o] > GUARD_RATIO * X[o + 1] else 0.0
-    if X[o + 2] >= GUARD_HOLD_S:
-        for j in range(n):
+    for j in range(n):
+        if X[c] == 3.0:
+            fast[j] = energy[j]
+            slow[j] = energy[j]
+            continue
+        fast[j] += (energy[j] - fast[j]) * min(1.0, dt / GUARD_FAST_S)
+        slow[j] += (energy[j] - slow[j]) * min(1.0, dt / GUARD_SLOW_S)
+        hold[j] = hold[j] + dt if fast[j] > GUARD_RATIO * slow[j] else 0.0
+        if hold[j] >= GUARD_HOLD_S:
             cap[j] = max(min(cap[j], GUARD_BACK * k1_used[j]), mu[j])
-        X[o + 2] = 0.0
-        X[o + 1] = X[o]
+            hold[j] = 0.0
+            slow[j] = fast[j]
 
 
 @nb.njit(cache=True)
@@ -501,4 +507,5 @@ class AstMftsmRobust(TdeController, TwistingState):
         # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
         return {"z": 0.0, "k1": self.adaptation["k1_init"], "z_k": 0.0, "beta1": 0.0,
                 "k1_used": 0.0, "h": self.dt, "g1": 0.0, "g2": 0.0, "lp1": 0.0, "lp2": 0.0,
-                "cap": np.minimum(self.k1_max, np.finfo(float).max), "gstat": np.zeros(4)}
+                "cap": np.minimum(self.k1_max, np.finfo(float).max), "gfast": 0.0,
+                "gslow": 0.0, "ghold": 0.0, "gcount": 0.0}

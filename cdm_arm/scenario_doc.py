@@ -459,7 +459,7 @@ def render() -> str:
     ]
     titles = {"astmftsm": "AST-MFTSM, the paper's controller", "nftsm": "AST-NFTSM, the "
               "paper's baseline", "tdc": "TDC, classical time-delay control",
-              "astmftsm_robust": "AST-MFTSM made robust (the paper's law with four fixes, "
+              "astmftsm_robust": "AST-MFTSM made robust (the paper's law with five fixes, "
               "each a gain; `cdm_arm/control/astmftsm_robust.py`)"}
     tunable = _tunable()
     if tunable:

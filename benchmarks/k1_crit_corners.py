@@ -5,7 +5,9 @@ table, the arm is built as a variation of the sweep's scenario and
 stable (at the scenario's M̄ and estimator, the sweep's ``[tde]`` applied). Prints every
 corner, worst last, and the nominal arm's value.
 
-    .venv/bin/python benchmarks/k1_crit_corners.py [SWEEP]   (default: benchmarks/robustness_2dof.toml)
+    .venv/bin/python benchmarks/k1_crit_corners.py [SWEEP]
+
+(SWEEP default: benchmarks/robustness_2dof.toml.)
 
 A ceiling derived over such a box (k1_max = worst corner / K1_MARGIN) is one way to design the
 adaptive gain for a stated uncertainty set; docs/fair_comparison.md measures what it costs.
@@ -23,8 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdm_arm.control.tuning import K1_MARGIN  # noqa: E402
-from cdm_arm.control.tuning.run_model import RunModel, k1_ceiling  # noqa: E402
+from cdm_arm.control.tuning import K1_MARGIN, k1_ceiling  # noqa: E402
 from cdm_arm.runs.sweep import load_sweep  # noqa: E402
 from cdm_arm.runs.variation import _variant_arm  # noqa: E402
 
@@ -46,11 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         gains["tde_delay_steps"] = int(first.tde_delay_steps)
 
     def crit(values: dict[str, float]) -> float:
-        arm = _variant_arm(sc, replace(first, **values))
-        n = arm.n_joints
-        run = RunModel.of(arm, sc.build_reference(n), sc.build_envelope(n), sc.duration,
-                          sc.control_period, q0=sc.initial_position(n))
-        return k1_ceiling(run, gains, rtol=0.02)
+        return k1_ceiling(sc.run_model(_variant_arm(sc, replace(first, **values))), gains,
+                          rtol=0.02)
 
     ranges = []
     for key in KEYS:
@@ -64,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"nominal arm: k1_crit {crit(NOMINAL):.3g}")
     rows = []
     for corner in itertools.product(*ranges):
-        values = dict(zip(KEYS, corner))
+        values = dict(zip(KEYS, corner, strict=True))
         rows.append((crit(values), values))
     rows.sort(key=lambda r: -r[0])
     for value, values in rows:

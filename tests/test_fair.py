@@ -471,7 +471,6 @@ def test_the_guard_keeps_an_arm_whose_critical_k1_is_under_k1_init(tmp_path: Pat
     under k1_crit and the run keeps the envelope with errors of about a milliradian."""
     from dataclasses import replace
 
-    from cdm_arm.control.tuning.run_model import RunModel
     from cdm_arm.runs.sweep import load_sweep
     from cdm_arm.runs.variation import _variant_arm, variation_inputs
 
@@ -479,9 +478,7 @@ def test_the_guard_keeps_an_arm_whose_critical_k1_is_under_k1_init(tmp_path: Pat
     sc = sweep.scenario
     v = sweep.variations("astmftsm_robust")[16]
     assert v.damping_scale < 0.4 and v.payload > 0.25
-    arm = _variant_arm(sc, v)
-    run = RunModel.of(arm, sc.build_reference(2), sc.build_envelope(2), sc.duration,
-                      sc.control_period, q0=sc.initial_position(2))
+    run = sc.run_model(_variant_arm(sc, v))
     gains = dict(sc.tuning("astmftsm_robust").gains)
     assert k1_ceiling(run, gains, rtol=0.02) < 10.0
 

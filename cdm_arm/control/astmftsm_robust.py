@@ -119,7 +119,8 @@ Changes (h = Δt, the control period)
    law's own command in the units of v (α τ), band-passed: its second difference (which
    takes out the move and the disturbance, below 5 Hz) through two first-order low-passes at
    :data:`GUARD_LP_HZ` (which take out the sign terms' chatter near the Nyquist rate); the
-   energy E of that, summed over the joints, is averaged over :data:`GUARD_FAST_S` and
+   energy E of that, summed over the joints (per joint in the decoupled form, as ‖S‖), is
+   averaged over :data:`GUARD_FAST_S` and
    :data:`GUARD_SLOW_S`. When the fast average stays above :data:`GUARD_RATIO` times the
    slow one for :data:`GUARD_HOLD_S` (an amplitude that grows by about 2 /s or faster for
    that long; stationary noise, a step of the disturbance or the move's start do not), the
@@ -367,27 +368,27 @@ def _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb):
     lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
     fast, slow, hold = joints(X, GFAST, n, xb), joints(X, GSLOW, n, xb), joints(X, GHOLD, n, xb)
     a = 1.0 - math.exp(-2.0 * math.pi * GUARD_LP_HZ * dt)
-    energy = np.empty(n)
+    total = 0.0
     for j in range(n):
         v = alpha[j] * tau[j]
         lp1[j] += a * ((v - 2.0 * g1[j] + g2[j]) - lp1[j])
         lp2[j] += a * (lp1[j] - lp2[j])
-        energy[j] = lp2[j] * lp2[j]
+        total += lp2[j] * lp2[j]
         g2[j] = g1[j]
         g1[j] = v
-    if not decoupled:
-        energy[:] = np.sum(energy)
     c = at(GCOUNT, n, xb)
     X[c] += 1.0
     if X[c] <= 2.0:  # no second difference yet
         return
+    first = X[c] == 3.0
     for j in range(n):
-        if X[c] == 3.0:
-            fast[j] = energy[j]
-            slow[j] = energy[j]
+        energy = lp2[j] * lp2[j] if decoupled else total
+        if first:
+            fast[j] = energy
+            slow[j] = energy
             continue
-        fast[j] += (energy[j] - fast[j]) * min(1.0, dt / GUARD_FAST_S)
-        slow[j] += (energy[j] - slow[j]) * min(1.0, dt / GUARD_SLOW_S)
+        fast[j] += (energy - fast[j]) * min(1.0, dt / GUARD_FAST_S)
+        slow[j] += (energy - slow[j]) * min(1.0, dt / GUARD_SLOW_S)
         hold[j] = hold[j] + dt if fast[j] > GUARD_RATIO * slow[j] else 0.0
         if hold[j] >= GUARD_HOLD_S:
             cap[j] = max(min(cap[j], GUARD_BACK * k1_used[j]), mu[j])
@@ -504,7 +505,8 @@ class AstMftsmRobust(TdeController, TwistingState):
                 "conditioned": bool(g.conditioned), "guard": bool(g.guard)}
 
     def law_state(self, q0: np.ndarray, tau0: np.ndarray) -> dict[str, Any]:
-        # z, k1, z_k, β1, k1 used, then the control period (read by ``applied``).
+        # z, k1, z_k, β1, k1 used, the control period (read by ``applied``), then the
+        # guard's filters, its ceiling (k1_max; inf stored as the largest float) and averages.
         return {"z": 0.0, "k1": self.adaptation["k1_init"], "z_k": 0.0, "beta1": 0.0,
                 "k1_used": 0.0, "h": self.dt, "g1": 0.0, "g2": 0.0, "lp1": 0.0, "lp2": 0.0,
                 "cap": np.minimum(self.k1_max, np.finfo(float).max), "gfast": 0.0,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..control.tuning import (
     TUNABLE,
@@ -22,6 +22,9 @@ from ..errors import ScenarioError
 from ..signals.disturbance import CosineDisturbance
 from .gain_gaps import GapReport, tune_without_gaps
 from .schema import _largest
+
+if TYPE_CHECKING:
+    from ..model.arm import Arm
 
 __all__ = ["ScenarioGains", "UnstableGainsWarning", "TuningNotice"]
 
@@ -114,16 +117,18 @@ class ScenarioGains:
                               f"(coupled loop or an empty window); the tuner used "
                               f"{report.remedy}", TuningNotice, stacklevel=2)
 
-    def run_model(self) -> RunModel:
-        """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached)."""
-        if not self._run_cache:
-            arm = self.build_arm()
-            n = arm.n_joints
-            self._run_cache.append(RunModel.of(arm, self.build_reference(n),
-                                               self.build_envelope(n), self.duration,
-                                               self.control_period,
-                                               q0=self.initial_position(n)))
-        return self._run_cache[0]
+    def run_model(self, arm: Arm | None = None) -> RunModel:
+        """The arm and run as :mod:`cdm_arm.control.tuning` sees them (cached); with ``arm``,
+        the run on that arm instead (a sweep's varied arm; not cached)."""
+        if arm is None and self._run_cache:
+            return self._run_cache[0]
+        model = self.build_arm() if arm is None else arm
+        n = model.n_joints
+        run = RunModel.of(model, self.build_reference(n), self.build_envelope(n),
+                          self.duration, self.control_period, q0=self.initial_position(n))
+        if arm is None:
+            self._run_cache.append(run)
+        return run
 
     def check_gains(self, name: str) -> tuple[Tuning, list[str]]:
         """The gains of controller label ``name`` (automatic ones resolved) evaluated on the

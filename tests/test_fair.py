@@ -438,6 +438,19 @@ def test_the_sweep_table_prints_kept_rms_and_torque_variation() -> None:
     table = comparison_table(summary)
     assert table[2] == "| a | 50.0 % | 0.00025 | 2.5e-05 | 3.5 |"
     assert summary["controllers"]["a"]["torque_variation_max_joint"]["mean"] == 3.5
+    # A second controller that keeps run 1 and loses run 0: no run is kept by both.
+    rows["b"] = [row([1e-3, 1e-3], [1.0, 1.0], [1e-5, 1e-5], kept=False),
+                 row([5e-5, 1e-5], [1.0, 1.0], [1e-5, 1e-5])]
+    assert summarise(sweep, rows, {})["kept_by_all_runs"] == 0
+    # With a third run both keep: the paired column is the mean over that run alone.
+    rows["a"].append(row([4e-4, 1e-4], [1.0, 1.0], [1e-5, 1e-5]))
+    rows["b"].append(row([1e-4, 2e-4], [1.0, 1.0], [1e-5, 1e-5]))
+    summary = summarise(sweep, rows, {})
+    assert summary["kept_by_all_runs"] == 1
+    table = comparison_table(summary)
+    assert "over the 1 runs every controller kept" in table[0]
+    assert table[2].startswith("| a | 66.7 % | 0.0003 | 0.0004 |")
+    assert table[3].startswith("| b | 66.7 % | 0.000417 | 0.0002 |")
 
 
 def test_no_stable_k1_holds_the_ceiling_at_k1_0() -> None:
@@ -494,6 +507,31 @@ def test_the_guard_keeps_an_arm_whose_critical_k1_is_under_k1_init(tmp_path: Pat
     assert guarded.k1[-1, 0] <= 0.5 * 10.0 * (1 + 1e-12)  # the ceiling fell at least once
 
 
+def test_the_guard_is_not_fooled_by_the_start_up_under_encoder_noise() -> None:
+    """Run 15 of the shipped wide sweep (seed 7; encoder noise 1e-5 rad, cable damping x 1.43,
+    an arm that keeps the envelope without the guard): the command's band-passed energy rises
+    over the first 0.15 s as the noise reaches it. Averages started from the first sample
+    once lagged that rise and halved k1 at 0.2 s; started as plain means they do not act,
+    and the first 2 s are the same bit for bit with and without the guard."""
+    from dataclasses import replace
+
+    from cdm_arm.runs.sweep import load_sweep
+    from cdm_arm.runs.variation import variation_inputs
+
+    sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof_wide.toml")
+    v = sweep.variations("astmftsm_robust")[15]
+    assert v.noise_std == 1e-5 and v.damping_scale > 1.4
+    results = []
+    for guard in (True, False):
+        inp = variation_inputs(sweep.scenario, "astmftsm_robust",
+                               replace(v, gains={**v.gains, "guard": guard}))
+        inp["duration"] = 2.0
+        results.append(simulate_fast(**inp, progress=False))
+    on, off = results
+    assert on.completed and off.completed
+    assert np.array_equal(on.k1, off.k1) and np.array_equal(on.e, off.e)
+
+
 def test_the_guard_does_not_act_on_the_paper_case() -> None:
     """On the paper case, at the printed gains and with a 20 N·m step of the disturbance, the
     guard never lowers the ceiling: the runs with and without it are the same bit for bit."""
@@ -512,18 +550,20 @@ def test_the_guard_does_not_act_on_the_paper_case() -> None:
         assert np.array_equal(on.e, off.e) and np.array_equal(on.k1, off.k1)
 
 
-def _guard_run(signal: np.ndarray, dt: float = 1e-3, k1: float = 10.0) -> float:
+def _guard_run(signal: np.ndarray, dt: float = 1e-3, k1: float = 10.0,
+               cap: float = 20.0) -> float:
     """The guard alone (astmftsm_robust._guard) fed ``signal`` as the command α τ of one
-    joint, sample by sample; the ceiling it leaves."""
+    joint, sample by sample, with k1_max = 20 and the ceiling ``cap`` (under 20: the guard
+    has acted before); the ceiling it leaves."""
     from cdm_arm.control.astmftsm_robust import STATE, _guard
 
     X = STATE.pack(1, z=0.0, k1=k1, z_k=0.0, beta1=0.0, k1_used=k1, h=dt, g1=0.0, g2=0.0,
-                   lp1=0.0, lp2=0.0, cap=20.0, gfast=0.0, gslow=0.0, ghold=0.0, gcount=0.0)
-    one, mu, used = np.ones(1), np.full(1, 0.2), np.full(1, k1)
+                   lp1=0.0, lp2=0.0, cap=cap, gfast=0.0, gslow=0.0, ghold=0.0, gcount=0.0)
+    one, mu, used, k1_max = np.ones(1), np.full(1, 0.2), np.full(1, k1), np.full(1, 20.0)
     tau = np.zeros(1)
     for x in signal:
         tau[0] = x
-        _guard(dt, tau, one, mu, used, False, X, 0)
+        _guard(dt, tau, one, mu, used, k1_max, False, X, 0)
     return float(X[STATE.offset("cap", 1)])
 
 
@@ -540,3 +580,18 @@ def test_the_guard_acts_on_growth_at_the_cable_mode_only() -> None:
     assert _guard_run(np.where(t > 1.0, 50.0, 0.0)) == 20.0
     assert _guard_run((1.0 + 0.5 * np.sin(2 * np.pi * 0.5 * t)) * np.sin(2 * np.pi * 4 * t)) \
         == 20.0
+
+
+def test_the_guard_once_it_has_acted_catches_slower_growth() -> None:
+    """Growth at 1 /s is under the rate the guard acts on at first (about 2 /s), and over the
+    one it acts on once it has acted on that joint (about 0.7 /s): halving k1 can land just
+    under the arm's critical k1, where the cable mode still grows slowly (run 43 of the
+    wider sweep, seed 41). Stationary oscillation and noise still leave the ceiling."""
+    t = np.arange(0.0, 4.0, 1e-3)
+    rng = np.random.default_rng(5)
+    cable = np.sin(2 * np.pi * 35.0 * t)
+    slow_growth = 1e-3 * np.exp(1.0 * t) * cable
+    assert _guard_run(slow_growth) == 20.0
+    assert _guard_run(slow_growth, cap=12.0) == pytest.approx(5.0)
+    assert _guard_run(cable, cap=12.0) == 12.0
+    assert _guard_run(cable + rng.normal(0.0, 1.0, t.size), cap=12.0) == 12.0

@@ -120,12 +120,17 @@ Changes (h = Δt, the control period)
    takes out the move and the disturbance, below 5 Hz) through two first-order low-passes at
    :data:`GUARD_LP_HZ` (which take out the sign terms' chatter near the Nyquist rate); the
    energy E of that, summed over the joints (per joint in the decoupled form, as ‖S‖), is
-   averaged over :data:`GUARD_FAST_S` and
-   :data:`GUARD_SLOW_S`. When the fast average stays above :data:`GUARD_RATIO` times the
-   slow one for :data:`GUARD_HOLD_S` (an amplitude that grows by about 2 /s or faster for
-   that long; stationary noise, a step of the disturbance or the move's start do not), the
+   averaged over :data:`GUARD_FAST_S` and :data:`GUARD_SLOW_S` (a plain mean of the
+   samples seen while there are fewer, so that both start level). When the fast average
+   stays above :data:`GUARD_RATIO` times the slow one for :data:`GUARD_HOLD_S` (an
+   amplitude that grows by about 2 /s or faster for that long, up to twice sooner when it
+   grows faster, :data:`GUARD_RUSH`; stationary noise, a step of the disturbance, the
+   move's start or the start-up's rise do not), the
    ceiling becomes :data:`GUARD_BACK` times the k1 in use (never below μ), k1 with it, and
-   the slow average restarts from the fast one. The ceiling only falls. Measured
+   the slow average restarts from the fast one. Once it has acted on a joint, that arm has
+   shown a critical k1 within reach, and halving may land just under it, where the
+   oscillation still grows, slowly: the ratio is then :data:`GUARD_RATIO_ARMED` (about 0.7
+   /s of growth). The ceiling only falls. Measured
    (docs/fair_comparison.md): on the paper case, at printed or automatic gains, and on the
    disturbance-step benchmark it never acts (the same numbers bit for bit); on the wide
    sweeps it keeps the arms whose k1_crit is under k1(0).
@@ -270,17 +275,26 @@ STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1, g1=N, g2=N, lp1=N, lp2
 (Z, K1, Z_K, BETA1, K1_USED, H, G1, G2, LP1, LP2, CAP, GFAST, GSLOW, GHOLD,
  GCOUNT) = STATE.slots
 
-#: The guard (change 5): the low-passes' corner [Hz], the fast and slow averages of the
-#: band-passed energy [s], the ratio between them that, held for GUARD_HOLD_S [s], lowers the
-#: ceiling to GUARD_BACK times the k1 in use [choices: the slowest growth it must catch, about
-#: 2 /s, against the fastest stationary wobble it must ignore; 0.3 s of hold missed an arm
-#: that is lost 0.55 s into its run, 0.1 s acted on 68 of 100 arms that keep the envelope
-#: without it].
+#: The guard (change 5): the low-passes' corner [Hz]; the fast and slow averages of the
+#: band-passed energy [s], each the plain mean of the samples seen while that is shorter
+#: [fix: started from the first sample, a slow average lagging the start-up's rise acted on
+#: 28 of seed 7's 100 arms that keep the envelope without the guard, most with encoder
+#: noise]; the ratio between them, above which time counts, weighted by
+#: (fast / slow − 1) / (ratio − 1) up to GUARD_RUSH, so that fast growth acts sooner; the
+#: count, GUARD_HOLD_S [s], that lowers the ceiling to GUARD_BACK times the k1 in use
+#: [choices: the slowest growth it must catch, about 2 /s; a plain 0.1 s hold acted on the
+#: paper case after the move, a plain 0.2 s one lost arms whose k1 climbed to its ceiling
+#: first, GUARD_RUSH = 3 acted on the faults scenario]; and GUARD_RATIO_ARMED once the
+#: guard has acted on that joint [choice: on an arm whose k1_crit is 2.5, halving
+#: 10 → 5.2 → 2.6 left a growth of 1.5 /s that 1.5 misses; 1.2 catches 0.7 /s]. Measured
+#: on sweeps of 100 arms, docs/fair_comparison.md.
 GUARD_LP_HZ = 80.0
 GUARD_FAST_S = 0.05
 GUARD_SLOW_S = 0.2
 GUARD_RATIO = 1.5
+GUARD_RATIO_ARMED = 1.2
 GUARD_HOLD_S = 0.2
+GUARD_RUSH = 2.0
 GUARD_BACK = 0.5
 
 
@@ -351,18 +365,19 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1[j] = min(k1j + dt * k1dot, k1_max[j])
     if P[at(GUARD, n, pb)] != 0.0:
         cap = joints(X, CAP, n, xb)
-        _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb)
+        _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb)
         for j in range(n):
             k1[j] = min(k1[j], cap[j])
     _record(P, X, tau)
 
 
 @nb.njit(cache=True)
-def _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb):
+def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
     """The cable-mode guard (change 5) after one sample: the band-passed energy of α τ (per
     joint if ``decoupled``, else summed over the joints, as ‖S‖), its fast and slow averages,
-    and the ceiling CAP lowered where the fast one stays above GUARD_RATIO times the slow one
-    for GUARD_HOLD_S."""
+    and the ceiling CAP lowered where the fast one stays above GUARD_RATIO (GUARD_RATIO_ARMED
+    once CAP is under ``k1_max``: the guard has acted there) times the slow one for
+    GUARD_HOLD_S (up to GUARD_RUSH times sooner for faster growth)."""
     n = tau.shape[0]
     g1, g2 = joints(X, G1, n, xb), joints(X, G2, n, xb)
     lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
@@ -387,9 +402,15 @@ def _guard(dt, tau, alpha, mu, k1_used, decoupled, X, xb):
             fast[j] = energy
             slow[j] = energy
             continue
-        fast[j] += (energy - fast[j]) * min(1.0, dt / GUARD_FAST_S)
-        slow[j] += (energy - slow[j]) * min(1.0, dt / GUARD_SLOW_S)
-        hold[j] = hold[j] + dt if fast[j] > GUARD_RATIO * slow[j] else 0.0
+        mean = 1.0 / (X[c] - 2.0)  # the weight of a plain mean of the samples so far
+        fast[j] += (energy - fast[j]) * min(1.0, max(dt / GUARD_FAST_S, mean))
+        slow[j] += (energy - slow[j]) * min(1.0, max(dt / GUARD_SLOW_S, mean))
+        ratio = GUARD_RATIO_ARMED if cap[j] < k1_max[j] else GUARD_RATIO
+        if fast[j] > ratio * slow[j]:  # faster growth counts up to GUARD_RUSH times
+            rise = (fast[j] / slow[j] - 1.0) / (ratio - 1.0) if slow[j] > 0.0 else GUARD_RUSH
+            hold[j] += dt * min(rise, GUARD_RUSH)
+        else:
+            hold[j] = 0.0
         if hold[j] >= GUARD_HOLD_S:
             cap[j] = max(min(cap[j], GUARD_BACK * k1_used[j]), mu[j])
             hold[j] = 0.0

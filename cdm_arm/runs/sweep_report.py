@@ -43,8 +43,12 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     out: dict[str, Any] = {"name": sweep.name, "runs_per_controller": sweep.runs,
                            "scenario": sweep.scenario.name, "duration": sweep.scenario.duration,
                            "controllers": {}}
+    common = _kept_by_all(rows)
+    if common is not None:
+        out["kept_by_all_runs"] = int(sum(common))
     for ctrl, rs in rows.items():
         kept = [_kept(r) for r in rs]
+        paired = [r for r, c in zip(rs, common, strict=True) if c] if common is not None else []
         wall = timing.get(ctrl, float("nan"))
         sim = sum(r["simulated_time_s"] for r in rs)
         rs = [r for r in rs if r["diverged"] is None]  # error / torque statistics
@@ -57,6 +61,8 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
                 max(r["post_move_rms_error"]) for r in rs
                 if r.get("post_move_rms_error") is not None]),
             "torque_variation_max_joint": _stats([max(r["torque_variation"]) for r in rs]),
+            # The same arms for every controller: the runs that all of them kept.
+            "kept_by_all_rms_error_max_joint": _stats([max(r["rms_error"]) for r in paired]),
             "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
             "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
             "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
@@ -66,19 +72,35 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     return out
 
 
+def _kept_by_all(rows: Mapping[str, list[dict[str, Any]]]) -> list[bool] | None:
+    """Per variation, whether every controller kept it (rows in variation order); None with
+    fewer than two controllers or runs of unequal count (a partial sweep)."""
+    counts = {len(rs) for rs in rows.values()}
+    if len(rows) < 2 or len(counts) != 1:
+        return None
+    return [all(group) for group in zip(*([_kept(r) for r in rs] for rs in rows.values()),
+                                        strict=True)]
+
+
 def comparison_table(summary: Mapping[str, Any]) -> list[str]:
-    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run
-    and post-move) and mean worst-joint torque variation."""
+    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run,
+    over the runs every controller kept when there are several, and post-move) and mean
+    worst-joint torque variation."""
     def f(x: Any) -> str:
         return "–" if x is None else f"{x:.3g}"
 
-    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] | mean worst-joint "
-           "post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
-           "|---|---|---|---|---|"]
+    common = summary.get("kept_by_all_runs")
+    head = "" if common is None else (f" mean worst-joint RMS e over the {common} runs every "
+                                      "controller kept [rad] |")
+    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] |" + head
+           + " mean worst-joint post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
+           "|---|---|---|" + ("" if common is None else "---|") + "---|---|"]
     for ctrl, c in summary["controllers"].items():
         kept = c["envelope_kept_fraction"]
+        paired = "" if common is None else (
+            f" {f(c.get('kept_by_all_rms_error_max_joint', {}).get('mean'))} |")
         out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
-                   f"{f(c['rms_error_max_joint']['mean'])} | "
+                   f"{f(c['rms_error_max_joint']['mean'])} |{paired} "
                    f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
                    f"{f(c['torque_variation_max_joint']['mean'])} |")
     return out
@@ -167,8 +189,10 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
         delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
             "tde_delay_steps" in sweep.sample) else ""
         lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
-    lines += ["", "The comparison (mean over the runs of the worst joint's value; post-move: after "
-              "the move ends plus 1 s; torque variation: total variation of τ_m per second):",
+    lines += ["", "The comparison (mean over the runs of the worst joint's value, a lost run up "
+              "to its violation; over the runs every controller kept: the same arms for all; "
+              "post-move: after the move ends plus 1 s; torque variation: total variation of "
+              "τ_m per second):",
               "", *comparison_table(summary), ""]
     for key, label in (("tde_delay_steps", "TDE delay L"),
                        ("damping_scale", "cable damping scale")):

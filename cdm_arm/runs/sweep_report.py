@@ -189,10 +189,11 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
         delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
             "tde_delay_steps" in sweep.sample) else ""
         lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
-    lines += ["", "The comparison (mean over the runs of the worst joint's value, a lost run up "
-              "to its violation; over the runs every controller kept: the same arms for all; "
-              "post-move: after the move ends plus 1 s; torque variation: total variation of "
-              "τ_m per second):",
+    lines += ["", "The comparison (mean over the runs of the worst joint's value: a lost run of "
+              "a law with a barrier, AST-MFTSM's, up to its violation, where the run stops; "
+              "other laws' lost runs to their end; over the runs every controller kept: the "
+              "same arms for all; post-move: after the move ends plus 1 s; torque variation: "
+              "total variation of τ_m per second):",
               "", *comparison_table(summary), ""]
     for key, label in (("tde_delay_steps", "TDE delay L"),
                        ("damping_scale", "cable damping scale")):

@@ -22,11 +22,12 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from cdm_arm.cli import main
 from cdm_arm.names import (
+    _INVISIBLE,
     NAME_MAX,
     PLAIN_MAX,
     SLUG_MAX,
@@ -141,10 +142,14 @@ PRINTABLE = st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1
 
 @settings(max_examples=300, deadline=None)
 @given(PRINTABLE)
+@example("\u2066")  # a bidi isolate (category Cf): shown as U+FFFD, as md_escape documents
+@example("a\u2028b\u202ec")
 def test_md_escape_is_text_in_a_paragraph_a_heading_and_a_cell(text: str) -> None:
     """Escaped, any text renders as that text and nothing else: no element, attribute or
-    link of its own, in a paragraph, a heading and a table cell (which keeps its columns)."""
-    shown = " ".join(text.split())
+    link of its own, in a paragraph, a heading and a table cell (which keeps its columns).
+    "That text" with the characters that reorder or break a line (bidi controls, line and
+    paragraph separators) shown as U+FFFD, as md_escape documents."""
+    shown = " ".join("".join("\ufffd" if c in _INVISIBLE else c for c in text).split())
     for markdown, tags in ((f"x {md_escape(text)} x", ["p"]), (f"# {md_escape(text)}", ["h1"]),
                            ("| a | b |\n|---|---|\n| " + md_escape(text) + " | z |",
                             ["table", "thead", "tr", "th", "th", "tbody", "tr", "td", "td"])):

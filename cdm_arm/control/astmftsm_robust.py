@@ -395,14 +395,9 @@ def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
     X[c] += 1.0
     if X[c] <= 2.0:  # no second difference yet
         return
-    first = X[c] == 3.0
+    mean = 1.0 / (X[c] - 2.0)  # the weight of a plain mean of the samples so far (1 first)
     for j in range(n):
         energy = lp2[j] * lp2[j] if decoupled else total
-        if first:
-            fast[j] = energy
-            slow[j] = energy
-            continue
-        mean = 1.0 / (X[c] - 2.0)  # the weight of a plain mean of the samples so far
         fast[j] += (energy - fast[j]) * min(1.0, max(dt / GUARD_FAST_S, mean))
         slow[j] += (energy - slow[j]) * min(1.0, max(dt / GUARD_SLOW_S, mean))
         ratio = GUARD_RATIO_ARMED if cap[j] < k1_max[j] else GUARD_RATIO

@@ -98,7 +98,7 @@ def comparison_table(summary: Mapping[str, Any]) -> list[str]:
     for ctrl, c in summary["controllers"].items():
         kept = c["envelope_kept_fraction"]
         paired = "" if common is None else (
-            f" {f(c.get('kept_by_all_rms_error_max_joint', {}).get('mean'))} |")
+            f" {f(c['kept_by_all_rms_error_max_joint']['mean'])} |")
         out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
                    f"{f(c['rms_error_max_joint']['mean'])} |{paired} "
                    f"{f(c['post_move_rms_error_max_joint']['mean'])} | "

@@ -15,7 +15,7 @@ import pytest
 
 from cdm_arm.cli import main
 from cdm_arm.control import CONTROLLERS
-from cdm_arm.control.astmftsm_robust import _implicit_step
+from cdm_arm.control.astmftsm_robust import AstMftsmRobust, AstMftsmRobustGains, _implicit_step
 from cdm_arm.control.tuning import (
     GAIN_MARGIN,
     GAIN_SCALES,
@@ -551,15 +551,16 @@ def test_the_guard_does_not_act_on_the_paper_case() -> None:
 
 
 def _guard_run(signal: np.ndarray, dt: float = 1e-3, k1: float = 10.0,
-               cap: float = 20.0) -> float:
+               cap: float = 20.0, k1_max: float = 20.0) -> float:
     """The guard alone (astmftsm_robust._guard) fed ``signal`` as the command α τ of one
-    joint, sample by sample, with k1_max = 20 and the ceiling ``cap`` (under 20: the guard
-    has acted before); the ceiling it leaves."""
+    joint, sample by sample, with ``k1_max`` and the ceiling ``cap`` (under its start: the
+    guard has acted before); the ceiling it leaves."""
     from cdm_arm.control.astmftsm_robust import STATE, _guard
 
     X = STATE.pack(1, z=0.0, k1=k1, z_k=0.0, beta1=0.0, k1_used=k1, h=dt, g1=0.0, g2=0.0,
                    lp1=0.0, lp2=0.0, cap=cap, gfast=0.0, gslow=0.0, ghold=0.0, gcount=0.0)
-    one, mu, used, k1_max = np.ones(1), np.full(1, 0.2), np.full(1, k1), np.full(1, 20.0)
+    one, mu, used = np.ones(1), np.full(1, 0.2), np.full(1, k1)
+    k1_max = np.full(1, k1_max)
     tau = np.zeros(1)
     for x in signal:
         tau[0] = x
@@ -593,5 +594,11 @@ def test_the_guard_once_it_has_acted_catches_slower_growth() -> None:
     slow_growth = 1e-3 * np.exp(1.0 * t) * cable
     assert _guard_run(slow_growth) == 20.0
     assert _guard_run(slow_growth, cap=12.0) == pytest.approx(5.0)
+    # With no ceiling (k1_max = None: inf, the state's ceiling the largest float) the guard
+    # has not acted yet either.
+    no_cap = AstMftsmRobust(2, 1e-3, AstMftsmRobustGains(M_bar=0.12, k1_max=None)
+                            ).law_state(np.zeros(2), np.zeros(2))["cap"]
+    assert np.all(no_cap == np.finfo(float).max)
+    assert _guard_run(slow_growth, cap=float(no_cap[0]), k1_max=math.inf) == no_cap[0]
     assert _guard_run(cable, cap=12.0) == 12.0
     assert _guard_run(cable + rng.normal(0.0, 1.0, t.size), cap=12.0) == 12.0

@@ -296,6 +296,8 @@ GUARD_RATIO_ARMED = 1.2
 GUARD_HOLD_S = 0.2
 GUARD_RUSH = 2.0
 GUARD_BACK = 0.5
+#: The guard's ceiling before it acts: k1_max, with no ceiling (inf) the largest float.
+_NO_CAP = float(np.finfo(np.float64).max)
 
 
 @nb.njit(cache=True)
@@ -376,8 +378,8 @@ def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
     """The cable-mode guard (change 5) after one sample: the band-passed energy of α τ (per
     joint if ``decoupled``, else summed over the joints, as ‖S‖), its fast and slow averages,
     and the ceiling CAP lowered where the fast one stays above GUARD_RATIO (GUARD_RATIO_ARMED
-    once CAP is under ``k1_max``: the guard has acted there) times the slow one for
-    GUARD_HOLD_S (up to GUARD_RUSH times sooner for faster growth)."""
+    once CAP is under its start, ``k1_max`` or _NO_CAP: the guard has acted there) times the
+    slow one for GUARD_HOLD_S (up to GUARD_RUSH times sooner for faster growth)."""
     n = tau.shape[0]
     g1, g2 = joints(X, G1, n, xb), joints(X, G2, n, xb)
     lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
@@ -400,7 +402,7 @@ def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
         energy = lp2[j] * lp2[j] if decoupled else total
         fast[j] += (energy - fast[j]) * min(1.0, max(dt / GUARD_FAST_S, mean))
         slow[j] += (energy - slow[j]) * min(1.0, max(dt / GUARD_SLOW_S, mean))
-        ratio = GUARD_RATIO_ARMED if cap[j] < k1_max[j] else GUARD_RATIO
+        ratio = GUARD_RATIO_ARMED if cap[j] < min(k1_max[j], _NO_CAP) else GUARD_RATIO
         if fast[j] > ratio * slow[j]:  # faster growth counts up to GUARD_RUSH times
             rise = (fast[j] / slow[j] - 1.0) / (ratio - 1.0) if slow[j] > 0.0 else GUARD_RUSH
             hold[j] += dt * min(rise, GUARD_RUSH)
@@ -525,5 +527,5 @@ class AstMftsmRobust(TdeController, TwistingState):
         # guard's filters, its ceiling (k1_max; inf stored as the largest float) and averages.
         return {"z": 0.0, "k1": self.adaptation["k1_init"], "z_k": 0.0, "beta1": 0.0,
                 "k1_used": 0.0, "h": self.dt, "g1": 0.0, "g2": 0.0, "lp1": 0.0, "lp2": 0.0,
-                "cap": np.minimum(self.k1_max, np.finfo(float).max), "gfast": 0.0,
+                "cap": np.minimum(self.k1_max, _NO_CAP), "gfast": 0.0,
                 "gslow": 0.0, "ghold": 0.0, "gcount": 0.0}

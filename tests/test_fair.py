@@ -276,7 +276,7 @@ def test_the_semi_implicit_step_keeps_the_paper_laws_accuracy() -> None:
     """The default discretisation (implicit proportional term, explicit integral) keeps the
     integral action the fully implicit form loses (its deadbeat resets z): on the paper case at
     the printed gains its post-move RMS error is within 1.2x of the paper law's on each joint
-    (measured 1.15e-6 / 2.53e-6 against 1.36e-6 / 2.21e-6 rad), under half the fully implicit
+    (measured 9.12e-7 / 2.33e-6 against 1.36e-6 / 2.21e-6 rad), under half the fully implicit
     form's (2.95e-6 / 5.11e-6), with less torque variation than the paper law's."""
     def post_move(name: str, **gains: object) -> tuple[np.ndarray, np.ndarray]:
         data = _paper()
@@ -296,9 +296,9 @@ def test_the_robust_law_at_automatic_gains_does_not_chatter() -> None:
     """Issue 20's acceptance on the paper case at every law's automatic gains
     (benchmarks/paper_2dof_auto.toml): the ladder's k1(0) = 20 is within 6 dB of the critical
     k1 (19.2), so k1(0) starts K1_HEADROOM under the ceiling k1_crit / K1_MARGIN (k1 can
-    rise); the shoulder's torque variation is then within 1.2x NFTSM's (measured 1.67 against
-    1.65 N·m/s; 5.12 with k1(0) = 20) and the post-move RMS error within 1.2x the paper law's
-    (9.7e-7 / 2.1e-6 against 2.1e-6 / 2.2e-6 rad)."""
+    rise); the shoulder's torque variation is then within 1.2x NFTSM's (measured 1.70 against
+    1.65 N·m/s) and the post-move RMS error within 1.2x the paper law's (8.1e-7 / 2.1e-6
+    against 2.1e-6 / 2.2e-6 rad)."""
     sc = load_scenario(ROOT / "benchmarks" / "paper_2dof_auto.toml")
     t = sc.tuning("astmftsm_robust")
     crit = k1_ceiling(sc.run_model(), t.gains, rtol=0.02)

@@ -149,6 +149,74 @@ def test_conditioning_only_when_the_plant_got_something_else(implicit: bool) -> 
     np.testing.assert_array_equal(u.z, z_cmd)
 
 
+@pytest.mark.parametrize("implicit", [True, False])
+def test_the_conditioned_step_uses_the_realizable_sliding_variable(implicit: bool) -> None:
+    """After a clipped sample the integral steps with the S_r for which the law (its own
+    discretisation) would have commanded exactly the clipped torque: S_r found here by a
+    root finder on the law's equations, independently of the closed form in ``applied``."""
+    from scipy.optimize import fsolve
+
+    from cdm_arm.control.astmftsm_robust import STATE
+
+    n, h = 2, 1e-3
+    c = make_controller("astmftsm_robust", n, h, {"implicit": implicit, "conditioned": True})
+    c.reset(np.zeros(n), np.zeros(n))
+    for k in range(3):
+        tau = c.compute(_obs(n, 0.1 + k * h))
+        c.applied(tau)
+    tau = c.compute(_obs(n, 0.1 + 3 * h))
+    base = len(c.X) - STATE.size(n)
+
+    def state(name: str) -> np.ndarray:
+        o = base + STATE.offset(name, n)
+        return c.X[o:o + n].copy()
+
+    z_k, beta1, k1 = state("z_k"), state("beta1"), state("k1_used")
+    k3, alpha = c.k3, c.varpi / c.M_bar
+    k2 = c.adaptation["eta_q"] * k1
+    clipped = 0.5 * tau
+    c.applied(clipped)
+    v_a = alpha * clipped + beta1
+
+    def xi(S: np.ndarray, which: int) -> np.ndarray:
+        tot = math.sqrt(np.sum(S * S))
+        return np.array([xi_terms(S[j], tot, k3[j])[which] for j in range(n)])
+
+    def command(S: np.ndarray) -> np.ndarray:  # v of the law at the measured S
+        if not implicit:
+            return z_k - k1 * xi(S, 0)
+        guess = S / (1.0 + h * k1 * k3)
+        S_plus = fsolve(lambda x: (x + h * k1 * xi(x, 0) - S) / scale, guess, xtol=1e-12)
+        return z_k - k1 * xi(S_plus, 0)
+
+    scale = 1e-3
+    S_r = scale * fsolve(lambda x: (command(scale * x) - v_a) / np.abs(v_a).max(),
+                         np.ones(n), xtol=1e-13)
+    np.testing.assert_allclose(command(S_r), v_a, rtol=1e-7)
+    np.testing.assert_allclose(c.z, z_k - h * k2 * xi(S_r, 1), rtol=1e-6)
+
+
+def test_the_semi_implicit_step_adds_its_integral_at_full_weight() -> None:
+    """What the tuner models (v ≈ −N S + z, the explicit law's integral gains): with the same
+    state but z shifted by δ, the default step commands α τ shifted by exactly δ (the step
+    that put z inside the implicit solve, w = S + h z, passed 1 − N h of it, nearly nothing
+    near S = 0)."""
+    from cdm_arm.control.astmftsm_robust import STATE
+
+    n, h = 2, 1e-3
+    a, b = (make_controller("astmftsm_robust", n, h, {}) for _ in range(2))
+    for c in (a, b):
+        c.reset(np.zeros(n), np.zeros(n))
+        for k in range(3):
+            c.applied(c.compute(_obs(n, 0.1 + k * h)))
+    o = len(b.X) - STATE.size(n) + STATE.offset("z", n)
+    delta = np.array([0.3, -0.2])
+    b.X[o:o + n] += delta
+    obs = _obs(n, 0.1 + 3 * h)
+    alpha = a.varpi / a.M_bar
+    np.testing.assert_allclose(alpha * (b.compute(obs) - a.compute(obs)), delta, rtol=1e-9)
+
+
 def test_k1_stays_under_its_ceiling(inputs) -> None:
     """With ε below the noise, k1 grows; the ceiling holds it (the paper's law does not)."""
     grow = {"epsilon": 1e-9, "k1_rate": 2e4, "k1_init": 5.0}

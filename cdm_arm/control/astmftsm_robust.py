@@ -42,22 +42,26 @@ Changes (h = Δt, the control period)
    (paper case at the printed gains: shoulder torque variation 15.9 N·m/s, TDC's 1.65).
 
    *Semi-implicit* (the default; an implicit-explicit Euler split, derived here [choice]): the
-   proportional term is backward Euler, the integral forward Euler driven by the measured
-   S_k::
+   proportional term is backward Euler on the nominal loop's own step, the integral forward
+   Euler driven by the measured S_k and added to v as it stands::
 
-       S⁺ = S_k + h (−k1 ξ1(S⁺) + z_k),   v = −k1 ξ1(S⁺) + z_k,   z_{k+1} = z_k − h k2 ξ2(S_k)
+       S⁺ = S_k − h k1 ξ1(S⁺),   v = −k1 ξ1(S⁺) + z_k,   z_{k+1} = z_k − h k2 ξ2(S_k)
 
-   ξ1 is S times a function of ‖S‖, so S⁺ is parallel to w = S_k + h z_k and r = ‖S⁺‖^½ is
-   the positive root of (1 + h k1 k3) r² + h k1 r = ‖w‖ (exactly, no iteration). The map
-   w ↦ k1 ξ1(S⁺) = (w − S⁺) / h has slope at most 1/h (no infinite gain at 0), and the
-   integral is untouched: under a constant perturbation β the fixed point is S_k = 0 and
-   z = −β − k1 ξ1(−h β) (the integral action of the continuous law; the fully implicit form
-   below leaves S = h β instead). Measured on the paper case at the printed gains
-   (tests/test_fair.py, docs/fair_comparison.md): post-move RMS error 1.15e-6 / 2.53e-6 rad
-   (the paper law's 1.36e-6 / 2.21e-6), shoulder torque variation 3.8 N·m/s (15.9). The
-   integral's sign term still steps z by ½ h k2 per sample: with k2 = η_q k1 large it
-   chatters (paper case at k1(0) = 20, k3 = 32: 5.1 N·m/s; η_q = 0.3: 2.0; the tuner keeps
-   an automatic k1(0) 6 dB under k1_crit, above).
+   ξ1 is S times a function of ‖S‖, so S⁺ is parallel to S_k and r = ‖S⁺‖^½ is the positive
+   root of (1 + h k1 k3) r² + h k1 r = ‖S_k‖ (exactly, no iteration). The map
+   S ↦ k1 ξ1(S⁺) = (S − S⁺) / h has slope at most 1/h (no infinite gain at 0), and the
+   integral is untouched: under a constant perturbation β the fixed point is S = 0, z = −β
+   (the continuous law's). First order (Lie splitting of the proportional and integral
+   flows). Measured on the paper case at the printed gains (tests/test_fair.py,
+   docs/fair_comparison.md): post-move RMS error 9.12e-7 / 2.33e-6 rad (the paper law's
+   1.36e-6 / 2.21e-6), shoulder torque variation 6.11 N·m/s (15.9). [fix, issue 20: the
+   step first solved S⁺ = S_k + h (−k1 ξ1(S⁺) + z_k), the proportional term at w = S_k + h z_k;
+   its describing function v ≈ −N S + (1 − N h) z scales the integral by 1 − N h, which falls
+   to 0 as S → 0 (N → 1/h): 3.5-5 % more mean RMS error over the runs every law kept, on
+   each of the 11 sweeps of docs/fair_comparison.md
+   (3.82 N·m/s at the shoulder on the paper case, 1.15e-6 / 2.53e-6 rad after the move).]
+   The integral's sign term still steps z by ½ h k2 per sample: with k2 = η_q k1 large it
+   chatters (the tuner keeps an automatic k1(0) 6 dB under k1_crit, above).
    The tuner linearises it at its describing-function gain (:func:`cdm_arm.control.tuning.
    semi_implicit_gain`), and, as S → 0, as the deadbeat v = −S/h (its small-signal loop,
    below) on the joints where that loop can be stable with the others.
@@ -340,9 +344,9 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
         k1_used[j] = k1[j]
     k2 = eta_q * k1_used
     if implicit:
-        # The proportional term at S⁺ = S + h (−k1 ξ1(S⁺) + z⁺): with the integral implicit
-        # too z⁺ solves its own step (k2 in the quadratic), else z⁺ = z_k (k2 left out).
-        w = S + dt * z
+        # Fully implicit: S⁺ = S + h (−k1 ξ1(S⁺) + z⁺), z⁺ solving its own step (k2 in the
+        # quadratic). Semi-implicit: S⁺ = S − h k1 ξ1(S⁺), the integral added explicitly.
+        w = S + dt * z if whole else S.copy()
         S_plus = np.empty(n)
         xi2 = np.empty(n)
         _implicit_step(w, k1_used, k2 if whole else np.zeros(n), k3, dt, 1.0, decoupled,
@@ -461,11 +465,11 @@ def astmftsm_robust_applied(P, X, tau):
         _implicit_step(h * u, k1_used, k2, k3, h, 0.0, decoupled, S_r, xi2)
     else:
         # k1 ξ1(X) = z_k − v_a at X = S_r (explicit) or at X = S⁺_r (semi-implicit, whose
-        # S_r = S⁺_r − h v_a: the measured S that gives that S⁺)
+        # S_r = S⁺_r + h k1 ξ1(S⁺_r) = S⁺_r + h (z_k − v_a): the measured S that gives it)
         _explicit_realizable(u, k1_used, k3, decoupled, S_r)
         if implicit:
             for j in range(n):
-                S_r[j] -= h * (z_k[j] - u[j])
+                S_r[j] += h * u[j]
         tot = math.sqrt(np.sum(S_r * S_r))
         for j in range(n):
             _, xi2[j] = xi_terms(S_r[j], abs(S_r[j]) if decoupled else tot, k3[j])

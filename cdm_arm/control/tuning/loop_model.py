@@ -262,9 +262,9 @@ IMPLICIT_CASE = "implicit, S+ = 0"
 
 def semi_implicit_gain(k1: Any, k3: Any, h: float, amplitude: Any) -> np.ndarray:
     """Describing-function gain N [1/s] of the semi-implicit proportional term at amplitude
-    ``amplitude`` of w = S + h z (per joint): the static map w ↦ k1 ξ1(S⁺), S⁺ solving
-    S⁺ + h k1 ξ1(S⁺) = w (:mod:`cdm_arm.control.astmftsm_robust`, change 3), i.e.
-    (w − S⁺(w)) / h, averaged over one sine period (64-point Gauss-Legendre). 0 < N < 1/h:
+    ``amplitude`` of S (per joint): the static map S ↦ k1 ξ1(S⁺), S⁺ solving
+    S⁺ + h k1 ξ1(S⁺) = S (:mod:`cdm_arm.control.astmftsm_robust`, change 3), i.e.
+    (S − S⁺(S)) / h, averaged over one sine period (64-point Gauss-Legendre). 0 < N < 1/h:
     near 1/h (the deadbeat) when the amplitude is far below (h k1)², near
     k1 (k3 + DF_SQRT A^(−½)) / (1 + h k1 k3) (the explicit gain, its linear part taken
     backward) far above it."""
@@ -292,12 +292,14 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
       ξ1 → (k3 + DF_SQRT A^(−½)) S and ξ2 → (k3² + 1.5 k3 DF_SQRT A^(−½) + ½ DF_SIGN / A) S;
       cases k1 = μ and k1 = max(k1(0), μ). The robust variant (``astmftsm_robust``, k1(0)
       capped by its ``k1_max``) with the control period ``dt`` [s] given is linearised as it
-      runs. Semi-implicit (``implicit``, the default): v = z − k1 ξ1(S⁺(S + Δt z)), whose
+      runs. Semi-implicit (``implicit``, the default): v = z − k1 ξ1(S⁺(S)), whose
       proportional map has the describing-function gain N = :func:`semi_implicit_gain`
-      (< 1/Δt), so v ≈ −N S + (1 − N Δt) z: K_p = N/ϖ, K_d = N + 1/ϖ and the integral gains
-      times (1 − N Δt). As S → 0 both implicit forms are the deadbeat v = −S/Δt, i.e.
-      ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit, S+ = 0",
-      first); for the fully implicit form (``implicit_integral``) that is the set-valued
+      (< 1/Δt), so v ≈ −N S + z: K_p = N/ϖ, K_d = N + 1/ϖ, the integral gains the explicit
+      law's. As S → 0 both implicit forms' proportional terms are the deadbeat v = −S/Δt,
+      i.e. ϖ u = −ė − S/Δt: K_p = 1/(ϖΔt), K_d = 1/ϖ + 1/Δt, no integral (case "implicit,
+      S+ = 0", first; the semi-implicit form adds its integral there, whose sign term has no
+      finite small-signal gain, so the case is its proportional part); for the fully implicit
+      form (``implicit_integral``) that is the set-valued
       region ‖S + Δt z‖ <= ½ Δt² k2, and its other cases are the explicit law's. That window is
       far narrower than the explicit law's (paper shoulder: upper edge ≈ 0.06 against 0.30),
       which is why it must be modelled (issue 20). :meth:`RunModel.loops` keeps that case only
@@ -326,10 +328,9 @@ def outer_loops(kind: str, gains: Mapping[str, Any], n: int, amplitude: Any,
         for k1, label in ((mu, "k1 = mu"), (np.maximum(k1_0, mu), "k1 = k1_init")):
             g2 = eta_q * k1 * (k3 * k3 + 1.5 * k3 * sq + 0.5 * sg)
             if implicit and not whole:
-                g1 = semi_implicit_gain(k1, k3, dt, A)
-                keep = 1.0 - g1 * dt  # v = −N S + (1 − N h) z
-                out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, keep * g2 / varpi,
-                                     keep * g2, f"{label}, semi-implicit"))
+                g1 = semi_implicit_gain(k1, k3, dt, A)  # v = −N S + z
+                out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, g2 / varpi, g2,
+                                     f"{label}, semi-implicit"))
                 continue
             g1 = k1 * (k3 + sq)
             out.append(OuterLoop(g1 / varpi, g1 + 1.0 / varpi, g2 / varpi, g2, label))

@@ -47,6 +47,7 @@ from ..errors import (
     ScenarioError,
 )
 from ..experiment.scenario import Scenario, ctrl_gains, load_scenario
+from .sweep_report import error_profile
 from .variation import Variation, _forget_variant_arms, variation_inputs
 
 __all__ = ["simulate_batch", "worker_pool", "stop_pool"]
@@ -103,6 +104,8 @@ def _run_chunk(scenario: Scenario, controller: str, variations: Sequence[Variati
                 for key in ("wall_time_s", "real_time_factor"):
                     summary.pop(key)
                 summary["integrator"] = result.meta["integrator"]
+                summary["error_profile"] = error_profile(
+                    result.t, result.e, lost=not summary["completed"])
                 summary["variation"] = v.as_dict()
                 out[i] = summary
         del eng

@@ -20,7 +20,18 @@ from ..outdir import OutDir
 if TYPE_CHECKING:
     from .sweep import Sweep
 
-__all__ = ["summarise", "comparison_table", "breakdown", "breakdown_table", "write_sweep_report"]
+__all__ = ["summarise", "comparison_table", "breakdown", "breakdown_table", "write_sweep_report",
+           "error_profile", "rms_until"]
+
+#: Spacing [s] of a sweep row's ``error_profile`` (the running squared error that the
+#: same-window comparison reads between its points), and of its finer parts over the first
+#: PROFILE_FINE_S of every run (a short window, where an interval weighs most) and over the
+#: last PROFILE_FINE_S of a lost run (where the error grows fastest) [choices: about 9 kB per
+#: 20 s row; on the coarse points alone, a run that lost 0.1 s after the cut was read 50 %
+#: high; with the fine parts, 0-2.5 % on seed 23's lost arms, docs/fair_comparison.md].
+PROFILE_STEP = 0.1
+PROFILE_FINE_STEP = 0.01
+PROFILE_FINE_S = 1.0
 
 
 # ---------------------------------------------------------------------- robustness report
@@ -36,6 +47,100 @@ def _stats(values: list[float]) -> dict[str, float | None]:
             "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
+def _running(t: np.ndarray, cum: np.ndarray, start: float, stop: float, step: float
+             ) -> dict[str, Any]:
+    grid = start + step * np.arange(1, int(math.floor((stop - start) / step + 1e-9)) + 1)
+    count = np.searchsorted(t, grid + 1e-9 * step, side="right")
+    first = cum[np.searchsorted(t, start + 1e-9 * step, side="right") - 1]
+    return {"from": start, "step": step, "at_from": [float(f"{x:.4g}") for x in first],
+            "sum_sq": [[float(f"{x:.4g}") for x in row] for row in cum[count - 1]]}
+
+
+def error_profile(t: np.ndarray, e: np.ndarray, lost: bool) -> dict[str, Any]:
+    """The running sum of squared error of one run per joint (its recorded samples ``t`` at
+    the uniform period h, ``e`` of shape (T, n)), read by :func:`rms_until`: at every
+    PROFILE_STEP from the start, at every PROFILE_FINE_STEP over the first PROFILE_FINE_S
+    and, if the run was ``lost``, over its last PROFILE_FINE_S. ``{"h", "t0", "parts":
+    [{"from", "step", "at_from", "sum_sq": [[per joint] at each point after "from"]}]}``,
+    4 significant digits."""
+    t = np.asarray(t, dtype=float)
+    h = float(t[1] - t[0]) if t.size > 1 else 0.0
+    cum = np.vstack([np.zeros((1, e.shape[1])), np.cumsum(np.asarray(e, float) ** 2, axis=0)])
+    tt = np.concatenate([[t[0] - 1.0], t])  # cum[k]: the sum over the k samples tt <= time
+    t0, end = float(t[0]), float(t[-1])
+    spans = [(t0 - h, end, PROFILE_STEP), (t0 - h, min(end, t0 + PROFILE_FINE_S),
+                                           PROFILE_FINE_STEP)]
+    if lost:
+        spans.append((max(t0 - h, end - PROFILE_FINE_S), end, PROFILE_FINE_STEP))
+    return {"h": h, "t0": t0, "parts": [_running(tt, cum, a, b, s) for a, b, s in spans]}
+
+
+def _read(part: Mapping[str, Any], T: float) -> np.ndarray | None:
+    """The running sum at T from one profile part (between its points, below), or None if
+    T is outside it."""
+    x = (T - part["from"]) / part["step"]
+    if x < 0 or x > len(part["sum_sq"]) + 1e-9 or not part["sum_sq"]:
+        return None
+    pts = np.vstack([np.asarray(part["at_from"])[None, :], np.asarray(part["sum_sq"])])
+    i = min(int(math.floor(x)), pts.shape[0] - 2)
+    rise, f = pts[i + 1] - pts[i], x - i
+    if i == 0 or part["step"] > PROFILE_FINE_STEP:
+        return pts[i] + f * rise
+    # Coarse points: linear. Fine points: the share of the interval's increment by its
+    # fraction f as if the squared error grew geometrically at the ratio r of this interval's
+    # increment to the one before (linear for r = 1): exact for an exponential growth, as
+    # near a loss, and within the interval whatever r is
+    before = pts[i] - pts[i - 1]
+    r = np.clip(np.divide(rise, before, out=np.ones_like(rise), where=before > 0), 1e-3, 1e3)
+    near = np.abs(r - 1.0) < 1e-6
+    share = np.where(near, f, (r ** f - 1.0) / np.where(near, 1.0, r - 1.0))
+    return pts[i] + share * rise
+
+
+def rms_until(row: Mapping[str, Any], T: float) -> float:
+    """The worst joint's RMS error of a sweep row over its samples up to time T: its own
+    ``rms_error`` if the run ended by then, else from its ``error_profile``, read between the
+    points of its finest part that covers T (:func:`_read`: off by at most that interval's
+    increment); samples counted at the period h."""
+    if T >= row["simulated_time_s"] - 1e-9:
+        return max(row["rms_error"])
+    prof = row["error_profile"]
+    for part in sorted(prof["parts"], key=lambda p: p["step"]):
+        total = _read(part, T)
+        if total is not None:
+            count = math.floor((T - prof["t0"]) / prof["h"] + 1e-9) + 1 if prof["h"] else 1
+            return math.sqrt(float(np.max(total)) / count)
+    return math.nan
+
+
+def _end(r: Mapping[str, Any]) -> float | None:
+    """When a run stopped keeping the envelope (its violation, or the end of a diverged
+    run), else None."""
+    v = r.get("envelope_violation")
+    if v is not None:
+        return float(v["t"])
+    if r.get("diverged") is not None:
+        return float(r["simulated_time_s"])
+    return None
+
+
+def _same_window(rows: Mapping[str, list[dict[str, Any]]]) -> dict[str, list[float]] | None:
+    """Per controller, per arm, the worst joint's RMS error over the same time for every
+    controller: the whole run where all kept that arm, else up to the first loss
+    (:func:`_end`) of any of them (:func:`rms_until`). None with fewer than two controllers,
+    unequal run counts or a row without ``error_profile``."""
+    counts = {len(rs) for rs in rows.values()}
+    if len(rows) < 2 or len(counts) != 1 or any(
+            "error_profile" not in r for rs in rows.values() for r in rs):
+        return None
+    out: dict[str, list[float]] = {c: [] for c in rows}
+    for arm in zip(*rows.values(), strict=True):
+        ends = [x for x in (_end(r) for r in arm) if x is not None]
+        for ctrl, r in zip(rows, arm, strict=True):
+            out[ctrl].append(rms_until(r, min(ends)) if ends else max(r["rms_error"]))
+    return out
+
+
 def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
               timing: Mapping[str, float]) -> dict[str, Any]:
     """Per controller: envelope-kept fraction, divergences, error and torque statistics
@@ -46,6 +151,7 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     common = _kept_by_all(rows)
     if common is not None:
         out["kept_by_all_runs"] = int(sum(common))
+    window = _same_window(rows)
     for ctrl, rs in rows.items():
         kept = [_kept(r) for r in rs]
         paired = [r for r, c in zip(rs, common, strict=True) if c] if common is not None else []
@@ -63,6 +169,8 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
             "torque_variation_max_joint": _stats([max(r["torque_variation"]) for r in rs]),
             # The same arms for every controller: the runs that all of them kept.
             "kept_by_all_rms_error_max_joint": _stats([max(r["rms_error"]) for r in paired]),
+            # Every run, every controller over the same time on each arm (_same_window).
+            "same_window_rms_error_max_joint": _stats(window[ctrl] if window else []),
             "max_abs_error_max_joint": _stats([max(r["max_abs_error"]) for r in rs]),
             "rms_torque_max_joint": _stats([max(r["rms_torque"]) for r in rs]),
             "peak_torque_max_joint": _stats([max(r["peak_torque"]) for r in rs]),
@@ -83,24 +191,31 @@ def _kept_by_all(rows: Mapping[str, list[dict[str, Any]]]) -> list[bool] | None:
 
 
 def comparison_table(summary: Mapping[str, Any]) -> list[str]:
-    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (whole run,
-    over the runs every controller kept when there are several, and post-move) and mean
-    worst-joint torque variation."""
+    """Markdown rows: per controller, envelope kept, mean worst-joint RMS error (with several
+    controllers: over every run, each arm over the same time for all, and over the runs every
+    controller kept; alone: over its runs), post-move, and mean worst-joint torque
+    variation."""
     def f(x: Any) -> str:
         return "–" if x is None else f"{x:.3g}"
 
     common = summary.get("kept_by_all_runs")
+    ctrls = summary["controllers"].values()
+    window = any(c.get("same_window_rms_error_max_joint", {}).get("mean") is not None
+                 for c in ctrls)
+    first = ("mean worst-joint RMS e over all runs, the same time on each arm [rad]" if window
+             else "mean worst-joint RMS e [rad]")
     head = "" if common is None else (f" mean worst-joint RMS e over the {common} runs every "
                                       "controller kept [rad] |")
-    out = ["| controller | envelope kept | mean worst-joint RMS e [rad] |" + head
+    out = [f"| controller | envelope kept | {first} |" + head
            + " mean worst-joint post-move RMS e [rad] | mean worst-joint τ variation [N·m/s] |",
            "|---|---|---|" + ("" if common is None else "---|") + "---|---|"]
     for ctrl, c in summary["controllers"].items():
         kept = c["envelope_kept_fraction"]
         paired = "" if common is None else (
             f" {f(c['kept_by_all_rms_error_max_joint']['mean'])} |")
+        rms = c["same_window_rms_error_max_joint" if window else "rms_error_max_joint"]
         out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
-                   f"{f(c['rms_error_max_joint']['mean'])} |{paired} "
+                   f"{f(rms['mean'])} |{paired} "
                    f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
                    f"{f(c['torque_variation_max_joint']['mean'])} |")
     return out
@@ -189,11 +304,12 @@ def write_sweep_report(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
         delay = " (the sampled `tde_delay_steps` for every controller alike)" if (
             "tde_delay_steps" in sweep.sample) else ""
         lines += ["", f"Estimator: every controller uses the same TDE ({est}){delay}."]
-    lines += ["", "The comparison (mean over the runs of the worst joint's value: a lost run of "
-              "a law with a barrier, AST-MFTSM's, up to its violation, where the run stops; "
-              "other laws' lost runs to their end; over the runs every controller kept: the "
-              "same arms for all; post-move: after the move ends plus 1 s; torque variation: "
-              "total variation of τ_m per second):",
+    lines += ["", "The comparison (mean over the runs of the worst joint's value; over all "
+              "runs, every controller is scored over the same time on each arm: the whole run "
+              "where all kept it, else up to the first loss by any of them, so that losing "
+              "an arm sooner scores no better; over the runs every controller kept: the same "
+              "arms for all; post-move: after the move ends plus 1 s; torque variation: total "
+              "variation of τ_m per second):",
               "", *comparison_table(summary), ""]
     for key, label in (("tde_delay_steps", "TDE delay L"),
                        ("damping_scale", "cable damping scale")):

@@ -52,8 +52,11 @@ def _running(t: np.ndarray, cum: np.ndarray, start: float, stop: float, step: fl
     grid = start + step * np.arange(1, int(math.floor((stop - start) / step + 1e-9)) + 1)
     count = np.searchsorted(t, grid + 1e-9 * step, side="right")
     first = cum[np.searchsorted(t, start + 1e-9 * step, side="right") - 1]
-    return {"from": start, "step": step, "at_from": [float(f"{x:.4g}") for x in first],
-            "sum_sq": [[float(f"{x:.4g}") for x in row] for row in cum[count - 1]]}
+    def digits4(a: np.ndarray) -> np.ndarray:  # arrays in memory, lists in runs.jsonl
+        return np.array([float(f"{x:.4g}") for x in a.ravel()]).reshape(a.shape)
+
+    return {"from": start, "step": step, "at_from": digits4(first),
+            "sum_sq": digits4(cum[count - 1])}
 
 
 def error_profile(t: np.ndarray, e: np.ndarray, lost: bool) -> dict[str, Any]:
@@ -79,7 +82,7 @@ def _read(part: Mapping[str, Any], T: float) -> np.ndarray | None:
     """The running sum at T from one profile part (between its points, below), or None if
     T is outside it."""
     x = (T - part["from"]) / part["step"]
-    if x < 0 or x > len(part["sum_sq"]) + 1e-9 or not part["sum_sq"]:
+    if x < 0 or x > len(part["sum_sq"]) + 1e-9 or not len(part["sum_sq"]):
         return None
     pts = np.vstack([np.asarray(part["at_from"])[None, :], np.asarray(part["sum_sq"])])
     i = min(int(math.floor(x)), pts.shape[0] - 2)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cdm_arm.atomic import dumps
 from cdm_arm.cli import main as cli_main
 from cdm_arm.engine import simulate_fast
 from cdm_arm.errors import SimulationDiverged
@@ -103,7 +104,7 @@ def test_process_pool_same_numbers(short):
     with ProcessPoolExecutor(max_workers=2) as pool:
         there = simulate_batch(short, "astmftsm", vs, executor=pool, chunk_size=2,
                                progress=False)
-    assert here == there
+    assert dumps(here) == dumps(there)  # strict JSON: every float to its last bit
 
 
 def test_dask_local_cluster_same_numbers(short):
@@ -117,7 +118,7 @@ def test_dask_local_cluster_same_numbers(short):
                                     progress=False)
         via_executor = simulate_batch(short, "tdc", vs, executor=client.get_executor(),
                                       chunk_size=2, progress=False)
-    assert here == via_client == via_executor
+    assert dumps(here) == dumps(via_client) == dumps(via_executor)
 
 
 def test_sweep_report(tmp_path):

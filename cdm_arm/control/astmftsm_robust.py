@@ -57,7 +57,7 @@ Changes (h = Δt, the control period)
    1.36e-6 / 2.21e-6), shoulder torque variation 6.11 N·m/s (15.9). [fix, issue 20: the
    step first solved S⁺ = S_k + h (−k1 ξ1(S⁺) + z_k), the proportional term at w = S_k + h z_k;
    its describing function v ≈ −N S + (1 − N h) z scales the integral by 1 − N h, which falls
-   to 0 as S → 0 (N → 1/h): 3.5-5 % more mean RMS error over the runs every law kept, on
+   to 0 as S → 0 (N → 1/h): 3.7-5.4 % more mean RMS error over the runs every law kept, on
    each of the 11 sweeps of docs/fair_comparison.md
    (3.82 N·m/s at the shoulder on the paper case, 1.15e-6 / 2.53e-6 rad after the move).]
    The integral's sign term still steps z by ½ h k2 per sample: with k2 = η_q k1 large it

@@ -158,8 +158,9 @@ def simulate_batch(
 
     Returns:
         One entry per variation, in order: a summary dict (the keys of
-        :meth:`SimulationResult.metrics` without the wall time, plus ``variation``) or a
-        SimulationResult.
+        :meth:`SimulationResult.metrics` without the wall time, plus ``variation`` and
+        ``error_profile``, the run's running squared error as numpy arrays,
+        :func:`cdm_arm.runs.sweep_report.error_profile`) or a SimulationResult.
     """
     scenario, variations = check_batch_inputs(scenario, controller, variations, chunk_size,
                                               record, threads)

@@ -507,6 +507,35 @@ def test_the_guard_keeps_an_arm_whose_critical_k1_is_under_k1_init(tmp_path: Pat
     assert guarded.k1[-1, 0] <= 0.5 * 10.0 * (1 + 1e-12)  # the ceiling fell at least once
 
 
+def test_the_guard_cuts_deeper_when_the_growth_is_faster() -> None:
+    """Run 87 of the shipped wider sweep (cable stiffness x 0.34, damping x 0.36, 0.45 kg,
+    critical k1 2.64 against k1(0) = 10): its oscillation doubles about every 50 ms. Without
+    the guard it leaves the envelope within half a second; halving k1 twice came too late (lost
+    at 0.456 s); the guard's first cut, sized by how far the growth is above its threshold,
+    takes k1 well under half, and the run keeps the envelope."""
+    from dataclasses import replace
+
+    from cdm_arm.runs.sweep import load_sweep
+    from cdm_arm.runs.variation import variation_inputs
+
+    sweep = load_sweep(ROOT / "benchmarks" / "robustness_2dof_wider.toml")
+    assert sweep.seed == 23
+    v = sweep.variations("astmftsm_robust")[87]
+    assert v.stiffness_scale < 0.35 and v.damping_scale < 0.37 and v.payload > 0.44
+
+    def run_with(**gains: object) -> SimulationResult:
+        inp = variation_inputs(sweep.scenario, "astmftsm_robust",
+                               replace(v, gains={**v.gains, **gains}))
+        return simulate_fast(**inp, progress=False)
+
+    guarded, unguarded = run_with(), run_with(guard=False)
+    assert unguarded.violation is not None and unguarded.violation.t < 0.6
+    assert guarded.violation is None and guarded.completed
+    k1 = guarded.k1[:, 0]
+    first = int(np.flatnonzero(k1[1:] < 0.9 * k1[:-1])[0])  # the guard's first cut
+    assert k1[first + 1] < 0.4 * k1[first], (k1[first], k1[first + 1])
+
+
 def test_the_guard_is_not_fooled_by_the_start_up_under_encoder_noise() -> None:
     """Run 15 of the shipped wide sweep (seed 7; encoder noise 1e-5 rad, cable damping x 1.43,
     an arm that keeps the envelope without the guard): the command's band-passed energy rises
@@ -569,13 +598,16 @@ def _guard_run(signal: np.ndarray, dt: float = 1e-3, k1: float = 10.0,
 
 
 def test_the_guard_acts_on_growth_at_the_cable_mode_only() -> None:
-    """A 35 Hz oscillation growing at 3 /s halves the ceiling (to half the k1 in use); the
-    same oscillation at a constant amplitude, white noise, a step, and a 4 Hz oscillation
-    whose amplitude varies slowly leave it."""
+    """A 35 Hz oscillation growing at 3 /s lowers the ceiling to under half the k1 in use,
+    one growing at 6 /s lower still (a faster growth cuts deeper); the same oscillation at a
+    constant amplitude, white noise, a step, and a 4 Hz oscillation whose amplitude varies
+    slowly leave it."""
     t = np.arange(0.0, 4.0, 1e-3)
     rng = np.random.default_rng(3)
     cable = np.sin(2 * np.pi * 35.0 * t)
-    assert _guard_run(1e-3 * np.exp(3.0 * t) * cable) == pytest.approx(5.0)
+    cut3 = _guard_run(1e-3 * np.exp(3.0 * t) * cable)
+    cut6 = _guard_run(1e-6 * np.exp(6.0 * t) * cable)
+    assert 2.5 < cut6 < cut3 < 5.0, (cut3, cut6)
     assert _guard_run(cable) == 20.0
     assert _guard_run(cable + rng.normal(0.0, 1.0, t.size)) == 20.0
     assert _guard_run(np.where(t > 1.0, 50.0, 0.0)) == 20.0

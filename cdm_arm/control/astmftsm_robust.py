@@ -130,8 +130,11 @@ Changes (h = Δt, the control period)
    amplitude that grows by about 2 /s or faster for that long, up to twice sooner when it
    grows faster, :data:`GUARD_RUSH`; stationary noise, a step of the disturbance, the
    move's start or the start-up's rise do not), the
-   ceiling becomes :data:`GUARD_BACK` times the k1 in use (never below μ), k1 with it, and
-   the slow average restarts from the fast one. Once it has acted on a joint, that arm has
+   ceiling becomes :data:`GUARD_BACK` times the k1 in use, divided by fast / (GUARD_RATIO
+   slow) where that is above 1 (a faster growth, an arm further above its critical k1, cuts
+   deeper [fix, sixth session: halving twice was too late for run 87 of seed 23, whose
+   oscillation doubles every 50 ms]; never below μ), k1 with it, and the slow average
+   restarts from the fast one. Once it has acted on a joint, that arm has
    shown a critical k1 within reach, and halving may land just under it, where the
    oscillation still grows, slowly: the ratio is then :data:`GUARD_RATIO_ARMED` (about 0.7
    /s of growth). The ceiling only falls. Measured
@@ -285,10 +288,11 @@ STATE = Layout(z=N, k1=N, z_k=N, beta1=N, k1_used=N, h=1, g1=N, g2=N, lp1=N, lp2
 #: 28 of seed 7's 100 arms that keep the envelope without the guard, most with encoder
 #: noise]; the ratio between them, above which time counts, weighted by
 #: (fast / slow − 1) / (ratio − 1) up to GUARD_RUSH, so that fast growth acts sooner; the
-#: count, GUARD_HOLD_S [s], that lowers the ceiling to GUARD_BACK times the k1 in use
-#: [choices: the slowest growth it must catch, about 2 /s; a plain 0.1 s hold acted on the
-#: paper case after the move, a plain 0.2 s one lost arms whose k1 climbed to its ceiling
-#: first, GUARD_RUSH = 3 acted on the faults scenario]; and GUARD_RATIO_ARMED once the
+#: count, GUARD_HOLD_S [s], that lowers the ceiling to GUARD_BACK times the k1 in use (over
+#: fast / (GUARD_RATIO slow) when that is above 1) [choices: the slowest growth it must
+#: catch, about 2 /s; a plain 0.1 s hold acted on the paper case after the move, a plain
+#: 0.2 s one lost arms whose k1 climbed to its ceiling first, GUARD_RUSH = 3 acted on the
+#: faults scenario]; and GUARD_RATIO_ARMED once the
 #: guard has acted on that joint [choice: on an arm whose k1_crit is 2.5, halving
 #: 10 → 5.2 → 2.6 left a growth of 1.5 /s that 1.5 misses; 1.2 catches 0.7 /s]. Measured
 #: on sweeps of 100 arms, docs/fair_comparison.md.
@@ -383,7 +387,8 @@ def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
     joint if ``decoupled``, else summed over the joints, as ‖S‖), its fast and slow averages,
     and the ceiling CAP lowered where the fast one stays above GUARD_RATIO (GUARD_RATIO_ARMED
     once CAP is under its start, ``k1_max`` or _NO_CAP: the guard has acted there) times the
-    slow one for GUARD_HOLD_S (up to GUARD_RUSH times sooner for faster growth)."""
+    slow one for GUARD_HOLD_S (up to GUARD_RUSH times sooner for faster growth), to
+    GUARD_BACK times k1 over the ratio's excess (module docstring, change 5)."""
     n = tau.shape[0]
     g1, g2 = joints(X, G1, n, xb), joints(X, G2, n, xb)
     lp1, lp2, cap = joints(X, LP1, n, xb), joints(X, LP2, n, xb), joints(X, CAP, n, xb)
@@ -413,7 +418,10 @@ def _guard(dt, tau, alpha, mu, k1_used, k1_max, decoupled, X, xb):
         else:
             hold[j] = 0.0
         if hold[j] >= GUARD_HOLD_S:
-            cap[j] = max(min(cap[j], GUARD_BACK * k1_used[j]), mu[j])
+            # the faster the growth (the further the ratio is above GUARD_RATIO), the deeper
+            back = GUARD_BACK / max(1.0, fast[j] / (GUARD_RATIO * slow[j])) if (
+                slow[j] > 0.0) else GUARD_BACK
+            cap[j] = max(min(cap[j], back * k1_used[j]), mu[j])
             hold[j] = 0.0
             slow[j] = fast[j]
 

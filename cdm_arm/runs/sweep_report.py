@@ -47,16 +47,20 @@ def _stats(values: list[float]) -> dict[str, float | None]:
             "p95": float(np.percentile(a, 95)), "max": float(a.max())}
 
 
+def _digits4(a: np.ndarray) -> np.ndarray:
+    """``a`` to 4 significant digits (an array in memory, a short list in runs.jsonl)."""
+    return np.array([float(f"{x:.4g}") for x in a.ravel()]).reshape(a.shape)
+
+
 def _running(t: np.ndarray, cum: np.ndarray, start: float, stop: float, step: float
              ) -> dict[str, Any]:
+    """One part of a profile: the running sums ``cum`` (over the samples ``t`` up to each
+    time) at ``start`` and every ``step`` after it up to ``stop``."""
     grid = start + step * np.arange(1, int(math.floor((stop - start) / step + 1e-9)) + 1)
     count = np.searchsorted(t, grid + 1e-9 * step, side="right")
     first = cum[np.searchsorted(t, start + 1e-9 * step, side="right") - 1]
-    def digits4(a: np.ndarray) -> np.ndarray:  # arrays in memory, lists in runs.jsonl
-        return np.array([float(f"{x:.4g}") for x in a.ravel()]).reshape(a.shape)
-
-    return {"from": start, "step": step, "at_from": digits4(first),
-            "sum_sq": digits4(cum[count - 1])}
+    return {"from": start, "step": step, "at_from": _digits4(first),
+            "sum_sq": _digits4(cum[count - 1])}
 
 
 def error_profile(t: np.ndarray, e: np.ndarray, lost: bool) -> dict[str, Any]:
@@ -87,12 +91,12 @@ def _read(part: Mapping[str, Any], T: float) -> np.ndarray | None:
     pts = np.vstack([np.asarray(part["at_from"])[None, :], np.asarray(part["sum_sq"])])
     i = min(int(math.floor(x)), pts.shape[0] - 2)
     rise, f = pts[i + 1] - pts[i], x - i
+    # Coarse points (and the first interval): linear. Fine points: the share of the
+    # interval's increment by its fraction f as if the squared error grew geometrically at
+    # the ratio r of this interval's increment to the one before (linear for r = 1): exact
+    # for an exponential growth, as near a loss, and within the interval whatever r is.
     if i == 0 or part["step"] > PROFILE_FINE_STEP:
         return pts[i] + f * rise
-    # Coarse points: linear. Fine points: the share of the interval's increment by its
-    # fraction f as if the squared error grew geometrically at the ratio r of this interval's
-    # increment to the one before (linear for r = 1): exact for an exponential growth, as
-    # near a loss, and within the interval whatever r is
     before = pts[i] - pts[i - 1]
     r = np.clip(np.divide(rise, before, out=np.ones_like(rise), where=before > 0), 1e-3, 1e3)
     near = np.abs(r - 1.0) < 1e-6

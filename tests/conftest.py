@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import warnings
 from pathlib import Path
 
@@ -11,6 +12,13 @@ from cdm_arm import Arm, DefaultTransmissionWarning, load_arm
 
 ROOT = Path(__file__).resolve().parent.parent
 ARM_2DOF = ROOT / "urdf" / "cable_arm_2dof.urdf"
+
+# A test run started as a background job of a non-interactive shell (`make test &` in a
+# script) inherits SIGINT ignored, and so would every process a test starts: the Ctrl-C tests
+# then fail, and one waited for ever (seen 2026-12-17). A handler here is reset to the
+# default in each child at exec, so the children get SIGINT as from a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def load_quiet(source: str | Path) -> Arm:

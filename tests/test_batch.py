@@ -131,14 +131,14 @@ def test_sweep_report(tmp_path):
     for ctrl in sweep.controllers:
         c = summary["controllers"][ctrl]
         assert c["runs"] == 3 and 0.0 <= c["envelope_kept_fraction"] <= 1.0
-    # Each row carries its running squared error; with every arm kept by every controller
-    # the same-window RMS is each run's own.
+    # Each row carries its running squared error; every arm of these 0.5 s runs is kept by
+    # every controller, so the same-window RMS is each run's own.
     rows = [json.loads(line) for line in (tmp_path / "runs.jsonl").read_text().splitlines()]
     assert all(r["error_profile"]["parts"] for r in rows)
-    if all(c["envelope_kept_fraction"] == 1.0 for c in summary["controllers"].values()):
-        for c in summary["controllers"].values():
-            assert c["same_window_rms_error_max_joint"]["mean"] == pytest.approx(
-                c["rms_error_max_joint"]["mean"], rel=1e-12)
+    for c in summary["controllers"].values():
+        assert c["envelope_kept_fraction"] == 1.0
+        assert c["same_window_rms_error_max_joint"]["mean"] == pytest.approx(
+            c["rms_error_max_joint"]["mean"], rel=1e-12)
     uniform = [k for k, spec in sweep.sample.items() if "uniform" in spec]  # 3 distinct draws
     for name in ("report.md", "summary.json", "runs.jsonl", "kept_by_dimension.png",
                  *(f"kept_vs_{k}.png" for k in uniform)):

@@ -350,7 +350,7 @@ def astmftsm_robust_law(t, dt, q, dq, ref, env, P, X, tau, diag):
     if implicit:
         # Fully implicit: S⁺ = S + h (−k1 ξ1(S⁺) + z⁺), z⁺ solving its own step (k2 in the
         # quadratic). Semi-implicit: S⁺ = S − h k1 ξ1(S⁺), the integral added explicitly.
-        w = S + dt * z if whole else S.copy()
+        w = S + dt * z if whole else S  # read only by _implicit_step
         S_plus = np.empty(n)
         xi2 = np.empty(n)
         _implicit_step(w, k1_used, k2 if whole else np.zeros(n), k3, dt, 1.0, decoupled,

@@ -134,11 +134,9 @@ def _end(r: Mapping[str, Any]) -> float | None:
 def _same_window(rows: Mapping[str, list[dict[str, Any]]]) -> dict[str, list[float]] | None:
     """Per controller, per arm, the worst joint's RMS error over the same time for every
     controller: the whole run where all kept that arm, else up to the first loss
-    (:func:`_end`) of any of them (:func:`rms_until`). None with fewer than two controllers,
-    unequal run counts or a row without ``error_profile``."""
-    counts = {len(rs) for rs in rows.values()}
-    if len(rows) < 2 or len(counts) != 1 or any(
-            "error_profile" not in r for rs in rows.values() for r in rs):
+    (:func:`_end`) of any of them (:func:`rms_until`). None unless :func:`_paired` and every
+    row has its ``error_profile``."""
+    if not _paired(rows) or any("error_profile" not in r for rs in rows.values() for r in rs):
         return None
     out: dict[str, list[float]] = {c: [] for c in rows}
     for arm in zip(*rows.values(), strict=True):
@@ -187,11 +185,16 @@ def summarise(sweep: Sweep, rows: Mapping[str, list[dict[str, Any]]],
     return out
 
 
+def _paired(rows: Mapping[str, list[dict[str, Any]]]) -> bool:
+    """Whether the rows compare arm by arm: two controllers or more, with the same count of
+    runs (not a partial sweep), in variation order."""
+    return len(rows) >= 2 and len({len(rs) for rs in rows.values()}) == 1
+
+
 def _kept_by_all(rows: Mapping[str, list[dict[str, Any]]]) -> list[bool] | None:
-    """Per variation, whether every controller kept it (rows in variation order); None with
-    fewer than two controllers or runs of unequal count (a partial sweep)."""
-    counts = {len(rs) for rs in rows.values()}
-    if len(rows) < 2 or len(counts) != 1:
+    """Per variation, whether every controller kept it (rows in variation order); None
+    unless :func:`_paired`."""
+    if not _paired(rows):
         return None
     return [all(group) for group in zip(*([_kept(r) for r in rs] for rs in rows.values()),
                                         strict=True)]

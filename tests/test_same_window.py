@@ -111,3 +111,14 @@ def test_rows_without_a_profile_fall_back_to_each_runs_own_rms() -> None:
     assert "mean worst-joint RMS e [rad]" in table[0]
     assert table[2].startswith(f"| a | 100.0 % | {max(row['rms_error']):.3g} |")
     assert math.isfinite(summary["controllers"]["a"]["rms_error_max_joint"]["mean"])
+
+
+def test_controller_names_from_a_file_are_escaped_in_the_comparison() -> None:
+    """A controller named in a sweep file (a user's `file.py:Class`) is text in the table:
+    markup and the cell separator escaped, as in the report's first table."""
+    t, e = _run(6, 0.0, None)
+    hostile = "<img src=x onerror=alert(1)>|x"
+    sweep = SimpleNamespace(name="s", runs=1, scenario=SimpleNamespace(name="p", duration=3.0))
+    summary = summarise(sweep, {hostile: [_row(t, e, None)], "b": [_row(t, e, None)]}, {})
+    row = comparison_table(summary)[2]
+    assert "<img" not in row and "&lt;img" in row and "\\|x" in row, row

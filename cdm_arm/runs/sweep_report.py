@@ -224,7 +224,7 @@ def comparison_table(summary: Mapping[str, Any]) -> list[str]:
         paired = "" if common is None else (
             f" {f(c['kept_by_all_rms_error_max_joint']['mean'])} |")
         rms = c["same_window_rms_error_max_joint" if window else "rms_error_max_joint"]
-        out.append(f"| {ctrl} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
+        out.append(f"| {md_escape(ctrl)} | {'–' if kept is None else f'{100 * kept:.1f} %'} | "
                    f"{f(rms['mean'])} |{paired} "
                    f"{f(c['post_move_rms_error_max_joint']['mean'])} | "
                    f"{f(c['torque_variation_max_joint']['mean'])} |")
@@ -266,7 +266,7 @@ def breakdown_table(rows: Mapping[str, list[dict[str, Any]]], key: str, label: s
     out = ["| controller | " + " | ".join(f"{label} {g}" for g in groups) + " |",
            "|---|" + "---|" * len(groups)]
     for ctrl, cells in table.items():
-        out.append(f"| {ctrl} | " + " | ".join(
+        out.append(f"| {md_escape(ctrl)} | " + " | ".join(
             f"{100 * k:.0f} % kept, RMS {'–' if m is None else f'{m:.3g}'} (n = {n})"
             for _, n, k, m in cells) + " |")
     return out
